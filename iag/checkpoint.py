@@ -1,0 +1,140 @@
+"""Loading and saving IAG weights: the authors' published files and our own.
+
+The one place that knows about checkpoint files. A checkpoint is a plain
+dict saved with ``torch.save``:
+
+- published: ``{'model': state_dict, 'optimizer': ..., 'Epoch': int}``;
+- ours: the same keys, plus ``'config'`` (the :class:`IAGConfig` as a dict)
+  and optionally ``'train_config'``, ``'step'``, ``'rng'`` and ``'metrics'``,
+  so the authors' code reads ours too.
+
+Files are always read with ``torch.load(weights_only=True)``: a file that
+carries pickled code is refused, never executed.
+"""
+
+from __future__ import annotations
+
+import logging
+import pickle
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from iag.atomic import atomic_path
+from iag.errors import CheckpointError, InputError
+from iag.model import IAG, IAGConfig
+
+__all__ = ["load_model", "read_checkpoint", "load_weights", "save_checkpoint", "checkpoint_config"]
+
+log = logging.getLogger(__name__)
+
+# Keys of the published files that the network never uses (ResNet-18's classifier).
+_UNUSED_PUBLISHED = ("img_encoder.model.fc.",)
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint file safely; raise :class:`CheckpointError` naming the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(path, "no such checkpoint file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            path,
+            "refused: the file holds pickled Python objects beyond tensors and plain values "
+            f"(it could run code when loaded, so it is never unpickled) [{str(exc).splitlines()[0][:200]}]",
+        ) from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, AttributeError, KeyError) as exc:
+        raise CheckpointError(path, f"not a readable PyTorch checkpoint (truncated or foreign?): {str(exc)[:200]}") from None
+    if isinstance(data, Mapping) and "model" in data:
+        if not isinstance(data["model"], Mapping):
+            raise CheckpointError(path, f"'model' is a {type(data['model']).__name__}, expected a state dict")
+        return dict(data)
+    if isinstance(data, Mapping) and data and all(isinstance(v, torch.Tensor) for v in data.values()):
+        return {"model": dict(data)}  # a bare state dict
+    raise CheckpointError(path, "expected a dict with a 'model' state dict (the published format) or a state dict")
+
+
+def checkpoint_config(checkpoint: Mapping[str, Any], path: str | Path = "<checkpoint>") -> IAGConfig:
+    """The :class:`IAGConfig` recorded in a checkpoint; the published one when absent."""
+    raw = checkpoint.get("config")
+    if raw is None:
+        return IAGConfig()
+    if not isinstance(raw, Mapping):
+        raise CheckpointError(path, f"'config' is a {type(raw).__name__}, expected a dict of model settings")
+    try:
+        return IAGConfig.from_dict(dict(raw))
+    except (InputError, TypeError) as exc:
+        raise CheckpointError(path, f"bad model config: {exc}") from None
+
+
+def load_weights(model: IAG, state_dict: Mapping[str, torch.Tensor], source: str | Path = "<state dict>") -> None:
+    """Copy ``state_dict`` into ``model``; raise :class:`CheckpointError` listing every mismatch."""
+    state = {}
+    for key, value in state_dict.items():
+        key = key[len("module."):] if key.startswith("module.") else key  # saved from DDP
+        state[key] = value
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected and not k.startswith(_UNUSED_PUBLISHED)]
+    misshaped = [
+        f"{k}: file {list(state[k].shape)} vs model {list(expected[k].shape)}"
+        for k in expected
+        if k in state and (not isinstance(state[k], torch.Tensor) or state[k].shape != expected[k].shape)
+    ]
+    if missing or unexpected or misshaped:
+        parts = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped)):
+            if keys:
+                shown = ", ".join(keys[:12]) + (f", ... ({len(keys)} in all)" if len(keys) > 12 else "")
+                parts.append(f"{len(keys)} {label}: {shown}")
+        raise CheckpointError(source, f"weights do not fit the model {model.config}: " + "; ".join(parts))
+    model.load_state_dict({k: state[k] for k in expected}, strict=True)
+
+
+def load_model(path: str | Path | None = None, *, device: str | torch.device = "cpu") -> IAG:
+    """An :class:`IAG` in eval mode on ``device``.
+
+    Args:
+        path: a published checkpoint (``IAG_Seen.pt``, ``IAG_Unseen.pt``), one of
+            ours (its architecture is read from the file), or None for the
+            published architecture with fresh weights.
+        device: where the model lives; the caller chooses, CPU always works.
+    """
+    if path is None:
+        model = IAG(IAGConfig())
+    else:
+        checkpoint = read_checkpoint(path)
+        model = IAG(checkpoint_config(checkpoint, path))
+        load_weights(model, checkpoint["model"], path)
+        log.info("loaded %s (%s)", path, model.config)
+    return model.to(device).eval()
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: IAG,
+    *,
+    optimizer: torch.optim.Optimizer | None = None,
+    epoch: int = 0,
+    **extra: Any,
+) -> None:
+    """Write a checkpoint in the published format plus our config, atomically.
+
+    ``extra`` entries (scheduler state, step, metrics, train config) must be
+    plain values or tensors so that ``weights_only`` loading reads them.
+    """
+    module = model.module if hasattr(model, "module") else model
+    payload: dict[str, Any] = {
+        "model": module.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else {},
+        "Epoch": int(epoch),
+        "config": module.config.to_dict(),
+    }
+    payload.update(extra)
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)

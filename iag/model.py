@@ -1,0 +1,271 @@
+"""The IAG network (Yang et al., ICCV 2023) and its configurable variants.
+
+``IAG(IAGConfig())`` is the published network: its state dict has the keys
+and shapes of the authors' ``IAG_Seen.pt`` / ``IAG_Unseen.pt``. The module
+knows nothing about files; :mod:`iag.checkpoint` loads and saves weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from iag.constants import AFFORDANCES, IMAGE_SIZE
+from iag.errors import InputError
+from iag.modules import (
+    IMAGE_BACKBONES,
+    AffordanceRevealedModule,
+    Decoder,
+    ImageEncoder,
+    JointRegionAlignment,
+    PointEncoder,
+    region_features,
+)
+from iag.ops import NearestNeighbours, three_nn
+
+__all__ = ["IAG", "IAGConfig", "IAGOutput", "PointEncoding"]
+
+
+@dataclass(frozen=True)
+class IAGConfig:
+    """Architecture of an IAG model. The defaults are the published network.
+
+    Attributes:
+        image_backbone: ``"resnet18"`` (published) or ``"mobilenet_v3_small"``.
+        dim: C, the common feature width (512 published).
+        point_width: multiplier on the point branch's MLP widths (1.0 published).
+        use_jra: Joint Region Alignment; without it F_j is the plain
+            concatenation of the point and image region features.
+        use_arm: Affordance Revealed Module; without it F_alpha = F_j.
+        heads: attention heads in JRA.
+    """
+
+    image_backbone: str = "resnet18"
+    dim: int = 512
+    point_width: float = 1.0
+    use_jra: bool = True
+    use_arm: bool = True
+    heads: int = 4
+
+    def __post_init__(self) -> None:
+        if self.image_backbone not in IMAGE_BACKBONES:
+            raise InputError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {self.image_backbone!r}")
+        if self.dim < 8 or self.dim % self.heads:
+            raise InputError(f"dim: expected a multiple of heads={self.heads}, at least 8, got {self.dim}")
+        if not 0.05 <= self.point_width <= 4:
+            raise InputError(f"point_width: expected a multiplier in [0.05, 4], got {self.point_width}")
+
+    @property
+    def is_published(self) -> bool:
+        return self == IAGConfig()
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> IAGConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise InputError(f"model config: unknown fields {unknown}; expected some of {sorted(known)}")
+        return cls(**data)
+
+    @classmethod
+    def baseline(cls, **kwargs: Any) -> IAGConfig:
+        """The paper's Baseline: extractors' features concatenated, no JRA, no ARM."""
+        return cls(use_jra=False, use_arm=False, **kwargs)
+
+
+class IAGOutput(NamedTuple):
+    """What one grounding returns."""
+
+    heatmap: Tensor  # [B, N] affordance probability per input point, in input order
+    logits: Tensor  # [B, 17] affordance class logits
+    similarity: Tensor  # [B, 64, 16] JRA cross-similarity phi before either softmax
+    f_ia: Tensor  # [B, C, 16] image part of F_alpha (KL loss)
+    i_align: Tensor  # [B, C, 16] image part of F_j (KL loss)
+
+
+@dataclass
+class PointEncoding:
+    """The image-independent part of the point branch for a batch of clouds.
+
+    Pass it to :meth:`IAG.forward` in place of the raw points to ground new
+    images or boxes on the same clouds without recomputing it. It is tied to
+    the weights and the mode (train or eval) of the model that made it.
+    """
+
+    xyz: Tensor  # [B, N, 3] the input points, channels last
+    levels: list[tuple[Tensor, Tensor]]  # sa1..sa3: (centres [B, S, 3], features [B, S, C])
+    neighbours: list[NearestNeighbours]  # 3-NN for fp3 (sa2<-sa3), fp2 (sa1<-sa2), fp1 (raw<-sa1)
+    skips: list[Tensor]  # first-layer skip projections of fp3, fp2, fp1
+    folded: bool  # made in eval mode (BatchNorm folded)
+
+    @property
+    def batch_size(self) -> int:
+        return self.xyz.shape[0]
+
+    @property
+    def num_points(self) -> int:
+        return self.xyz.shape[1]
+
+    def features(self) -> Tensor:
+        """F_p ``[B, C_p, 64]``: the sa3 features, channels first."""
+        return self.levels[2][1].transpose(1, 2)
+
+    def expand(self, batch: int) -> PointEncoding:
+        """This encoding of one cloud, broadcast to ``batch`` copies (no copy of memory)."""
+        if self.batch_size == batch:
+            return self
+        if self.batch_size != 1:
+            raise InputError(f"points: an encoding of {self.batch_size} clouds cannot pair with {batch} images")
+
+        def ex(t: Tensor) -> Tensor:
+            return t.expand(batch, *t.shape[1:])
+
+        return PointEncoding(
+            ex(self.xyz),
+            [(ex(a), ex(b)) for a, b in self.levels],
+            [NearestNeighbours(ex(n.index), ex(n.weight)) for n in self.neighbours],
+            [ex(s) for s in self.skips],
+            self.folded,
+        )
+
+    def to(self, device: torch.device | str) -> PointEncoding:
+        return PointEncoding(
+            self.xyz.to(device),
+            [(a.to(device), b.to(device)) for a, b in self.levels],
+            [NearestNeighbours(n.index.to(device), n.weight.to(device)) for n in self.neighbours],
+            [s.to(device) for s in self.skips],
+            self.folded,
+        )
+
+
+class IAG(nn.Module):
+    """Interaction-driven 3D Affordance Grounding network.
+
+    ``forward(img, points, sub_box, obj_box)``:
+
+    - ``img``: ``[B, 3, 224, 224]`` RGB, ImageNet-normalised.
+    - ``points``: ``[B, 3, N]`` PIAD-normalised cloud, or a :class:`PointEncoding`.
+    - ``sub_box``, ``obj_box``: ``[B, 4]`` ``x1, y1, x2, y2`` in 224-pixel
+      coordinates; an absent subject is all zeros.
+
+    Either batch may be 1 and is then broadcast to the other's size (one
+    cloud against many images, one image against many clouds).
+    """
+
+    def __init__(self, config: IAGConfig | None = None, num_affordances: int = len(AFFORDANCES)):
+        super().__init__()
+        self.config = config = config or IAGConfig()
+        self.num_affordances = num_affordances
+        dim = config.dim
+        self.img_encoder = ImageEncoder(config.image_backbone, dim)
+        self.point_encoder = PointEncoder(config.point_width)
+        self.point_proj = None
+        if self.point_encoder.out_channels != dim:
+            self.point_proj = nn.Sequential(
+                nn.Conv1d(self.point_encoder.out_channels, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(inplace=True)
+            )
+        self.JRA = JointRegionAlignment(dim, config.heads) if config.use_jra else None
+        self.ARM = AffordanceRevealedModule(dim) if config.use_arm else None
+        sa_channels = (self.point_encoder.sa1.out_channels, self.point_encoder.sa2.out_channels)
+        self.decoder = Decoder(dim, sa_channels, config.point_width, num_affordances)
+
+    # -- point branch -------------------------------------------------------
+
+    def encode_points(self, points: Tensor) -> PointEncoding:
+        """Encode ``points [B, 3, N]`` once, for re-grounding with new images or boxes."""
+        xyz = _check_points(points).transpose(1, 2).contiguous()
+        levels = self.point_encoder(xyz)
+        (xyz1, f1), (xyz2, f2), (xyz3, _) = levels
+        neighbours = [three_nn(xyz2, xyz3), three_nn(xyz1, xyz2), three_nn(xyz, xyz1)]
+        d = self.decoder
+        skips = [d.fp3.skip_projection(f2), d.fp2.skip_projection(f1), d.fp1.skip_projection(torch.cat([xyz, xyz], -1))]
+        return PointEncoding(xyz, levels, neighbours, skips, folded=not self.training)
+
+    # -- full network -------------------------------------------------------
+
+    def forward(self, img: Tensor, points: Tensor | PointEncoding, sub_box: Tensor, obj_box: Tensor) -> IAGOutput:
+        if isinstance(points, PointEncoding):
+            encoding = points
+            if encoding.folded == self.training:
+                raise InputError(
+                    "points: this PointEncoding was made in "
+                    f"{'eval' if encoding.folded else 'train'} mode; re-encode after switching modes"
+                )
+        else:
+            encoding = self.encode_points(points)
+        img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
+        batch = max(img.shape[0], encoding.batch_size)
+        encoding = encoding.expand(batch)
+
+        feature_map = self.img_encoder(img)
+        f_i, f_s, f_e = region_features(feature_map, img.shape[-1], sub_box, obj_box)
+        if img.shape[0] != batch:
+            if img.shape[0] != 1:
+                raise InputError(f"img: a batch of {img.shape[0]} images cannot pair with {batch} clouds")
+            f_i, f_s, f_e = (t.expand(batch, *t.shape[1:]) for t in (f_i, f_s, f_e))
+
+        f_p = encoding.features()
+        if self.point_proj is not None:
+            f_p = self.point_proj(f_p)
+        if self.JRA is not None:
+            f_j, phi = self.JRA(f_p, f_i)
+        else:
+            # Baseline fusion: the two region sequences side by side.
+            f_j = torch.cat([f_p, f_i], dim=2).transpose(1, 2)
+            phi = f_p.transpose(1, 2) @ f_i / (f_p.shape[1] ** 0.5)
+        f_alpha = self.ARM(f_j, f_s, f_e) if self.ARM is not None else f_j
+
+        n_p = f_p.shape[2]
+        p_align, i_align = f_j[:, :n_p], f_j[:, n_p:]
+        f_pa, f_ia = f_alpha[:, :n_p], f_alpha[:, n_p:]
+        heatmap, logits = self.decoder(
+            p_align, f_pa, encoding.levels, encoding.neighbours, encoding.skips, f_ia.mean(dim=1)
+        )
+        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2))
+
+
+def _check_points(points: Tensor) -> Tensor:
+    if not isinstance(points, Tensor):
+        raise InputError(f"points: expected a torch.Tensor [B, 3, N] or a PointEncoding, got {type(points).__name__}")
+    if points.dim() != 3 or points.shape[1] != 3:
+        raise InputError(f"points: expected shape [B, 3, N], got {list(points.shape)}")
+    if points.shape[2] < 3:
+        raise InputError(f"points: expected at least 3 points, got {points.shape[2]}")
+    if not points.is_floating_point():
+        raise InputError(f"points: expected a floating-point tensor, got {points.dtype}")
+    if not torch.isfinite(points).all():
+        raise InputError("points: contains NaN or infinite coordinates")
+    return points
+
+
+def _check_image_and_boxes(img: Tensor, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    if not isinstance(img, Tensor) or img.dim() != 4 or img.shape[1] != 3:
+        shape = list(img.shape) if isinstance(img, Tensor) else type(img).__name__
+        raise InputError(f"img: expected a tensor [B, 3, {IMAGE_SIZE}, {IMAGE_SIZE}], got {shape}")
+    if not img.is_floating_point():
+        raise InputError(f"img: expected a floating-point tensor, got {img.dtype}")
+    if img.shape[2] < 32 or img.shape[3] < 32:
+        raise InputError(f"img: expected at least 32x32 pixels ({IMAGE_SIZE}x{IMAGE_SIZE} published), got {list(img.shape)}")
+    size = img.shape[-1]
+    for name, box in (("sub_box", sub_box), ("obj_box", obj_box)):
+        if not isinstance(box, Tensor) or box.dim() != 2 or box.shape[1] != 4 or box.shape[0] != img.shape[0]:
+            shape = list(box.shape) if isinstance(box, Tensor) else type(box).__name__
+            raise InputError(f"{name}: expected a tensor [{img.shape[0]}, 4] (x1, y1, x2, y2), got {shape}")
+        if not torch.isfinite(box).all():
+            raise InputError(f"{name}: contains NaN or infinite values")
+        present = box.abs().sum(dim=1) > 0 if name == "sub_box" else torch.ones(box.shape[0], dtype=torch.bool, device=box.device)
+        b = box[present]
+        bad = (b[:, 2] <= b[:, 0]) | (b[:, 3] <= b[:, 1]) | (b < -1e-3).any(dim=1) | (b > size + 1e-3).any(dim=1)
+        if bad.any():
+            raise InputError(
+                f"{name}: {b[bad][0].tolist()} is not a box inside the {size}x{size} image "
+                "(expected 0 <= x1 < x2 <= size and 0 <= y1 < y2 <= size)"
+            )
+    return img, sub_box.to(img.dtype), obj_box.to(img.dtype)

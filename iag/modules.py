@@ -1,0 +1,437 @@
+"""The building blocks of IAG, with the parameter names of the published checkpoints.
+
+The point branch works channels-last (``[B, S, K, C]``) so that every shared
+MLP layer is one matrix product. In eval mode each BatchNorm is folded into
+the layer before it. Two exact rewrites save most of the arithmetic:
+
+- the first layer of a set-abstraction MLP is linear in the grouped input
+  ``[f_j, x_j - c]``, so it is applied once per *point* and then gathered,
+  instead of once per (centre, neighbour) pair;
+- the first layer of a feature-propagation MLP is linear in the interpolated
+  features, so it is applied on the *coarse* points before interpolating.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+import torchvision
+from torch import Tensor, nn
+from torchvision.ops import roi_align
+
+from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance
+
+# ---------------------------------------------------------------------------
+# Shared MLP layers with BatchNorm, channels last
+
+
+def _layer_weights(conv: nn.Module, bn: nn.modules.batchnorm._BatchNorm, fold: bool) -> tuple[Tensor, Tensor]:
+    """``(W [Cout, Cin], b [Cout])`` of a 1x1 conv, with ``bn`` folded in when ``fold``."""
+    weight = conv.weight.reshape(conv.weight.shape[0], -1)
+    bias = conv.bias
+    if not fold:
+        return weight, bias
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    return weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias
+
+
+def _batch_norm_last(x: Tensor, bn: nn.modules.batchnorm._BatchNorm) -> Tensor:
+    """Training-mode BatchNorm over every dimension but the last (the channels)."""
+    shape = x.shape
+    if bn.training and bn.track_running_stats:
+        bn.num_batches_tracked.add_(1)
+    out = F.batch_norm(
+        x.reshape(-1, shape[-1]), bn.running_mean, bn.running_var, bn.weight, bn.bias,
+        True, bn.momentum if bn.momentum is not None else 0.1, bn.eps,
+    )
+    return out.reshape(shape)
+
+
+def _finish_layer(pre: Tensor, bn: nn.modules.batchnorm._BatchNorm, folded: bool) -> Tensor:
+    """ReLU(BN(pre)) where ``pre`` already holds the layer's affine output."""
+    if not folded:
+        pre = _batch_norm_last(pre, bn)
+    return F.relu(pre, inplace=True) if not pre.requires_grad else F.relu(pre)
+
+
+def _mlp_rest(x: Tensor, convs: Sequence[nn.Module], bns: Sequence[nn.Module], folded: bool) -> Tensor:
+    """Apply the layers after the first: each Conv(1x1) -> BN -> ReLU, channels last."""
+    for conv, bn in zip(convs, bns):
+        weight, bias = _layer_weights(conv, bn, folded)
+        x = _finish_layer(F.linear(x, weight, bias), bn, folded)
+    return x
+
+
+# ---------------------------------------------------------------------------
+# PointNet++ set abstraction with multi-scale grouping
+
+
+class SetAbstractionMsg(nn.Module):
+    """One PointNet++ MSG level: FPS centres, a ball per radius, shared MLP, max over K.
+
+    Parameters are stored as ``conv_blocks[i][j]`` (Conv2d 1x1) and
+    ``bn_blocks[i][j]`` (BatchNorm2d), radius i, layer j, as published.
+    """
+
+    def __init__(
+        self,
+        num_centres: int,
+        radii: Sequence[float],
+        neighbours: Sequence[int],
+        in_channels: int,
+        mlps: Sequence[Sequence[int]],
+    ):
+        super().__init__()
+        self.num_centres = num_centres
+        self.radii = tuple(radii)
+        self.neighbours = tuple(neighbours)
+        self.conv_blocks = nn.ModuleList()
+        self.bn_blocks = nn.ModuleList()
+        for widths in mlps:
+            convs, bns = nn.ModuleList(), nn.ModuleList()
+            last = in_channels + 3
+            for width in widths:
+                convs.append(nn.Conv2d(last, width, 1))
+                bns.append(nn.BatchNorm2d(width))
+                last = width
+            self.conv_blocks.append(convs)
+            self.bn_blocks.append(bns)
+        self.out_channels = sum(widths[-1] for widths in mlps)
+
+    def forward(self, xyz: Tensor, features: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Group and encode.
+
+        Args:
+            xyz: ``[B, N, 3]`` points.
+            features: ``[B, N, C]`` per-point features, or None to use ``xyz``
+                itself as the features (the first level).
+
+        Returns:
+            ``(centres [B, S, 3], features [B, S, C_out])``.
+        """
+        folded = not self.training
+        centre_index = farthest_point_sample(xyz.detach(), self.num_centres)
+        centres = gather_points(xyz, centre_index)
+        sq_dist = square_distance(centres.detach(), xyz.detach())
+        outputs = []
+        for radius, k, convs, bns in zip(self.radii, self.neighbours, self.conv_blocks, self.bn_blocks):
+            group = ball_query(xyz, centres, radius, k, sq_dist=sq_dist)  # [B, S, K]
+            weight, bias = _layer_weights(convs[0], bns[0], folded)
+            w_feat, w_xyz = weight[:, :-3], weight[:, -3:]
+            # W [f_j; x_j - c] + b = (W_f f_j + W_x x_j) - (W_x c - b)
+            if features is None:
+                per_point = F.linear(xyz, w_feat + w_xyz)
+            else:
+                per_point = F.linear(features, w_feat) + F.linear(xyz, w_xyz)
+            per_centre = F.linear(centres, w_xyz) - bias
+            pre = gather_points(per_point, group) - per_centre[:, :, None, :]  # [B, S, K, C1]
+            x = _finish_layer(pre, bns[0], folded)
+            x = _mlp_rest(x, convs[1:], bns[1:], folded)
+            outputs.append(x.amax(dim=2))
+        return centres, torch.cat(outputs, dim=-1)
+
+
+class PointEncoder(nn.Module):
+    """PointNet++ MSG trunk: ``sa1``, ``sa2``, ``sa3`` with the published radii and counts.
+
+    ``width`` scales every MLP width (1.0 is the published network).
+    """
+
+    def __init__(self, width: float = 1.0):
+        super().__init__()
+
+        def w(c: int) -> int:
+            return max(4, int(round(c * width)))
+
+        self.sa1 = SetAbstractionMsg(512, (0.1, 0.2, 0.4), (32, 64, 128), 3,
+                                     [[w(32), w(32), w(64)], [w(64), w(64), w(128)], [w(64), w(96), w(128)]])
+        self.sa2 = SetAbstractionMsg(128, (0.4, 0.8), (64, 128), self.sa1.out_channels,
+                                     [[w(128), w(128), w(256)], [w(128), w(196), w(256)]])
+        self.sa3 = SetAbstractionMsg(64, (0.2, 0.4), (16, 32), self.sa2.out_channels,
+                                     [[w(128), w(128), w(256)], [w(128), w(196), w(256)]])
+        self.out_channels = self.sa3.out_channels
+
+    def forward(self, xyz: Tensor) -> list[tuple[Tensor, Tensor]]:
+        """``xyz [B, N, 3]`` -> ``[(xyz_1, f_1), (xyz_2, f_2), (xyz_3, f_3)]``, channels last."""
+        l1 = self.sa1(xyz, None)
+        l2 = self.sa2(*l1)
+        l3 = self.sa3(*l2)
+        return [l1, l2, l3]
+
+
+# ---------------------------------------------------------------------------
+# PointNet++ feature propagation
+
+
+class FeaturePropagation(nn.Module):
+    """Interpolate coarse features onto fine points, concatenate skip features, MLP.
+
+    Parameters ``mlp_convs[j]`` (Conv1d) and ``mlp_bns[j]`` (BatchNorm1d), as
+    published. The skip features come first in the concatenation.
+    """
+
+    def __init__(self, skip_channels: int, coarse_channels: int, widths: Sequence[int]):
+        super().__init__()
+        self.skip_channels = skip_channels
+        self.mlp_convs = nn.ModuleList()
+        self.mlp_bns = nn.ModuleList()
+        last = skip_channels + coarse_channels
+        for width in widths:
+            self.mlp_convs.append(nn.Conv1d(last, width, 1))
+            self.mlp_bns.append(nn.BatchNorm1d(width))
+            last = width
+
+    def skip_projection(self, skip: Tensor) -> Tensor:
+        """First-layer contribution of the skip features ``[B, N, C_skip]`` (bias included)."""
+        weight, bias = _layer_weights(self.mlp_convs[0], self.mlp_bns[0], not self.training)
+        return F.linear(skip, weight[:, : self.skip_channels], bias)
+
+    def forward(self, coarse: Tensor, neighbours: NearestNeighbours, skip_projection: Tensor) -> Tensor:
+        """``coarse [B, S, C]`` features -> ``[B, N, C_out]`` on the fine points.
+
+        ``neighbours`` are the 3 nearest coarse points of each fine point;
+        ``skip_projection`` is :meth:`skip_projection` of the skip features.
+        """
+        folded = not self.training
+        weight, _ = _layer_weights(self.mlp_convs[0], self.mlp_bns[0], folded)
+        projected = F.linear(coarse, weight[:, self.skip_channels:])  # on the S coarse points
+        picked = gather_points(projected, neighbours.index)  # [B, N, 3, C1]
+        pre = skip_projection + (picked * neighbours.weight.unsqueeze(-1)).sum(dim=2)
+        x = _finish_layer(pre, self.mlp_bns[0], folded)
+        return _mlp_rest(x, self.mlp_convs[1:], self.mlp_bns[1:], folded)
+
+
+# ---------------------------------------------------------------------------
+# Image branch
+
+
+IMAGE_BACKBONES = ("resnet18", "mobilenet_v3_small")
+
+
+class ImageEncoder(nn.Module):
+    """A torchvision trunk giving ``F_I [B, C, 7, 7]`` from a ``[B, 3, 224, 224]`` image.
+
+    ``resnet18`` is the published encoder, kept whole (its unused ``fc`` too)
+    under ``model.*`` so the published state dict loads unchanged. Other
+    trunks, or another ``dim``, get a 1x1 projection ``proj`` to ``dim``.
+    """
+
+    def __init__(self, backbone: str = "resnet18", dim: int = 512):
+        super().__init__()
+        if backbone == "resnet18":
+            self.model = torchvision.models.resnet18(weights=None)
+            channels = 512
+        elif backbone == "mobilenet_v3_small":
+            self.model = torchvision.models.mobilenet_v3_small(weights=None)
+            channels = 576
+        else:
+            raise ValueError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {backbone!r}")
+        self.backbone = backbone
+        self.proj = None
+        if channels != dim:
+            self.proj = nn.Sequential(nn.Conv2d(channels, dim, 1, bias=False), nn.BatchNorm2d(dim), nn.ReLU(inplace=True))
+
+    def forward(self, img: Tensor) -> Tensor:
+        m = self.model
+        if self.backbone == "resnet18":
+            x = m.maxpool(m.relu(m.bn1(m.conv1(img))))
+            x = m.layer4(m.layer3(m.layer2(m.layer1(x))))
+        else:
+            x = m.features(img)
+        return x if self.proj is None else self.proj(x)
+
+
+def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Object, subject and scene features ``F_i, F_s, F_e``, each ``[B, C, 16]``.
+
+    Follows the published network: boxes scaled by ``feature size / image
+    size``; the object's scaled x2 gets +0.5; 4x4 ROI-Align with sampling
+    ratio 4; the scene is the feature map with both boxes masked out, pooled
+    over the whole 7x7 grid.
+    """
+    batch, _, height, width = feature_map.shape
+    scale = width / image_size
+    rows = torch.arange(batch, dtype=feature_map.dtype, device=feature_map.device)[:, None]
+    obj = obj_box.to(feature_map.dtype) * scale
+    sub = sub_box.to(feature_map.dtype) * scale
+    obj_rois = torch.cat([rows, obj[:, :2], obj[:, 2:3] + 0.5, obj[:, 3:4]], dim=1)
+    sub_rois = torch.cat([rows, sub], dim=1)
+    f_i = roi_align(feature_map, obj_rois, output_size=(4, 4), sampling_ratio=4)
+    f_s = roi_align(feature_map, sub_rois, output_size=(4, 4), sampling_ratio=4)
+
+    # Cells inside a box: rows int(y1*s+0.5):int(y2*s+0.5), columns likewise.
+    grid_r = torch.arange(height, device=feature_map.device)
+    grid_c = torch.arange(width, device=feature_map.device)
+    mask = torch.ones(batch, 1, height, width, dtype=feature_map.dtype, device=feature_map.device)
+    for box in (obj, sub):
+        edges = torch.floor(box + 0.5).long()  # boxes are non-negative: floor == int()
+        inside_r = (grid_r[None] >= edges[:, 1:2]) & (grid_r[None] < edges[:, 3:4])
+        inside_c = (grid_c[None] >= edges[:, 0:1]) & (grid_c[None] < edges[:, 2:3])
+        inside = inside_r[:, :, None] & inside_c[:, None, :]
+        mask = mask.masked_fill(inside[:, None], 0.0)
+    scene_rois = torch.cat([rows, torch.zeros_like(obj[:, :2]), torch.full_like(obj[:, :2], 6.0)], dim=1)
+    f_e = roi_align(feature_map * mask, scene_rois, output_size=(4, 4))
+    return f_i.flatten(2), f_s.flatten(2), f_e.flatten(2)
+
+
+# ---------------------------------------------------------------------------
+# Joint Region Alignment
+
+
+class SelfAttention(nn.Module):
+    """Multi-head self-attention as published: scores over sqrt(dim), no output projection, post-LN."""
+
+    def __init__(self, dim: int, heads: int = 4):
+        super().__init__()
+        self.heads = heads
+        self.query = nn.Linear(dim, dim)
+        self.key = nn.Linear(dim, dim)
+        self.value = nn.Linear(dim, dim)
+        self.ln = nn.LayerNorm(dim)
+        self.scale = 1.0 / math.sqrt(dim)  # the full width, not the head width
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x [B, L, C]`` -> ``[B, L, C]``."""
+        batch, length, dim = x.shape
+
+        def split(t: Tensor) -> Tensor:
+            return t.view(batch, length, self.heads, dim // self.heads).transpose(1, 2)
+
+        q, k, v = split(self.query(x)), split(self.key(x)), split(self.value(x))
+        attn = torch.softmax(q @ k.transpose(-1, -2) * self.scale, dim=-1)
+        out = (attn @ v).transpose(1, 2).reshape(batch, length, dim)
+        return self.ln(out + x)
+
+
+class JointRegionAlignment(nn.Module):
+    """JRA: align point and image regions through their cross-similarity phi."""
+
+    def __init__(self, dim: int = 512, heads: int = 4):
+        super().__init__()
+        self.to_common = nn.Sequential(
+            nn.Conv1d(dim, 2 * dim, 1), nn.BatchNorm1d(2 * dim), nn.ReLU(inplace=True),
+            nn.Conv1d(2 * dim, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(inplace=True),
+        )
+        self.i_atten = SelfAttention(dim, heads)
+        self.p_atten = SelfAttention(dim, heads)
+        self.joint_atten = SelfAttention(dim, heads)
+        self.scale = 1.0 / math.sqrt(dim)
+
+    def forward(self, f_p: Tensor, f_i: Tensor) -> tuple[Tensor, Tensor]:
+        """``F_p [B, C, 64]``, ``F_i [B, C, 16]`` -> ``(F_j [B, 80, C], phi [B, 64, 16])``."""
+        p = self.to_common(f_p)
+        i = self.to_common(f_i)
+        phi = p.transpose(1, 2) @ i * self.scale  # [B, 64, 16]
+        phi_p = torch.softmax(phi, dim=1)  # over the point regions
+        phi_i = torch.softmax(phi, dim=2)  # over the image regions
+        i_enh = p @ phi_p  # [B, C, 16]
+        p_enh = i @ phi_i.transpose(1, 2)  # [B, C, 64]
+        i_ = self.i_atten(i_enh.transpose(1, 2))
+        p_ = self.p_atten(p_enh.transpose(1, 2))
+        return self.joint_atten(torch.cat([p_, i_], dim=1)), phi
+
+
+# ---------------------------------------------------------------------------
+# Affordance Revealed Module
+
+
+class CrossAttention(nn.Module):
+    """ARM's two cross-attentions: the joint feature queries the subject and the scene."""
+
+    def __init__(self, dim: int = 512):
+        super().__init__()
+        self.proj_q = nn.Linear(dim, dim)
+        self.proj_sk = nn.Linear(dim, dim)
+        self.proj_sv = nn.Linear(dim, dim)
+        self.proj_ek = nn.Linear(dim, dim)
+        self.proj_ev = nn.Linear(dim, dim)
+        self.layernorm = nn.LayerNorm(dim)  # shared by Theta_1 and Theta_2
+        self.scale = 1.0 / math.sqrt(dim)
+
+    def forward(self, f_j: Tensor, f_s: Tensor, f_e: Tensor) -> tuple[Tensor, Tensor]:
+        """``F_j [B, L, C]``, ``F_s``, ``F_e [B, 16, C]`` -> ``(Theta_1, Theta_2)``, each ``[B, L, C]``."""
+        q = self.proj_q(f_j)
+        attn_s = torch.softmax(q @ self.proj_sk(f_s).transpose(1, 2) * self.scale, dim=-1)
+        attn_e = torch.softmax(q @ self.proj_ek(f_e).transpose(1, 2) * self.scale, dim=-1)
+        theta_1 = self.layernorm(f_j + attn_s @ self.proj_sv(f_s))
+        theta_2 = self.layernorm(f_j + attn_e @ self.proj_ev(f_e))
+        return theta_1, theta_2
+
+
+class AffordanceRevealedModule(nn.Module):
+    """ARM: reveal the affordance F_alpha from F_j with the subject and scene contexts."""
+
+    def __init__(self, dim: int = 512):
+        super().__init__()
+        self.cross_atten = CrossAttention(dim)
+        self.fusion = nn.Sequential(nn.Conv1d(2 * dim, dim, 1), nn.BatchNorm1d(dim), nn.ReLU(inplace=True))
+
+    def forward(self, f_j: Tensor, f_s: Tensor, f_e: Tensor) -> Tensor:
+        """``F_j [B, L, C]``, ``F_s``, ``F_e [B, C, 16]`` -> ``F_alpha [B, L, C]``."""
+        theta_1, theta_2 = self.cross_atten(f_j, f_s.transpose(1, 2), f_e.transpose(1, 2))
+        fused = self.fusion(torch.cat([theta_1, theta_2], dim=2).transpose(1, 2))
+        return fused.transpose(1, 2)
+
+
+# ---------------------------------------------------------------------------
+# Decoder
+
+
+class _SwapLastAxes(nn.Module):
+    """``[B, N, C]`` <-> ``[B, C, N]``, so BatchNorm1d sees channels second."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x.transpose(1, 2)
+
+
+class Decoder(nn.Module):
+    """Feature propagation back to the raw points, the heatmap head and the affordance head."""
+
+    def __init__(self, dim: int, sa_channels: Sequence[int], width: float = 1.0, num_affordances: int = 17):
+        super().__init__()
+
+        def w(c: int) -> int:
+            return max(4, int(round(c * width)))
+
+        sa1_channels, sa2_channels = sa_channels[0], sa_channels[1]
+        self.fp3 = FeaturePropagation(sa2_channels, dim, [w(768), dim])
+        self.fp2 = FeaturePropagation(sa1_channels, dim, [w(768), dim])
+        self.fp1 = FeaturePropagation(6, dim, [w(512), dim])
+        self.out_head = nn.Sequential(
+            nn.Linear(dim, 64), _SwapLastAxes(), nn.BatchNorm1d(64), _SwapLastAxes(), nn.ReLU(inplace=True),
+            nn.Linear(64, 1),
+        )
+        self.cls_head = nn.Sequential(
+            nn.Linear(2 * dim, 256), nn.BatchNorm1d(256), nn.ReLU(inplace=True),
+            nn.Linear(256, num_affordances), nn.BatchNorm1d(num_affordances),
+        )
+
+    def forward(
+        self,
+        p_align: Tensor,
+        f_pa: Tensor,
+        levels: Sequence[tuple[Tensor, Tensor]],
+        neighbours: Sequence[NearestNeighbours],
+        skips: Sequence[Tensor],
+        g_i: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """Decode heatmap ``[B, N]`` and logits ``[B, 17]``.
+
+        Args:
+            p_align: ``[B, 64, C]`` point part of F_j, carried up by fp3.
+            f_pa: ``[B, 64, C]`` point part of F_alpha.
+            levels: the point encoder's three ``(xyz, features)`` levels.
+            neighbours: 3-NN of sa2 <- sa3, sa1 <- sa2, raw <- sa1.
+            skips: first-layer skip projections of fp3, fp2, fp1.
+            g_i: ``[B, C]`` mean of the image part of F_alpha.
+        """
+        up = self.fp3(p_align, neighbours[0], skips[0])
+        up = self.fp2(up, neighbours[1], skips[1])
+        up = self.fp1(up, neighbours[2], skips[2])  # [B, N, C]
+        g_p = f_pa.mean(dim=1)
+        logits = self.cls_head(torch.cat([g_p, g_i], dim=1))
+        heatmap = torch.sigmoid(self.out_head(up * g_p[:, None, :])).squeeze(-1)
+        return heatmap, logits

@@ -1,0 +1,205 @@
+"""PointNet++ point operations, vectorised for CPU and CUDA.
+
+Three small pure functions with the semantics of the published IAG network:
+
+- :func:`farthest_point_sample` picks centres, starting from point index 0.
+- :func:`ball_query` finds the *first K indices* within a radius (not the
+  K nearest).
+- :func:`three_nn_interpolate` spreads coarse features to fine points.
+
+Squared distances are always ``dx*dx + dy*dy + dz*dz`` evaluated in the input
+dtype, never through ``|a|^2 + |b|^2 - 2ab``: the latter's rounding can move a
+point across a ball's boundary and change which neighbours are grouped.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "farthest_point_sample",
+    "ball_query",
+    "three_nn_interpolate",
+    "three_nn",
+    "gather_points",
+    "square_distance",
+    "NearestNeighbours",
+]
+
+
+def _check_xyz(name: str, value: Tensor, batch: int | None = None) -> None:
+    if not isinstance(value, Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(value).__name__}")
+    if value.dim() != 3 or value.shape[-1] != 3:
+        raise ValueError(f"{name}: expected shape [B, N, 3], got {list(value.shape)}")
+    if not value.is_floating_point():
+        raise ValueError(f"{name}: expected a floating-point tensor, got {value.dtype}")
+    if batch is not None and value.shape[0] != batch:
+        raise ValueError(f"{name}: batch size {value.shape[0]} differs from {batch}")
+
+
+def square_distance(a: Tensor, b: Tensor) -> Tensor:
+    """Pairwise squared distances ``[B, S, N]`` between ``a [B, S, 3]`` and ``b [B, N, 3]``.
+
+    Computed coordinate by coordinate, so each entry is exactly
+    ``dx*dx + dy*dy + dz*dz`` in the input dtype.
+    """
+    d = a[:, :, None, 0] - b[:, None, :, 0]
+    out = d * d
+    d = a[:, :, None, 1] - b[:, None, :, 1]
+    out += d * d
+    d = a[:, :, None, 2] - b[:, None, :, 2]
+    out += d * d
+    return out
+
+
+def farthest_point_sample(xyz: Tensor, n: int) -> Tensor:
+    """Indices ``[B, n]`` (int64) of ``n`` centres chosen by farthest point sampling.
+
+    Args:
+        xyz: ``[B, N, 3]`` points.
+        n: number of centres, ``1 <= n <= N``.
+
+    The first centre is point 0. Each next centre is the point whose squared
+    distance to the chosen set is largest, the lowest index on ties. Repeated
+    points are never chosen twice while any point is farther than zero; once
+    all remaining distances are zero the lowest such index repeats.
+    """
+    _check_xyz("xyz", xyz)
+    batch, num, _ = xyz.shape
+    if not isinstance(n, int) or n < 1 or n > num:
+        raise ValueError(f"n: expected an int in [1, {num}], got {n!r}")
+    out = torch.zeros(batch, n, dtype=torch.long, device=xyz.device)
+    rows = torch.arange(batch, device=xyz.device)
+    x, y, z = xyz.unbind(-1)
+    dist = torch.full((batch, num), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    current = torch.zeros(batch, dtype=torch.long, device=xyz.device)
+    for i in range(n):
+        out[:, i] = current
+        if i == n - 1:
+            break
+        cx = x[rows, current, None]
+        cy = y[rows, current, None]
+        cz = z[rows, current, None]
+        dx = x - cx
+        d = dx * dx
+        dy = y - cy
+        d += dy * dy
+        dz = z - cz
+        d += dz * dz
+        torch.minimum(dist, d, out=dist)
+        # argmax returns the first maximal index: ties resolve to the lowest index.
+        current = torch.argmax(dist, dim=1)
+    return out
+
+
+def ball_query(
+    xyz: Tensor,
+    centres: Tensor,
+    radius: float,
+    k: int,
+    *,
+    sq_dist: Tensor | None = None,
+) -> Tensor:
+    """Indices ``[B, S, k]`` (int64) of up to ``k`` points within ``radius`` of each centre.
+
+    Args:
+        xyz: ``[B, N, 3]`` points.
+        centres: ``[B, S, 3]`` query centres.
+        radius: ball radius, a point qualifies when its squared distance is
+            ``<= radius * radius``.
+        k: neighbours per centre.
+        sq_dist: optional precomputed ``square_distance(centres, xyz)``
+            ``[B, S, N]``, so several radii share one distance matrix.
+
+    The neighbours are the *first k qualifying indices in ascending index
+    order*, not the k nearest. When fewer than k qualify, the remaining slots
+    repeat the first qualifying index; a centre with no point in its ball
+    (only possible when centres are not points of ``xyz``) gets index 0.
+    """
+    _check_xyz("xyz", xyz)
+    _check_xyz("centres", centres, xyz.shape[0])
+    if not isinstance(k, int) or k < 1:
+        raise ValueError(f"k: expected a positive int, got {k!r}")
+    if not radius >= 0:
+        raise ValueError(f"radius: expected a non-negative number, got {radius!r}")
+    if sq_dist is None:
+        sq_dist = square_distance(centres, xyz)
+    num = xyz.shape[1]
+    inside = sq_dist <= radius * radius
+    # Rank of each qualifying point among the qualifying ones, in index order;
+    # the first k are scattered into their slot, the rest into a spare slot k.
+    rank = torch.cumsum(inside, dim=-1, dtype=torch.int32)
+    slot = torch.where(inside & (rank <= k), rank - 1, k).long()
+    index = torch.arange(num, device=xyz.device).expand_as(slot)
+    out = torch.full((*slot.shape[:2], k + 1), num, dtype=torch.long, device=xyz.device)
+    out.scatter_(-1, slot, index)
+    out = out[..., :k]
+    first = out[..., :1]
+    first = torch.where(first == num, torch.zeros_like(first), first)
+    return torch.where(out == num, first.expand_as(out), out)
+
+
+class NearestNeighbours(NamedTuple):
+    """The 3 nearest coarse points of each fine point."""
+
+    index: Tensor  # [B, N, 3] int64, ascending distance, lower index first on ties
+    weight: Tensor  # [B, N, 3] inverse squared distance weights, summing to 1
+
+
+def three_nn(xyz_fine: Tensor, xyz_coarse: Tensor) -> NearestNeighbours:
+    """The 3 nearest points of ``xyz_coarse [B, S, 3]`` for each of ``xyz_fine [B, N, 3]``.
+
+    Weights are ``1 / (d2 + 1e-8)`` normalised to sum 1. Ties in distance are
+    broken by the lower coarse index. When ``S < 3`` all S points are used.
+    """
+    _check_xyz("xyz_fine", xyz_fine)
+    _check_xyz("xyz_coarse", xyz_coarse, xyz_fine.shape[0])
+    d2 = square_distance(xyz_fine, xyz_coarse)
+    k = min(3, xyz_coarse.shape[1])
+    # Non-negative floats order like their bit patterns, so (bits << 32 | index)
+    # gives one int64 key per pair that orders by distance, then index.
+    bits = d2.float().view(torch.int32).long()
+    index = torch.arange(d2.shape[-1], device=d2.device)
+    key = (bits << 32) | index
+    nearest_key = torch.topk(key, k, dim=-1, largest=False, sorted=True).values
+    nn_index = nearest_key & 0xFFFFFFFF
+    nn_d2 = torch.gather(d2, -1, nn_index)
+    weight = 1.0 / (nn_d2 + 1e-8)
+    weight = weight / weight.sum(dim=-1, keepdim=True)
+    return NearestNeighbours(nn_index, weight)
+
+
+def three_nn_interpolate(
+    xyz_fine: Tensor,
+    xyz_coarse: Tensor,
+    features: Tensor,
+    *,
+    neighbours: NearestNeighbours | None = None,
+) -> Tensor:
+    """Interpolate ``features [B, C, S]`` at ``xyz_coarse`` onto ``xyz_fine``: ``[B, C, N]``.
+
+    Inverse-squared-distance weighting over the 3 nearest coarse points (see
+    :func:`three_nn`). ``neighbours`` may be passed when already computed.
+    """
+    if neighbours is None:
+        neighbours = three_nn(xyz_fine, xyz_coarse)
+    if features.dim() != 3 or features.shape[0] != xyz_coarse.shape[0] or features.shape[2] != xyz_coarse.shape[1]:
+        raise ValueError(
+            f"features: expected shape [B, C, {xyz_coarse.shape[1]}] with B={xyz_coarse.shape[0]}, "
+            f"got {list(features.shape)}"
+        )
+    picked = gather_points(features.transpose(1, 2), neighbours.index)  # [B, N, 3, C]
+    out = (picked * neighbours.weight.unsqueeze(-1).to(picked.dtype)).sum(dim=2)
+    return out.transpose(1, 2)
+
+
+def gather_points(values: Tensor, index: Tensor) -> Tensor:
+    """Rows of ``values [B, N, C]`` at ``index [B, ...]``: ``[B, ..., C]`` (channels last)."""
+    batch, num, channels = values.shape
+    offset = (torch.arange(batch, device=values.device) * num).view(batch, *([1] * (index.dim() - 1)))
+    flat = values.reshape(batch * num, channels)
+    return flat[(index + offset).reshape(-1)].reshape(*index.shape, channels)
