@@ -194,5 +194,6 @@ def test_vectorised_speed():
     piad_metrics(p[:10], t[:10])
     start = time.perf_counter()
     piad_metrics(p, t)
-    # About 0.35 s on one core; a per-pair Python loop would take tens of seconds.
-    assert time.perf_counter() - start < 3.0
+    # 0.35-1.1 s on one idle core (first touch of the buffers dominates); a
+    # per-pair loop calling scikit-learn takes tens of seconds. Loose bound: shared CPUs.
+    assert time.perf_counter() - start < 5.0
