@@ -106,19 +106,19 @@ def ball_query_slow(xyz: np.ndarray, centres: np.ndarray, radius: float, k: int)
 def three_nn_slow(xyz_fine: np.ndarray, xyz_coarse: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The 3 nearest coarse points of every fine point and their weights.
 
-    xyz_fine [N, 3], xyz_coarse [S, 3] (S >= 3) -> (indices [N, 3] int64,
-    weights [N, 3]): nearest by squared distance, ties to the lower index
-    (a stable sort), weights ``1 / (d2 + 1e-8)`` normalised to sum 1.
+    xyz_fine [N, 3], xyz_coarse [S, 3] -> (indices [N, m] int64, weights
+    [N, m]) with m = min(3, S): nearest by squared distance, ties to the
+    lower index (a stable sort), weights ``1 / (d2 + 1e-8)`` normalised to
+    sum 1. (The network always has S >= 64; fewer than 3 coarse points use
+    them all.)
     """
-    if xyz_coarse.shape[0] < 3:
-        raise ValueError("three_nn_slow needs at least 3 coarse points")
-    n = xyz_fine.shape[0]
-    idx = np.empty((n, 3), dtype=np.int64)
-    weights = np.empty((n, 3), dtype=xyz_fine.dtype)
+    n, m = xyz_fine.shape[0], min(3, xyz_coarse.shape[0])
+    idx = np.empty((n, m), dtype=np.int64)
+    weights = np.empty((n, m), dtype=xyz_fine.dtype)
     eps = np.asarray(INTERP_EPS, dtype=xyz_fine.dtype)
     for i in range(n):
         d2 = squared_distances(xyz_coarse, xyz_fine[i])
-        nearest = np.argsort(d2, kind="stable")[:3]
+        nearest = np.argsort(d2, kind="stable")[:m]
         recip = 1.0 / (d2[nearest] + eps)
         idx[i] = nearest
         weights[i] = recip / recip.sum()
@@ -134,7 +134,7 @@ def three_nn_interpolate_slow(
     """
     idx, weights = three_nn_slow(xyz_fine, xyz_coarse)
     out = np.zeros((features.shape[0], xyz_fine.shape[0]), dtype=features.dtype)
-    for j in range(3):
+    for j in range(idx.shape[1]):
         out += features[:, idx[:, j]] * weights[:, j].astype(features.dtype)
     return out
 
@@ -174,7 +174,7 @@ def three_nn_interpolate(
         idx_t = torch.from_numpy(idx).to(feats.device)
         w_t = torch.from_numpy(w).to(device=feats.device, dtype=feats.dtype)
         acc = torch.zeros(feats.shape[0], fine.shape[0], dtype=feats.dtype, device=feats.device)
-        for j in range(3):
+        for j in range(idx.shape[1]):
             acc = acc + feats[:, idx_t[:, j]] * w_t[:, j]
         out.append(acc)
     return torch.stack(out)
