@@ -538,7 +538,7 @@ def random_inputs(seed: int, batch: int, n: int = 2048, zero_subject: tuple[int,
     return tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in (img, xyz, sub, obj))
 
 
-def randomised_reference(seed: int, calibration_batches: int = 2) -> ReferenceIAG:
+def randomised_reference(seed: int, calibration_batches: int = 2, calibration_points: int = 2048) -> ReferenceIAG:
     """A ReferenceIAG with random weights and non-trivial BatchNorm statistics, in eval mode.
 
     Affine BN parameters are drawn at random, then a few train-mode forwards on
@@ -560,7 +560,7 @@ def randomised_reference(seed: int, calibration_batches: int = 2) -> ReferenceIA
             ln.bias.copy_(torch.empty_like(ln.bias).normal_(0.0, 0.1, generator=gen))
         model.train()
         for i in range(calibration_batches):
-            model(*random_inputs(seed * 1000 + i, batch=2, zero_subject=(1,)))
+            model(*random_inputs(seed * 1000 + i, batch=2, n=calibration_points, zero_subject=(1,)))
         for bn in bns:
             bn.running_mean.add_(torch.empty_like(bn.running_mean).normal_(0.0, 0.05, generator=gen))
             bn.running_var.mul_(torch.empty_like(bn.running_var).uniform_(0.8, 1.25, generator=gen))
