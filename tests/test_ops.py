@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from iag import ops
-from iag.errors import InputError  # noqa: F401  (InputError is a ValueError; both are accepted)
 
 import reference_iag as ref
 
