@@ -25,7 +25,7 @@ DEVICES = [
 
 
 def random_clouds(seed: int, batch: int, n: int, dtype=np.float32) -> np.ndarray:
-    """[batch, n, 3] uniform points in the unit cube, shifted to be centred."""
+    """[batch, n, 3] points drawn uniformly from the cube [-1, 1]^3."""
     rng = np.random.default_rng(seed)
     return (rng.uniform(-1.0, 1.0, size=(batch, n, 3))).astype(dtype)
 
