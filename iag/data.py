@@ -214,6 +214,8 @@ class PiadDataset(Dataset):
         if isinstance(corruption, str):
             corruption = parse_corruption(corruption)
         elif corruption is not None:
+            if not (isinstance(corruption, (tuple, list)) and len(corruption) == 2):
+                raise InputError(f"corruption: {corruption!r}, expected 'KIND[:LEVEL]' or (kind, level)")
             kind, level = corruption
             corrupt(np.zeros((1, 3)), kind, level)  # validates kind and level
             corruption = (kind, float(level))
@@ -241,6 +243,9 @@ class PiadDataset(Dataset):
             self._build_train(images, boxes, points)
         if self._problems:
             log.warning("%s %s/%s: skipped %d bad sample(s)", self.root, setting, split, len(self._problems))
+        if not self._items:
+            skipped = f" ({len(self._problems)} bad sample(s) skipped)" if self._problems else ""
+            raise DatasetError(self.setting_dir, f"no usable {split} samples{skipped}")
         log.info(
             "PIAD %s/%s: %d items from %s in %.1f s", setting, split, len(self), self.setting_dir, time.perf_counter() - started
         )
@@ -355,6 +360,8 @@ class PiadDataset(Dataset):
             raise DatasetError(root, "no such folder, expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
         if (root / self.setting).is_dir():
             return root / self.setting
+        if root.name in SETTINGS and root.name != self.setting:
+            raise DatasetError(root, f"is the {root.name} folder, but setting {self.setting!r} was asked for")
         others = [name for name in SETTINGS if name != self.setting and (root / name).is_dir()]
         if others and root.name != self.setting:
             raise DatasetError(root, f"has {others[0]}/ but no {self.setting}/ folder")
@@ -647,6 +654,8 @@ def random_crop_keeping_boxes(image: Image.Image, boxes: BoxPair, rng: np.random
     object alone when there is no subject), so both boxes stay whole. The
     boxes are shifted into the crop; resizing to 224 follows in
     :func:`iag.io.image_to_tensor` / :func:`iag.io.boxes_to_network`.
+    (The authors' code also put a missing subject's all-zero box into the
+    union, which pinned such crops to the top-left corner; it is left out.)
 
     Args:
         image: the PIL image.

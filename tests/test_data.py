@@ -203,6 +203,10 @@ def test_tree_without_lists_builds_them_from_names(tmp_path):
 def test_missing_root_and_setting(tmp_path):
     with pytest.raises(DatasetError, match="no such folder"):
         PiadDataset(tmp_path / "nowhere", "Seen", "test")
+    (tmp_path / "Seen").mkdir()
+    with pytest.raises(DatasetError, match="is the Seen folder, but setting 'Unseen'"):
+        PiadDataset(tmp_path / "Seen", "Unseen", "test")
+    (tmp_path / "Seen").rmdir()
     (tmp_path / "Unseen").mkdir()
     with pytest.raises(DatasetError, match="no Seen/ folder"):
         PiadDataset(tmp_path, "Seen", "test")
@@ -227,6 +231,8 @@ def test_missing_list_is_named(tree):
         ({"val_fraction": 1.0}, "val_fraction"),
         ({"split": "val", "val_fraction": 0.0}, "val_fraction"),
         ({"corruption": "blur"}, "unknown kind"),
+        ({"corruption": ("dropout", 1.5)}, "out of range"),
+        ({"corruption": ("dropout",)}, "expected 'KIND"),
     ],
 )
 def test_bad_arguments(tmp_path, arguments, match):
@@ -408,6 +414,26 @@ def test_augmentation_keeps_both_boxes_and_their_content(tmp_path):
     assert len(seen_boxes) > 6  # the crop really varies
 
 
+@needs_samples
+def test_missing_subject_gives_zero_box_and_crop_around_the_object(tmp_path):
+    root = tmp_path / "Data"
+    folder = root / "Seen" / "Img" / "Train" / "Bag" / "lift"
+    folder.mkdir(parents=True)
+    image_path, box_path = coloured_sample(folder, "Img_Train_Bag_lift_1", sub=None)
+    cloud = place(root, "Seen", "Point", "Train", "Point_Train_Bag_1.txt", SAMPLES / "Point_Test_Bag_1.txt")
+    write_lists(root, {"Img_Train": [image_path], "Box_Train": [box_path], "Point_Train": [cloud]})
+    data = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1)
+    lefts = set()
+    for epoch in range(8):
+        data.set_epoch(epoch)
+        item = data[0]
+        assert torch.equal(item["sub_box"], torch.zeros(4))
+        red = interior(unnormalise(item["img"]), item["obj_box"])
+        assert red.size and np.abs(red - [255, 0, 0]).max(axis=-1).mean() < 20
+        lefts.add(round(float(item["obj_box"][0]), 3))
+    assert len(lefts) > 1 and min(lefts) > 0
+
+
 def test_random_crop_bounds_contain_union_and_reach_borders():
     image = Image.new("RGB", (100, 80))
     boxes = BoxPair(object=(40.5, 30.2, 60.0, 50.7), subject=None, image_size=(100, 80))
@@ -526,6 +552,15 @@ def test_lists_of_different_lengths_always_raise(tree, skip_bad):
 
 
 @needs_samples
+def test_train_image_and_box_lists_of_different_lengths_raise(tree):
+    root, _ = tree
+    lines = (root / "Seen" / "Box_Train.txt").read_text().splitlines()
+    (root / "Seen" / "Box_Train.txt").write_text("\n".join(lines[:-1]))
+    with pytest.raises(DatasetError, match=r"Img_Train and Box_Train differ in length \(6 and 5 lines\)"):
+        PiadDataset(root, "Seen", "train", skip_bad=True)
+
+
+@needs_samples
 def test_bad_training_cloud_and_unpairable_image(tree):
     root, files = tree
     # Break both Chair training clouds: the Chair images then have nothing to pair with.
@@ -536,3 +571,7 @@ def test_bad_training_cloud_and_unpairable_image(tree):
     data = PiadDataset(root, "Seen", "train", val_fraction=0.0, skip_bad=True)
     assert len(data) == 3 and data.skipped == 2 + 3
     assert sum("no training point cloud of class Chair" in m for m in data.problems) == 3
+    for path in files["Point_Train"][:2]:
+        path.write_text("not a point file\n")
+    with pytest.raises(DatasetError, match=r"no usable train samples \(10 bad sample\(s\) skipped\)"):
+        PiadDataset(root, "Seen", "train", val_fraction=0.0, skip_bad=True)
