@@ -69,6 +69,8 @@ __all__ = [
     "image_to_tensor",
     "boxes_to_network",
     "resample_cloud",
+    "SpreadWeights",
+    "spread_weights",
     "spread_to_points",
 ]
 
@@ -877,42 +879,44 @@ def resample_cloud(points: np.ndarray, n: int = NUM_POINTS) -> tuple[np.ndarray,
     return array[index], index
 
 
-def spread_to_points(values: np.ndarray, sampled: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Carry per-point values from the sampled cloud back to every original point.
+class SpreadWeights(NamedTuple):
+    """How each original point reads its value off the sampled points (see :func:`spread_weights`)."""
+
+    index: np.ndarray  # [N, 3] int64, indices into the sampled points
+    weight: np.ndarray  # [N, 3] float32, summing to 1 per point
+
+
+def spread_weights(sampled: np.ndarray, points: np.ndarray) -> SpreadWeights:
+    """The 3-NN inverse-distance weights that :func:`spread_to_points` applies.
 
     Args:
-        values: ``[n]`` values on the sampled points (e.g. the heatmap).
         sampled: ``[n, 3]`` the sampled points (from :func:`resample_cloud`).
         points: ``[N, 3]`` the original points, in the same coordinates.
 
-    Returns:
-        ``[N]`` float32: for each point, the inverse-squared-distance weighted
-        mean over its 3 nearest sampled points, weights ``1 / (d^2 + 1e-8)``
-        normalised to sum 1 (the network's own feature propagation rule). A
-        point that coincides with a sampled point takes that point's value
-        exactly (the nearest one's, the lowest index on ties), so values on
-        the sampled points are returned unchanged and a constant heatmap
-        stays constant.
+    Each point gets its 3 nearest sampled points with weights
+    ``1 / (d^2 + 1e-8)`` normalised to sum 1 (the network's own feature
+    propagation rule). A point that coincides with a sampled point gets that
+    point alone (weights ``1, 0, 0``; the lowest sampled index when several
+    coincide). Computed once per cloud, the weights re-spread any heatmap by
+    a gather.
     """
-    values_np = np.asarray(values, dtype=np.float32)
     sampled_np = np.asarray(sampled, dtype=np.float32)
     points_np = np.asarray(points, dtype=np.float32)
-    if sampled_np.ndim != 2 or sampled_np.shape[1] != 3 or values_np.shape != (sampled_np.shape[0],):
-        raise InputError(
-            f"values / sampled: expected [n] and [n, 3], got {list(values_np.shape)} and {list(sampled_np.shape)}"
-        )
+    if sampled_np.ndim != 2 or sampled_np.shape[1] != 3 or sampled_np.shape[0] < 1:
+        raise InputError(f"sampled: expected an array of shape [n, 3], got {list(sampled_np.shape)}")
     if points_np.ndim != 2 or points_np.shape[1] != 3:
         raise InputError(f"points: expected an array of shape [N, 3], got {list(points_np.shape)}")
+    count = sampled_np.shape[0]
+    k = min(3, count)
     # Candidates from a matmul on unit-scaled coordinates (fast, relative error
-    # ~1e-7); weights and the coincidence test then use exact differences.
+    # ~1e-7); the weights and the coincidence test then use exact differences.
     centre = sampled_np.mean(axis=0, dtype=np.float64)
     extent = float(np.abs(sampled_np - centre).max()) or 1.0
     coarse = torch.from_numpy(sampled_np)
     coarse_unit = torch.from_numpy(((sampled_np - centre) / extent).astype(np.float32))
     coarse_sq = (coarse_unit * coarse_unit).sum(dim=1)
-    value_t = torch.from_numpy(values_np)
-    k = min(3, coarse.shape[0])
-    out = np.empty(points_np.shape[0], dtype=np.float32)
+    index_out = np.zeros((points_np.shape[0], 3), dtype=np.int64)
+    weight_out = np.zeros((points_np.shape[0], 3), dtype=np.float32)
     for start in range(0, points_np.shape[0], SPREAD_CHUNK):
         chunk = points_np[start : start + SPREAD_CHUNK]
         fine = torch.from_numpy(chunk)
@@ -923,11 +927,50 @@ def spread_to_points(values: np.ndarray, sampled: np.ndarray, points: np.ndarray
         diff = fine[:, None, :] - coarse[index]
         d2 = (diff * diff).sum(dim=-1)
         weight = 1.0 / (d2 + 1e-8)
-        spread = (value_t[index] * weight).sum(dim=1) / weight.sum(dim=1)
+        weight = weight / weight.sum(dim=1, keepdim=True)
         hit = d2 == 0
-        # The lowest sampled index among exact coincidences gives the value.
-        hit_index = torch.where(hit, index, coarse.shape[0]).min(dim=1).values
         exact = hit.any(dim=1)
-        spread = torch.where(exact, value_t[hit_index.clamp(max=coarse.shape[0] - 1)], spread)
-        out[start : start + chunk.shape[0]] = spread.numpy()
-    return out
+        hit_index = torch.where(hit, index, count).min(dim=1).values
+        index = torch.where(exact[:, None], torch.cat([hit_index[:, None], index[:, 1:]], dim=1), index)
+        one_hot = torch.zeros_like(weight)
+        one_hot[:, 0] = 1.0
+        weight = torch.where(exact[:, None], one_hot, weight)
+        stop = start + chunk.shape[0]
+        index_out[start:stop, :k] = index.numpy()
+        weight_out[start:stop, :k] = weight.numpy()
+    return SpreadWeights(index_out, weight_out)
+
+
+def spread_to_points(
+    values: np.ndarray,
+    sampled: np.ndarray,
+    points: np.ndarray,
+    *,
+    weights: SpreadWeights | None = None,
+) -> np.ndarray:
+    """Carry per-point values from the sampled cloud back to every original point.
+
+    Args:
+        values: ``[n]`` values on the sampled points (e.g. the heatmap).
+        sampled: ``[n, 3]`` the sampled points (from :func:`resample_cloud`).
+        points: ``[N, 3]`` the original points, in the same coordinates.
+        weights: :func:`spread_weights` of ``sampled`` and ``points``, when
+            already computed (they depend on the cloud only, not the values).
+
+    Returns:
+        ``[N]`` float32: for each point, the inverse-squared-distance weighted
+        mean over its 3 nearest sampled points, weights ``1 / (d^2 + 1e-8)``
+        normalised to sum 1 (the network's own feature propagation rule). A
+        point that coincides with a sampled point takes that point's value
+        exactly, so values on the sampled points come back unchanged, and a
+        constant heatmap stays constant (to float32 rounding).
+    """
+    values_np = np.asarray(values, dtype=np.float32)
+    count = np.asarray(sampled).shape[0]
+    if values_np.shape != (count,):
+        raise InputError(f"values: expected shape [{count}] (one per sampled point), got {list(values_np.shape)}")
+    if weights is None:
+        weights = spread_weights(sampled, points)
+    elif weights.index.shape[0] != np.asarray(points).shape[0]:
+        raise InputError(f"weights: made for {weights.index.shape[0]} points, not {np.asarray(points).shape[0]}")
+    return (values_np[weights.index] * weights.weight).sum(axis=1, dtype=np.float32)

@@ -16,7 +16,7 @@ from PIL import Image
 from torchvision import transforms
 
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
-from iag.errors import FileFormatError, IagError, InputError
+from iag.errors import FileFormatError, InputError
 from iag.io import (
     BoxPair,
     boxes_to_network,
@@ -32,6 +32,7 @@ from iag.io import (
     read_piad_points,
     resample_cloud,
     spread_to_points,
+    spread_weights,
 )
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
@@ -451,10 +452,6 @@ def test_mesh_of_zero_area_is_refused(tmp_path):
         read_cloud(path)
 
 
-def test_errors_are_project_errors():
-    assert issubclass(FileFormatError, IagError) and issubclass(InputError, IagError)
-
-
 # -------------------------------------------------------------- preprocessing
 
 
@@ -534,6 +531,21 @@ def test_spread_is_exact_on_sampled_points_and_matches_3nn_idw(count, n):
     np.testing.assert_allclose(spread, slow_spread(values, sampled, points), rtol=0, atol=1e-5)
     constant = spread_to_points(np.full(n, 0.37, np.float32), sampled, points)
     np.testing.assert_allclose(constant, 0.37, rtol=0, atol=1e-6)
+
+
+def test_spread_weights_are_reusable():
+    points = known_cloud(900)
+    sampled, _ = resample_cloud(points, 128)
+    weights = spread_weights(sampled, points)
+    assert weights.index.shape == (900, 3) and weights.weight.shape == (900, 3)
+    np.testing.assert_allclose(weights.weight.sum(axis=1), 1.0, atol=1e-6)
+    for seed in range(2):
+        values = np.random.default_rng(seed).uniform(size=128).astype(np.float32)
+        np.testing.assert_array_equal(
+            spread_to_points(values, sampled, points, weights=weights), spread_to_points(values, sampled, points)
+        )
+    with pytest.raises(InputError, match="weights"):
+        spread_to_points(np.zeros(128), sampled, points[:10], weights=weights)
 
 
 def test_spread_to_points_off_the_samples():

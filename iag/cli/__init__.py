@@ -1,0 +1,1 @@
+"""Thin command-line wrappers: parse arguments, call the library, print errors."""

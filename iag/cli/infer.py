@@ -1,0 +1,168 @@
+"""iag-infer: ground one image's interaction on one point cloud and write the heatmap.
+
+    iag-infer --checkpoint IAG_Seen.pt --image Img_Test_Bag_lift_1.jpg \\
+        --boxes Img_Test_Bag_lift_1.json --points Point_Test_Bag_1.txt \\
+        --out bag.npz --out bag.ply
+
+``--boxes`` is a LabelMe JSON (as in PIAD) or ``x1,y1,x2,y2[;x1,y1,x2,y2]``
+(object, then optional subject) in the image's own pixels. ``--points`` is a
+PIAD point file, a mesh or cloud trimesh reads (.ply .obj .off .stl .glb;
+meshes are sampled), .npy/.npz or .xyz/.txt. Each ``--out`` is a ``.npz``
+(``heatmap [N]``, ``logits [17]``, ``probabilities [17]``, ``similarity
+[64, 16]``, ``points [N, 3]`` as read, ``affordances [17]``) or a ``.ply``
+of the points coloured from grey (190, 190, 190) at heatmap 0 to red
+(255, 0, 0) at 1, with the heatmap as a vertex property. The top-3
+affordances are printed. Bad input prints ``error: ...`` and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+OUT_SUFFIXES = (".npz", ".ply")
+GREY = np.array([190.0, 190.0, 190.0])
+RED = np.array([255.0, 0.0, 0.0])
+
+
+def heatmap_colours(heatmap: np.ndarray) -> np.ndarray:
+    """``[N, 3]`` uint8 colours: ``round((1 - h) * grey + h * red)`` for ``h`` clipped to [0, 1]."""
+    h = np.clip(np.asarray(heatmap, dtype=np.float64), 0.0, 1.0)[:, None]
+    return np.rint((1.0 - h) * GREY + h * RED).astype(np.uint8)
+
+
+def ply_bytes(points: np.ndarray, heatmap: np.ndarray) -> bytes:
+    """A binary little-endian PLY of coloured points with a ``heatmap`` vertex property."""
+    colours = heatmap_colours(heatmap)
+    vertex = np.empty(
+        len(points),
+        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("heatmap", "<f4")],
+    )
+    vertex["x"], vertex["y"], vertex["z"] = (points[:, i].astype(np.float32) for i in range(3))
+    vertex["red"], vertex["green"], vertex["blue"] = colours[:, 0], colours[:, 1], colours[:, 2]
+    vertex["heatmap"] = heatmap.astype(np.float32)
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment IAG affordance heatmap: grey (190,190,190) = 0, red (255,0,0) = 1\n"
+        f"element vertex {len(points)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float heatmap\nend_header\n"
+    )
+    return header.encode("ascii") + vertex.tobytes()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="iag-infer",
+        description="Ground the interaction in an image on a 3D point cloud with IAG; write the per-point heatmap.",
+    )
+    weights = parser.add_mutually_exclusive_group(required=True)
+    weights.add_argument("--checkpoint", type=Path, help="IAG checkpoint (the published IAG_Seen.pt / IAG_Unseen.pt or one of ours)")
+    weights.add_argument(
+        "--random-weights", action="store_true", help="use freshly initialised weights (smoke tests only: the heatmap is meaningless)"
+    )
+    parser.add_argument("--image", type=Path, required=True, help="the interaction image (JPEG, PNG, WebP, ...)")
+    parser.add_argument(
+        "--boxes", required=True, help="LabelMe JSON, or 'x1,y1,x2,y2[;x1,y1,x2,y2]' (object, then subject) in image pixels"
+    )
+    parser.add_argument("--points", type=Path, required=True, help="PIAD point file, .ply .obj .off .stl .glb, .npy/.npz, .xyz/.txt")
+    parser.add_argument(
+        "--out", type=Path, action="append", required=True, help="output .npz and/or .ply (repeat for both)"
+    )
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where the network runs (default: cpu)")
+    parser.add_argument("--mesh-samples", type=int, default=2048, help="points sampled from a mesh's surface (default: 2048)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the mesh sampling (default: 0)")
+    parser.add_argument("--top-k", type=int, default=3, help="affordances to print (default: 3)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
+    return parser
+
+
+def read_boxes(text: str):
+    """A LabelMe JSON when ``text`` names a .json or an existing file, else a box string."""
+    from iag.io import parse_box_string, read_labelme_boxes
+
+    path = Path(text)
+    if path.suffix.lower() == ".json" or path.is_file():
+        return read_labelme_boxes(path)
+    return parse_box_string(text)
+
+
+def run(args: argparse.Namespace) -> list[str]:
+    """Do the work; return the lines to print. Raises IagError on bad input."""
+    # The library (and torch) load here, not at module import, so that --help
+    # and argument errors answer at once.
+    import torch
+
+    import iag
+    from iag.atomic import atomic_path, atomic_write_bytes
+    from iag.errors import InputError
+    from iag.inference import Grounder
+    from iag.io import load_image, read_cloud
+
+    for out in args.out:
+        if out.suffix.lower() not in OUT_SUFFIXES:
+            raise InputError(f"--out {out}: expected a .npz or .ply file, got {out.suffix or 'no suffix'!r}")
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: no CUDA device is available here (use --device cpu)")
+    if args.mesh_samples < 3:
+        raise InputError(f"--mesh-samples: expected at least 3, got {args.mesh_samples}")
+    if not 1 <= args.top_k <= len(iag.AFFORDANCES):
+        raise InputError(f"--top-k: expected 1..{len(iag.AFFORDANCES)}, got {args.top_k}")
+
+    image = load_image(args.image)
+    boxes = read_boxes(args.boxes)
+    points = read_cloud(args.points, mesh_samples=args.mesh_samples, seed=args.seed)
+    model = iag.load_model(None if args.random_weights else args.checkpoint, device=args.device)
+    grounder = Grounder(model, args.device, top_k=args.top_k)
+    prepared_image = grounder.prepare_image(image, boxes, name=f"--boxes {args.boxes}")
+    result = grounder.ground(prepared_image, grounder.prepare_cloud(points))
+
+    lines = []
+    for out in args.out:
+        if out.suffix.lower() == ".npz":
+            with atomic_path(out) as tmp, open(tmp, "wb") as handle:
+                np.savez(
+                    handle,
+                    heatmap=result.heatmap,
+                    logits=result.logits,
+                    probabilities=result.probabilities,
+                    similarity=result.similarity,
+                    points=points,
+                    affordances=np.array(iag.AFFORDANCES),
+                )
+        else:
+            atomic_write_bytes(out, ply_bytes(points, result.heatmap))
+        lines.append(f"wrote {out}")
+    width = max(len(name) for name, _ in result.top)
+    lines.append(f"top {len(result.top)} affordances:")
+    lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)
+    if args.random_weights:
+        lines.append("(random weights: these numbers mean nothing)")
+    return lines
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``iag-infer``; returns the exit status (2 on bad input)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    from iag.errors import IagError
+
+    try:
+        lines = run(args)
+    except IagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    for line in lines:
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,276 @@
+"""Raw image + boxes + any cloud -> an affordance heatmap on every original point.
+
+The narrow interface the command line, the explorer and the studies use::
+
+    grounder = Grounder(iag.load_model(path), device="cpu")
+    cloud = grounder.prepare_cloud(iag.io.read_cloud("chair.ply"))   # encoded once
+    image = grounder.prepare_image(iag.io.load_image("sit.jpg"), "30,80,400,600")
+    result = grounder.ground(image, cloud)
+    result.heatmap        # [N] for every point of the file, in file order
+    result.top            # (("sit", 0.71), ("lay", 0.12), ("support", 0.05))
+
+Preprocessing follows the published test pipeline (see :mod:`iag.io`): the
+image is resized to 224x224 and ImageNet-normalised; boxes are checked
+against the image and scaled to 224-pixel coordinates; the cloud is
+resampled to 2048 points when it has another size (farthest point sampling
+from point 0, or cyclic repeats for smaller clouds), PIAD-normalised (mean
+point at the origin, farthest point at distance 1) over those network
+points, and the heatmap is spread back to every original point by 3-NN
+inverse-distance interpolation, exact on the points the network saw.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from PIL import Image
+from torch import Tensor
+
+from iag.constants import AFFORDANCES, NUM_POINTS
+from iag.errors import InputError
+from iag.io import (
+    BoxPair,
+    SpreadWeights,
+    boxes_to_network,
+    check_boxes,
+    image_to_tensor,
+    normalize_cloud,
+    parse_box_string,
+    resample_cloud,
+    spread_to_points,
+    spread_weights,
+)
+from iag.model import IAG, PointEncoding
+
+__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding"]
+
+log = logging.getLogger(__name__)
+
+
+class PreparedImage(NamedTuple):
+    """An image and its boxes, ready for the network (tensors on the CPU)."""
+
+    tensor: Tensor  # [3, 224, 224] ImageNet-normalised
+    sub_box: Tensor  # [4] x1, y1, x2, y2 in 224-pixel coordinates, zeros when absent
+    obj_box: Tensor  # [4]
+    boxes: BoxPair  # the checked boxes in the image's own pixels
+    image_size: tuple[int, int]  # (width, height) of the original image
+
+
+@dataclass(frozen=True)
+class PreparedCloud:
+    """A cloud resampled, normalised and encoded once, to ground any number of images on.
+
+    ``points`` is the cloud as given; ``index`` picks the ``n`` network
+    points from it (``sampled = points[index]``); ``centre`` and ``scale`` are
+    the PIAD normalisation of those network points
+    (``normalised = (points - centre) / scale``).
+    """
+
+    points: np.ndarray  # [N, 3] float32, as given
+    index: np.ndarray  # [n] int64, the network's points among them
+    centre: np.ndarray  # [3] float64
+    scale: float
+    network_points: Tensor  # [1, 3, n] normalised, on the grounder's device
+    encoding: PointEncoding  # model.encode_points(network_points), batch 1
+    spread: SpreadWeights | None  # None when the network saw exactly the given points
+
+    @property
+    def num_points(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def normalised(self) -> np.ndarray:
+        """``[N, 3]`` every given point in the network's normalised coordinates."""
+        return ((self.points - self.centre) / self.scale).astype(np.float32)
+
+
+class Grounding(NamedTuple):
+    """What grounding one image on one cloud gives, as numpy arrays."""
+
+    heatmap: np.ndarray  # [N] float32 in (0, 1), for every given point, in the given order
+    network_heatmap: np.ndarray  # [n] float32, on the network's points (points[index])
+    logits: np.ndarray  # [17] float32, in AFFORDANCES order
+    probabilities: np.ndarray  # [17] float32, softmax of the logits
+    similarity: np.ndarray  # [64, 16] float32, JRA cross-similarity phi before either softmax
+    top: tuple[tuple[str, float], ...]  # the top_k affordances as (name, probability), best first
+
+
+class Grounder:
+    """Ground images on point clouds with one IAG model.
+
+    Args:
+        model: an :class:`~iag.model.IAG`, e.g. from :func:`iag.load_model`.
+            It is moved to ``device`` and put in eval mode.
+        device: where the network runs; the caller chooses, ``"cpu"`` always works.
+        top_k: how many affordances :attr:`Grounding.top` lists.
+        batch_size: most pairs per forward pass in :meth:`ground_many` and
+            :meth:`ground_many_clouds`.
+
+    Every forward runs under :func:`torch.inference_mode`. A
+    :class:`PreparedCloud` is tied to this grounder's model and device.
+    """
+
+    def __init__(self, model: IAG, device: str | torch.device = "cpu", *, top_k: int = 3, batch_size: int = 16):
+        if not isinstance(model, IAG):
+            raise InputError(f"model: expected an iag.IAG, got {type(model).__name__}")
+        if not 1 <= top_k <= len(AFFORDANCES):
+            raise InputError(f"top_k: expected 1..{len(AFFORDANCES)}, got {top_k}")
+        if batch_size < 1:
+            raise InputError(f"batch_size: expected a positive int, got {batch_size}")
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.top_k = top_k
+        self.batch_size = batch_size
+        self.num_points = NUM_POINTS
+
+    # -- preparation ---------------------------------------------------------
+
+    def prepare_image(self, image: Image.Image, boxes: BoxPair | str, *, name: str = "boxes") -> PreparedImage:
+        """Check ``boxes`` against ``image`` and build the network inputs.
+
+        Args:
+            image: an RGB PIL image (see :func:`iag.io.load_image`).
+            boxes: a :class:`~iag.io.BoxPair` in the image's pixels, or a box
+                string ``x1,y1,x2,y2[;x1,y1,x2,y2]`` (object, then subject).
+            name: how error messages name the boxes.
+        """
+        if not isinstance(image, Image.Image):
+            raise InputError(f"image: expected a PIL image, got {type(image).__name__}")
+        if isinstance(boxes, str):
+            boxes = parse_box_string(boxes)
+        if not isinstance(boxes, BoxPair):
+            raise InputError(f"{name}: expected a BoxPair or a box string, got {type(boxes).__name__}")
+        size = (int(image.width), int(image.height))
+        checked = check_boxes(boxes, size, name)
+        sub, obj = boxes_to_network(checked, size)
+        return PreparedImage(image_to_tensor(image), sub, obj, checked, size)
+
+    def prepare_cloud(self, points: np.ndarray) -> PreparedCloud:
+        """Resample, normalise and encode a cloud ``[N, 3]`` (raw coordinates, N >= 3).
+
+        The encoding of the point branch is computed here once and reused by
+        every :meth:`ground` on this cloud.
+        """
+        raw = np.asarray(points.detach().cpu() if isinstance(points, Tensor) else points)
+        if raw.ndim != 2 or raw.shape[1] != 3 or raw.dtype.kind not in "iuf":
+            raise InputError(f"points: expected a numeric array of shape [N, 3], got {list(raw.shape)} {raw.dtype}")
+        if raw.shape[0] < 3:
+            raise InputError(f"points: has {raw.shape[0]} points, expected at least 3")
+        if not np.isfinite(raw).all():
+            raise InputError("points: has NaN or infinite coordinates")
+        raw = np.ascontiguousarray(raw, dtype=np.float32)
+        sampled, index = resample_cloud(raw, self.num_points)
+        # PIAD normalisation of the points the network sees, as for its training clouds.
+        network, centre, scale = normalize_cloud(sampled)
+        identity = raw.shape[0] == self.num_points and np.array_equal(index, np.arange(self.num_points))
+        spread = None
+        if not identity:
+            spread = spread_weights(network, ((raw - centre) / scale).astype(np.float32))
+        tensor = torch.from_numpy(np.ascontiguousarray(network.T))[None].to(self.device)
+        with torch.inference_mode():
+            encoding = self.model.encode_points(tensor)
+        return PreparedCloud(raw, index, centre, scale, tensor, encoding, spread)
+
+    # -- grounding -----------------------------------------------------------
+
+    def ground(self, image: PreparedImage, cloud: PreparedCloud) -> Grounding:
+        """Ground one image on one cloud."""
+        return self.ground_many([image], cloud)[0]
+
+    def ground_many(self, images: Sequence[PreparedImage], cloud: PreparedCloud) -> list[Grounding]:
+        """Ground several images on one cloud, ``batch_size`` images per forward pass."""
+        self._check_cloud(cloud)
+        results: list[Grounding] = []
+        for start in range(0, len(images), self.batch_size):
+            batch = list(images[start : start + self.batch_size])
+            img, sub, obj = self._stack_images(batch)
+            with torch.inference_mode():
+                out = self.model(img, cloud.encoding, sub, obj)
+            results.extend(self._results(out, [cloud] * len(batch)))
+        return results
+
+    def ground_many_clouds(self, image: PreparedImage, clouds: Sequence[PreparedCloud]) -> list[Grounding]:
+        """Ground one image on several clouds, ``batch_size`` clouds per forward pass.
+
+        The clouds' cached encodings are joined along the batch, so the point
+        branch is not run again.
+        """
+        for cloud in clouds:
+            self._check_cloud(cloud)
+        results: list[Grounding] = []
+        for start in range(0, len(clouds), self.batch_size):
+            batch = list(clouds[start : start + self.batch_size])
+            img, sub, obj = self._stack_images([image])
+            with torch.inference_mode():
+                encoding = _cat_encodings([c.encoding for c in batch])
+                out = self.model(img, encoding, sub, obj)
+            results.extend(self._results(out, batch))
+        return results
+
+    # -- helpers -------------------------------------------------------------
+
+    def _check_cloud(self, cloud: PreparedCloud) -> None:
+        if not isinstance(cloud, PreparedCloud):
+            raise InputError(f"cloud: expected a PreparedCloud from Grounder.prepare_cloud, got {type(cloud).__name__}")
+        if cloud.network_points.device.type != self.device.type:
+            raise InputError(f"cloud: prepared on {cloud.network_points.device}, this grounder runs on {self.device}")
+
+    def _stack_images(self, images: Sequence[PreparedImage]) -> tuple[Tensor, Tensor, Tensor]:
+        if not images:
+            raise InputError("images: expected at least one prepared image")
+        for image in images:
+            if not isinstance(image, PreparedImage):
+                raise InputError(f"image: expected a PreparedImage from Grounder.prepare_image, got {type(image).__name__}")
+        img = torch.stack([i.tensor for i in images]).to(self.device)
+        sub = torch.stack([i.sub_box for i in images]).to(self.device)
+        obj = torch.stack([i.obj_box for i in images]).to(self.device)
+        return img, sub, obj
+
+    def _results(self, out: Any, clouds: Sequence[PreparedCloud]) -> list[Grounding]:
+        heatmaps = out.heatmap.float().cpu().numpy()
+        logits = out.logits.float().cpu()
+        probabilities = torch.softmax(logits, dim=1).numpy()
+        logits = logits.numpy()
+        similarity = out.similarity.float().cpu().numpy()
+        results = []
+        for b, cloud in enumerate(clouds):
+            network_heatmap = heatmaps[b]
+            if cloud.spread is None:
+                heatmap = network_heatmap.copy()
+            else:
+                sampled = cloud.points[cloud.index]
+                heatmap = spread_to_points(network_heatmap, sampled, cloud.points, weights=cloud.spread)
+            order = np.argsort(-probabilities[b], kind="stable")[: self.top_k]
+            top = tuple((AFFORDANCES[k], float(probabilities[b, k])) for k in order)
+            results.append(
+                Grounding(heatmap, network_heatmap.copy(), logits[b].copy(), probabilities[b].copy(), similarity[b].copy(), top)
+            )
+        return results
+
+
+def _cat_encodings(encodings: Sequence[PointEncoding]) -> PointEncoding:
+    """Join encodings of single clouds along the batch (every tensor in them is batch-first)."""
+    if len(encodings) == 1:
+        return encodings[0]
+
+    def join(parts: Sequence[Any]) -> Any:
+        first = parts[0]
+        if isinstance(first, Tensor):
+            return torch.cat(list(parts), dim=0)
+        if isinstance(first, tuple) and hasattr(first, "_fields"):  # named tuples
+            return type(first)(*(join([p[i] for p in parts]) for i in range(len(first))))
+        if isinstance(first, (list, tuple)):
+            return type(first)(join([p[i] for p in parts]) for i in range(len(first)))
+        if any(p != first for p in parts):
+            raise InputError("clouds: prepared in different model modes; prepare them with the same grounder")
+        return first
+
+    fields = dataclasses.fields(encodings[0])
+    return type(encodings[0])(**{f.name: join([getattr(e, f.name) for e in encodings]) for f in fields})
