@@ -22,7 +22,7 @@ Preprocessing (as in the published network's test pipeline):
 - :func:`check_box` / :func:`check_boxes`: boxes inside the image, not degenerate.
 - :func:`normalize_cloud`: PIAD normalisation (centre on the mean point,
   divide by the largest distance from it).
-- :func:`image_to_tensor`: resize to 224x224 (bilinear, no crop), ``ToTensor``,
+- :func:`image_to_tensor`: resize to 224x224 (bicubic, no crop), ``ToTensor``,
   ImageNet mean/std.
 - :func:`boxes_to_network`: boxes from image pixels to 224-pixel coordinates.
 - :func:`resample_cloud` / :func:`spread_to_points`: clouds of other than 2048
@@ -810,13 +810,14 @@ def _as_cloud(points, name: str) -> np.ndarray:
 def image_to_tensor(image: Image.Image) -> torch.Tensor:
     """The network's image input ``[3, 224, 224]`` float32.
 
-    Resized to 224x224 with PIL's bilinear filter (no crop, aspect ratio not
-    kept, as the published test pipeline does), scaled to ``[0, 1]``
+    Resized to 224x224 with PIL's bicubic filter, the default of
+    ``Image.resize`` that the published pipeline calls (no crop, aspect ratio
+    not kept), scaled to ``[0, 1]``
     (``ToTensor``), then normalised with the ImageNet mean / std.
     """
     if not isinstance(image, Image.Image):
         raise InputError(f"image: expected a PIL image, got {type(image).__name__}")
-    resized = image.convert("RGB").resize((IMAGE_SIZE, IMAGE_SIZE), Image.BILINEAR)
+    resized = image.convert("RGB").resize((IMAGE_SIZE, IMAGE_SIZE), Image.BICUBIC)
     pixels = torch.from_numpy(np.array(resized, dtype=np.uint8)).permute(2, 0, 1).float().div(255)
     mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(3, 1, 1)
     std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(3, 1, 1)

@@ -57,12 +57,32 @@ def _finish_layer(pre: Tensor, bn: nn.modules.batchnorm._BatchNorm, folded: bool
     return F.relu(pre, inplace=True) if not pre.requires_grad else F.relu(pre)
 
 
+def _affine(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """``x @ weight.T + bias`` over the last axis of ``x [..., Cin]``, as one matrix product."""
+    flat = x.reshape(-1, x.shape[-1])
+    out = flat @ weight.t() if bias is None else torch.addmm(bias, flat, weight.t())
+    return out.view(*x.shape[:-1], weight.shape[0])
+
+
 def _mlp_rest(x: Tensor, convs: Sequence[nn.Module], bns: Sequence[nn.Module], folded: bool) -> Tensor:
     """Apply the layers after the first: each Conv(1x1) -> BN -> ReLU, channels last."""
     for conv, bn in zip(convs, bns):
         weight, bias = _layer_weights(conv, bn, folded)
-        x = _finish_layer(F.linear(x, weight, bias), bn, folded)
+        x = _finish_layer(_affine(x, weight, bias), bn, folded)
     return x
+
+
+def _mlp_rest_max(x: Tensor, convs: Sequence[nn.Module], bns: Sequence[nn.Module], folded: bool) -> Tensor:
+    """:func:`_mlp_rest` then the max over the neighbour axis 2 of ``x [B, S, K, C]``.
+
+    With BatchNorm folded, max_k ReLU(W x_k + b) = ReLU(max_k (W x_k) + b): the
+    last layer's bias and ReLU then run on ``[B, S, C]`` instead of ``[B, S, K, C]``.
+    """
+    if not folded or not convs:
+        return _mlp_rest(x, convs, bns, folded).amax(dim=2)
+    x = _mlp_rest(x, convs[:-1], bns[:-1], folded)
+    weight, bias = _layer_weights(convs[-1], bns[-1], folded)
+    return F.relu(_affine(x, weight, None).amax(dim=2) + bias)
 
 
 # ---------------------------------------------------------------------------
@@ -112,9 +132,22 @@ class SetAbstractionMsg(nn.Module):
         Returns:
             ``(centres [B, S, 3], features [B, S, C_out])``.
         """
-        folded = not self.training
         centre_index = farthest_point_sample(xyz.detach(), self.num_centres)
         centres = gather_points(xyz, centre_index)
+        if self.training:
+            return centres, self._encode(xyz, features, centres)
+        # In eval mode, one sample at a time and in slices of centres: the
+        # grouped tensors then stay a few MB, are reused by the allocator and
+        # stay in cache, instead of being fresh page-faulting allocations of
+        # hundreds of MB on every call.
+        out = [
+            self._encode(xyz[b : b + 1], None if features is None else features[b : b + 1], centres[b : b + 1])
+            for b in range(xyz.shape[0])
+        ]
+        return centres, torch.cat(out)
+
+    def _encode(self, xyz: Tensor, features: Tensor | None, centres: Tensor) -> Tensor:
+        folded = not self.training
         sq_dist = square_distance(centres.detach(), xyz.detach())
         outputs = []
         for radius, k, convs, bns in zip(self.radii, self.neighbours, self.conv_blocks, self.bn_blocks):
@@ -123,15 +156,28 @@ class SetAbstractionMsg(nn.Module):
             w_feat, w_xyz = weight[:, :-3], weight[:, -3:]
             # W [f_j; x_j - c] + b = (W_f f_j + W_x x_j) - (W_x c - b)
             if features is None:
-                per_point = F.linear(xyz, w_feat + w_xyz)
+                per_point = _affine(xyz, w_feat + w_xyz, None)
             else:
-                per_point = F.linear(features, w_feat) + F.linear(xyz, w_xyz)
-            per_centre = F.linear(centres, w_xyz) - bias
-            pre = gather_points(per_point, group) - per_centre[:, :, None, :]  # [B, S, K, C1]
-            x = _finish_layer(pre, bns[0], folded)
-            x = _mlp_rest(x, convs[1:], bns[1:], folded)
-            outputs.append(x.amax(dim=2))
-        return centres, torch.cat(outputs, dim=-1)
+                per_point = torch.addmm(_affine(xyz, w_xyz, None).flatten(0, 1), features.flatten(0, 1), w_feat.t())
+                per_point = per_point.view(*xyz.shape[:2], -1)
+            per_centre = _affine(centres, w_xyz, None) - bias
+            if folded:
+                widest = max(conv.weight.shape[0] for conv in convs)
+                step = max(1, _EVAL_SLICE_ELEMENTS // (k * widest))
+            else:
+                step = centres.shape[1]
+            parts = []
+            for s0 in range(0, centres.shape[1], step):
+                sl = slice(s0, s0 + step)
+                pre = gather_points(per_point, group[:, sl]) - per_centre[:, sl, None, :]  # [B, s, K, C1]
+                x = _finish_layer(pre, bns[0], folded)
+                parts.append(_mlp_rest_max(x, convs[1:], bns[1:], folded))
+            outputs.append(parts[0] if len(parts) == 1 else torch.cat(parts, dim=1))
+        return torch.cat(outputs, dim=-1)
+
+
+# Elements of the largest grouped tensor per slice in eval mode (4 MB of float32).
+_EVAL_SLICE_ELEMENTS = 1 << 20
 
 
 class PointEncoder(nn.Module):
@@ -187,7 +233,7 @@ class FeaturePropagation(nn.Module):
     def skip_projection(self, skip: Tensor) -> Tensor:
         """First-layer contribution of the skip features ``[B, N, C_skip]`` (bias included)."""
         weight, bias = _layer_weights(self.mlp_convs[0], self.mlp_bns[0], not self.training)
-        return F.linear(skip, weight[:, : self.skip_channels], bias)
+        return _affine(skip, weight[:, : self.skip_channels], bias)
 
     def forward(self, coarse: Tensor, neighbours: NearestNeighbours, skip_projection: Tensor) -> Tensor:
         """``coarse [B, S, C]`` features -> ``[B, N, C_out]`` on the fine points.
@@ -197,7 +243,7 @@ class FeaturePropagation(nn.Module):
         """
         folded = not self.training
         weight, _ = _layer_weights(self.mlp_convs[0], self.mlp_bns[0], folded)
-        projected = F.linear(coarse, weight[:, self.skip_channels:])  # on the S coarse points
+        projected = _affine(coarse, weight[:, self.skip_channels:], None)  # on the S coarse points
         picked = gather_points(projected, neighbours.index)  # [B, N, 3, C1]
         pre = skip_projection + (picked * neighbours.weight.unsqueeze(-1)).sum(dim=2)
         x = _finish_layer(pre, self.mlp_bns[0], folded)

@@ -130,17 +130,18 @@ def ball_query(
         sq_dist = square_distance(centres, xyz)
     num = xyz.shape[1]
     inside = sq_dist <= radius * radius
-    # Rank of each qualifying point among the qualifying ones, in index order;
-    # the first k are scattered into their slot, the rest into a spare slot k.
-    rank = torch.cumsum(inside, dim=-1, dtype=torch.int32)
-    slot = torch.where(inside & (rank <= k), rank - 1, k).long()
+    # 1-based rank of each point among the qualifying ones, in index order.
+    # Slot 0 collects the points outside the ball, slot k+1 those past the
+    # first k; both are dropped.
+    slot = torch.cumsum(inside, dim=-1)
+    slot.masked_fill_(~inside, 0).clamp_(max=k + 1)
     index = torch.arange(num, device=xyz.device).expand_as(slot)
-    out = torch.full((*slot.shape[:2], k + 1), num, dtype=torch.long, device=xyz.device)
+    out = torch.full((*slot.shape[:2], k + 2), num, dtype=torch.long, device=xyz.device)
     out.scatter_(-1, slot, index)
-    out = out[..., :k]
+    out = out[..., 1 : k + 1]
     first = out[..., :1]
-    first = torch.where(first == num, torch.zeros_like(first), first)
-    return torch.where(out == num, first.expand_as(out), out)
+    first = first.masked_fill(first == num, 0)
+    return torch.where(out == num, first, out)
 
 
 class NearestNeighbours(NamedTuple):
@@ -158,15 +159,19 @@ def three_nn(xyz_fine: Tensor, xyz_coarse: Tensor) -> NearestNeighbours:
     """
     _check_xyz("xyz_fine", xyz_fine)
     _check_xyz("xyz_coarse", xyz_coarse, xyz_fine.shape[0])
+    if xyz_fine.shape[0] > 1 and xyz_fine.shape[1] * xyz_coarse.shape[1] > 1 << 18:
+        # One sample at a time keeps the [N, S] temporaries small and in cache.
+        parts = [three_nn(xyz_fine[b : b + 1], xyz_coarse[b : b + 1]) for b in range(xyz_fine.shape[0])]
+        return NearestNeighbours(torch.cat([p.index for p in parts]), torch.cat([p.weight for p in parts]))
     d2 = square_distance(xyz_fine, xyz_coarse)
     k = min(3, xyz_coarse.shape[1])
-    # Non-negative floats order like their bit patterns, so (bits << 32 | index)
-    # gives one int64 key per pair that orders by distance, then index.
-    bits = d2.float().view(torch.int32).long()
-    index = torch.arange(d2.shape[-1], device=d2.device)
-    key = (bits << 32) | index
-    nearest_key = torch.topk(key, k, dim=-1, largest=False, sorted=True).values
-    nn_index = nearest_key & 0xFFFFFFFF
+    if d2.dtype == torch.float32:
+        # Non-negative floats order like their bit patterns, so (bits << 32 | index)
+        # is one int64 key per pair that orders by distance, then by index.
+        key = (d2.view(torch.int32).long() << 32) | torch.arange(d2.shape[-1], device=d2.device)
+        nn_index = torch.topk(key, k, dim=-1, largest=False, sorted=True).values & 0xFFFFFFFF
+    else:
+        nn_index = torch.sort(d2, dim=-1, stable=True).indices[..., :k]
     nn_d2 = torch.gather(d2, -1, nn_index)
     weight = 1.0 / (nn_d2 + 1e-8)
     weight = weight / weight.sum(dim=-1, keepdim=True)

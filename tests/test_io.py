@@ -316,7 +316,7 @@ def test_image_caps_are_checked_before_decoding(tmp_path):
 def test_image_to_tensor_equals_torchvision_pipeline():
     image = Image.open(io.BytesIO(image_bytes("PNG", (300, 170)))).convert("RGB")
     pipeline = transforms.Compose(
-        [transforms.Resize((224, 224)), transforms.ToTensor(), transforms.Normalize(IMAGENET_MEAN, IMAGENET_STD)]
+        [transforms.Resize((224, 224), interpolation=transforms.InterpolationMode.BICUBIC), transforms.ToTensor(), transforms.Normalize(IMAGENET_MEAN, IMAGENET_STD)]
     )
     ours = image_to_tensor(image)
     assert ours.shape == (3, 224, 224) and ours.dtype == torch.float32
