@@ -44,7 +44,7 @@ def direct_inputs(points: np.ndarray):
     """The network inputs built by hand from the spec, independently of iag.io."""
     from PIL import Image
 
-    pil = Image.open(BAG_IMAGE).convert("RGB").resize((224, 224), Image.BILINEAR)
+    pil = Image.open(BAG_IMAGE).convert("RGB").resize((224, 224), Image.BICUBIC)
     pixels = np.asarray(pil, dtype=np.float32) / 255.0
     img = (pixels - np.array(IMAGENET_MEAN, np.float32)) / np.array(IMAGENET_STD, np.float32)
     img = torch.from_numpy(img.transpose(2, 0, 1).copy())[None].float()
