@@ -38,6 +38,8 @@ class IAGConfig:
         image_backbone: ``"resnet18"`` (published) or ``"mobilenet_v3_small"``.
         dim: C, the common feature width (512 published).
         point_width: multiplier on the point branch's MLP widths (1.0 published).
+        group_scale: multiplier on the neighbours grouped per ball (1.0 published:
+            32/64/128, 64/128, 16/32).
         use_jra: Joint Region Alignment; without it F_j is the plain
             concatenation of the point and image region features.
         use_arm: Affordance Revealed Module; without it F_alpha = F_j.
@@ -47,6 +49,7 @@ class IAGConfig:
     image_backbone: str = "resnet18"
     dim: int = 512
     point_width: float = 1.0
+    group_scale: float = 1.0
     use_jra: bool = True
     use_arm: bool = True
     heads: int = 4
@@ -58,6 +61,8 @@ class IAGConfig:
             raise InputError(f"dim: expected a multiple of heads={self.heads}, at least 8, got {self.dim}")
         if not 0.05 <= self.point_width <= 4:
             raise InputError(f"point_width: expected a multiplier in [0.05, 4], got {self.point_width}")
+        if not 0.03 <= self.group_scale <= 1:
+            raise InputError(f"group_scale: expected a multiplier in [0.03, 1], got {self.group_scale}")
 
     @property
     def is_published(self) -> bool:
@@ -165,7 +170,7 @@ class IAG(nn.Module):
         self.num_affordances = num_affordances
         dim = config.dim
         self.img_encoder = ImageEncoder(config.image_backbone, dim)
-        self.point_encoder = PointEncoder(config.point_width)
+        self.point_encoder = PointEncoder(config.point_width, config.group_scale)
         self.point_proj = None
         if self.point_encoder.out_channels != dim:
             self.point_proj = nn.Sequential(

@@ -183,20 +183,24 @@ _EVAL_SLICE_ELEMENTS = 1 << 20
 class PointEncoder(nn.Module):
     """PointNet++ MSG trunk: ``sa1``, ``sa2``, ``sa3`` with the published radii and counts.
 
-    ``width`` scales every MLP width (1.0 is the published network).
+    ``width`` scales every MLP width and ``group_scale`` every neighbour
+    count (1.0 and 1.0 are the published network).
     """
 
-    def __init__(self, width: float = 1.0):
+    def __init__(self, width: float = 1.0, group_scale: float = 1.0):
         super().__init__()
 
         def w(c: int) -> int:
             return max(4, int(round(c * width)))
 
-        self.sa1 = SetAbstractionMsg(512, (0.1, 0.2, 0.4), (32, 64, 128), 3,
+        def k(*counts: int) -> tuple[int, ...]:
+            return tuple(max(4, int(round(c * group_scale))) for c in counts)
+
+        self.sa1 = SetAbstractionMsg(512, (0.1, 0.2, 0.4), k(32, 64, 128), 3,
                                      [[w(32), w(32), w(64)], [w(64), w(64), w(128)], [w(64), w(96), w(128)]])
-        self.sa2 = SetAbstractionMsg(128, (0.4, 0.8), (64, 128), self.sa1.out_channels,
+        self.sa2 = SetAbstractionMsg(128, (0.4, 0.8), k(64, 128), self.sa1.out_channels,
                                      [[w(128), w(128), w(256)], [w(128), w(196), w(256)]])
-        self.sa3 = SetAbstractionMsg(64, (0.2, 0.4), (16, 32), self.sa2.out_channels,
+        self.sa3 = SetAbstractionMsg(64, (0.2, 0.4), k(16, 32), self.sa2.out_channels,
                                      [[w(128), w(128), w(256)], [w(128), w(196), w(256)]])
         self.out_channels = self.sa3.out_channels
 
