@@ -1,0 +1,72 @@
+"""iag-eval: evaluate an IAG checkpoint on PIAD's test pairs; print and write the paper's tables.
+
+    iag-eval --data PIAD --setting Seen --checkpoint IAG_Seen.pt --out results/seen.json \\
+             [--save-predictions] [--corrupt rotate|partial|jitter|dropout[:LEVEL]] \\
+             [--batch-size B] [--device D] [--skip-bad]
+
+Prints the overall table and the tables per affordance and per object
+(metric rows AUC, aIOU, SIM, MAE; AUC and aIOU in percent). Writes
+``RESULTS.json`` (figures, tables, per-sample metrics, the checkpoint and the
+settings) and beside it ``*_overall.csv``, ``*_per_affordance.csv``,
+``*_per_object.csv``, ``*_per_sample.csv`` and with ``--save-predictions``
+``*_predictions.npz``. Bad input prints ``error: ...`` and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="iag-eval", description="Evaluate IAG on PIAD's test pairs (the paper's protocol).")
+    parser.add_argument("--data", type=Path, required=True, help="PIAD root (holding Seen/ and Unseen/) or a setting folder")
+    parser.add_argument("--setting", required=True, choices=("Seen", "Unseen"), help="PIAD partition")
+    parser.add_argument("--checkpoint", type=Path, required=True, help="IAG_Seen.pt / IAG_Unseen.pt or a checkpoint of iag-train")
+    parser.add_argument("--out", type=Path, required=True, help="RESULTS.json; the CSVs (and predictions) go beside it")
+    parser.add_argument("--save-predictions", action="store_true", help="also write the heatmaps with the pair paths (.npz)")
+    parser.add_argument("--corrupt", metavar="KIND[:LEVEL]", help="corrupt each test cloud: rotate, partial, jitter or dropout")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the corruption (default: 0)")
+    parser.add_argument("--batch-size", type=int, default=8, help="pairs per forward pass (default: 8)")
+    parser.add_argument("--num-workers", type=int, default=0, help="DataLoader worker processes (default: 0)")
+    parser.add_argument("--device", default="auto", help="auto (CUDA when available), cpu, cuda or cuda:K (default: auto)")
+    parser.add_argument("--skip-bad", action="store_true", help="warn about and leave out bad samples instead of stopping")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``iag-eval``; returns the exit status (2 on bad input)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    from iag.errors import IagError
+    from iag.evaluate import run_evaluation
+
+    try:
+        run = run_evaluation(
+            args.data, args.setting, args.checkpoint, args.out, save_predictions=args.save_predictions,
+            corruption=args.corrupt, batch_size=args.batch_size, device=args.device, skip_bad=args.skip_bad,
+            seed=args.seed, num_workers=args.num_workers, progress=args.progress,
+        )
+    except IagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted (no results written)", file=sys.stderr)
+        return 130
+    name = args.setting if args.corrupt is None else f"{args.setting} ({args.corrupt})"
+    print(run.result.tables(name))
+    if run.skipped:
+        print(f"\nskipped {run.skipped} bad sample(s)")
+    print()
+    for path in run.files.values():
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
