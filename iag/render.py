@@ -1,0 +1,748 @@
+"""Headless figures of affordance heatmaps in the paper's style (numpy and matplotlib Agg).
+
+No display, no browser and no ray tracer: a cloud is drawn by
+:func:`render_cloud` as small shaded spheres (discs with a spherical depth
+and normal profile) composited with a z-buffer, so the nearest surface wins
+as in the painter's algorithm, and a 2048-point cloud reads as a solid
+object. Colours run from the paper's grey ``(190, 190, 190)`` at heatmap 0 to
+red ``(255, 0, 0)`` at 1 (``cmap="paper"``), or matplotlib's viridis.
+
+- :func:`colour_map`: values to RGB.
+- :func:`render_cloud`: one cloud to an RGB array ``[H, W, 3]``.
+- :func:`image_with_boxes`: an interaction image with its subject box in
+  yellow and its object box in red.
+- :func:`render_grid`: panels (clouds, images, arrays) in rows and columns
+  with row and column titles and a shared colour bar, as a matplotlib
+  :class:`~matplotlib.figure.Figure` (no pyplot, so no global figure state).
+- :func:`render_columns`: samples given as columns of panels, wrapped into
+  bands of at most ``cols`` samples.
+- :func:`save_figure`: PNG, PDF or SVG by suffix, written atomically.
+
+Views are ``(elevation, azimuth)`` in degrees with ``y`` up (PIAD's clouds
+stand on ``y``): azimuth 0 looks along ``-z`` (the camera on ``+z``),
+positive elevation looks down from above.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple, Union
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+from iag.atomic import atomic_path
+from iag.errors import InputError, OutputError
+from iag.io import BoxPair
+
+__all__ = [
+    "CMAPS",
+    "DEFAULT_VIEW",
+    "PAPER_GREY",
+    "PAPER_RED",
+    "SUBJECT_COLOUR",
+    "OBJECT_COLOUR",
+    "CloudPanel",
+    "ImagePanel",
+    "colour_map",
+    "parse_view",
+    "estimate_normals",
+    "render_cloud",
+    "image_with_boxes",
+    "render_grid",
+    "render_columns",
+    "save_figure",
+    "figure_to_image",
+]
+
+CMAPS: tuple[str, ...] = ("paper", "viridis")
+PAPER_GREY = (190, 190, 190)
+PAPER_RED = (255, 0, 0)
+SUBJECT_COLOUR = (255, 255, 0)
+OBJECT_COLOUR = (255, 0, 0)
+DEFAULT_VIEW = (20.0, -45.0)  # a three-quarter view from slightly above, as in the paper's figures
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+# Shading: light from the upper left, slightly towards the viewer (camera coordinates).
+_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
+_AMBIENT = 0.6
+_SPECULAR = 0.08
+_DEPTH_DARKENING = 0.15  # the farthest point is this much darker than the nearest
+_SPHERE_BLEND = 0.3  # share of the sphere profile in a disc's normal (the rest: the surface normal)
+_NEIGHBOURS = 10  # for normals and the point spacing
+_RADIUS_FACTOR = 0.9  # disc radius as a multiple of the median distance to the 4th neighbour
+_MARGIN = 0.05  # empty border of a cloud panel, as a fraction of its side
+
+Colour = Union[str, Sequence[float]]
+
+
+# --------------------------------------------------------------------- colours
+
+
+def colour_map(values, cmap: str = "paper", *, vmin: float = 0.0, vmax: float = 1.0) -> np.ndarray:
+    """RGB colours ``[N, 3]`` uint8 of values ``[N]``, clipped to ``[vmin, vmax]``.
+
+    ``"paper"``: ``round((1 - v) * (190, 190, 190) + v * (255, 0, 0))`` for the
+    value ``v`` scaled to [0, 1]; ``"viridis"``: matplotlib's viridis.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim != 1:
+        raise InputError(f"values: expected shape [N], got {list(v.shape)}")
+    if not vmax > vmin:
+        raise InputError(f"vmin, vmax: expected vmin < vmax, got {vmin}, {vmax}")
+    v = np.clip((np.nan_to_num(v, nan=vmin) - vmin) / (vmax - vmin), 0.0, 1.0)
+    if cmap == "paper":
+        rgb = (1.0 - v)[:, None] * np.array(PAPER_GREY, float) + v[:, None] * np.array(PAPER_RED, float)
+        return np.rint(rgb).astype(np.uint8)
+    if cmap == "viridis":
+        from matplotlib import colormaps
+
+        return np.rint(colormaps["viridis"](v)[:, :3] * 255).astype(np.uint8)
+    raise InputError(f"cmap: {cmap!r}, expected one of {', '.join(CMAPS)}")
+
+
+def _matplotlib_cmap(cmap: str):
+    from matplotlib import colormaps
+    from matplotlib.colors import LinearSegmentedColormap
+
+    if cmap == "paper":
+        grey, red = (np.array(c) / 255.0 for c in (PAPER_GREY, PAPER_RED))
+        return LinearSegmentedColormap.from_list("iag_paper", [grey, red])
+    if cmap == "viridis":
+        return colormaps["viridis"]
+    raise InputError(f"cmap: {cmap!r}, expected one of {', '.join(CMAPS)}")
+
+
+def _rgb(colour: Colour, name: str = "background") -> np.ndarray:
+    """A colour name, ``#rrggbb`` or an RGB triple (0..1 floats or 0..255 ints) as floats 0..255."""
+    from matplotlib.colors import to_rgb
+
+    if isinstance(colour, str):
+        try:
+            return np.array(to_rgb(colour)) * 255.0
+        except ValueError:
+            raise InputError(f"{name}: {colour!r} is not a colour name or #rrggbb") from None
+    triple = np.asarray(colour, dtype=np.float64)
+    if triple.shape != (3,) or not np.isfinite(triple).all() or triple.min() < 0 or triple.max() > 255:
+        raise InputError(f"{name}: expected a colour name or an RGB triple, got {colour!r}")
+    return triple * 255.0 if triple.max() <= 1.0 and triple.dtype.kind == "f" else triple
+
+
+def parse_view(text: str) -> tuple[float, float]:
+    """``"ELEV,AZIM"`` in degrees -> ``(elev, azim)``."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        elev, azim = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise InputError(f"view: {text!r}, expected 'ELEV,AZIM' in degrees, e.g. '20,-45'") from None
+    if not (math.isfinite(elev) and math.isfinite(azim)):
+        raise InputError(f"view: {text!r}, expected finite angles")
+    return elev, azim
+
+
+# --------------------------------------------------------------------- clouds
+
+
+def _camera_basis(view: Sequence[float], up: str) -> np.ndarray:
+    """Rows: screen right, screen up and the direction towards the camera, in world coordinates."""
+    try:
+        elev, azim = (float(a) for a in view)
+    except (TypeError, ValueError):
+        raise InputError(f"view: expected (elevation, azimuth) in degrees, got {view!r}") from None
+    if not (math.isfinite(elev) and math.isfinite(azim)):
+        raise InputError(f"view: expected finite angles, got {view!r}")
+    if not -90.0 < elev < 90.0:
+        raise InputError(f"view: elevation {elev} must lie strictly between -90 and 90 degrees")
+    e, a = math.radians(elev), math.radians(azim)
+    # Built in a y-up frame, then permuted for z-up clouds.
+    toward = np.array([math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a)])
+    right = np.array([math.cos(a), 0.0, -math.sin(a)])
+    screen_up = np.cross(toward, right)
+    basis = np.stack([right, screen_up, toward])
+    if up == "y":
+        return basis
+    if up == "z":
+        # world (x, y, z) with z up plays the role of (x, z, -y) in the y-up frame
+        return basis[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])
+    raise InputError(f"up: {up!r}, expected 'y' or 'z'")
+
+
+def _neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``[N, k]`` and distances ``[N, k]`` of each point's k nearest other points."""
+    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
+    index, dist = [], []
+    chunk = max(1, 2_000_000 // max(1, len(xyz)))  # bounds the distance block to ~8 MB
+    for start in range(0, len(xyz), chunk):
+        d = torch.cdist(xyz[start : start + chunk], xyz)
+        values, idx = torch.topk(d, k + 1, dim=1, largest=False, sorted=True)
+        index.append(idx[:, 1:])  # the first is the point itself (or a duplicate of it)
+        dist.append(values[:, 1:])
+    return torch.cat(index).numpy(), torch.cat(dist).numpy().astype(np.float64)
+
+
+def estimate_normals(points, k: int = _NEIGHBOURS) -> np.ndarray:
+    """Unit normals ``[N, 3]`` from the smallest principal axis of each point's ``k`` neighbours.
+
+    The sign is arbitrary (a cloud has no inside); :func:`render_cloud`
+    turns each normal towards the camera.
+    """
+    xyz = _check_cloud(points)
+    if len(xyz) < 4:
+        return np.tile([0.0, 0.0, 1.0], (len(xyz), 1))
+    index, _ = _neighbours(xyz, min(k, len(xyz) - 1))
+    return _normals_from(xyz, index)
+
+
+def _normals_from(xyz: np.ndarray, index: np.ndarray) -> np.ndarray:
+    patch = np.concatenate([xyz[:, None, :], xyz[index]], axis=1)  # [N, k+1, 3]
+    centred = patch - patch.mean(axis=1, keepdims=True)
+    covariance = np.einsum("nki,nkj->nij", centred, centred)
+    _, vectors = np.linalg.eigh(covariance)  # ascending eigenvalues
+    return vectors[:, :, 0]
+
+
+def _check_cloud(points) -> np.ndarray:
+    if isinstance(points, torch.Tensor):
+        points = points.detach().cpu().numpy()
+    xyz = np.asarray(points)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or xyz.shape[0] < 1 or xyz.dtype.kind not in "iuf":
+        raise InputError(f"points: expected a numeric array of shape [N, 3] with N >= 1, got {list(xyz.shape)} {xyz.dtype}")
+    xyz = xyz.astype(np.float64)
+    if not np.isfinite(xyz).all():
+        raise InputError("points: has NaN or infinite coordinates")
+    return xyz
+
+
+def _size(size) -> tuple[int, int]:
+    if isinstance(size, (int, np.integer)) and not isinstance(size, bool):
+        width = height = int(size)
+    else:
+        try:
+            width, height = (int(s) for s in size)
+        except (TypeError, ValueError):
+            raise InputError(f"size: expected an int or (width, height), got {size!r}") from None
+    if not (8 <= width <= 8192 and 8 <= height <= 8192):
+        raise InputError(f"size: expected 8..8192 pixels a side, got {width}x{height}")
+    return width, height
+
+
+class _Geometry(NamedTuple):
+    """What a cloud's rendering needs besides its colours; reusable across views and colourings."""
+
+    xyz: np.ndarray  # [n, 3] float64, the points drawn
+    keep: np.ndarray | None  # [n] indices into the given points when subsampled, else None
+    normals: np.ndarray  # [n, 3] unit, sign arbitrary
+    spacing: float  # median distance to the 4th nearest neighbour (0 for a single point)
+
+
+def _geometry(points, max_points: int) -> _Geometry:
+    xyz = _check_cloud(points)
+    keep = None
+    if len(xyz) > max_points:
+        keep = np.linspace(0, len(xyz) - 1, max_points).round().astype(np.int64)
+        xyz = xyz[keep]
+    n = len(xyz)
+    k = min(_NEIGHBOURS, n - 1)
+    if k < 1:
+        return _Geometry(xyz, keep, np.tile([0.0, 0.0, 1.0], (n, 1)), 0.0)
+    index, dist = _neighbours(xyz, k)
+    normals = _normals_from(xyz, index) if k >= 3 else np.tile([0.0, 0.0, 1.0], (n, 1))
+    return _Geometry(xyz, keep, normals, float(np.median(dist[:, min(3, k - 1)])))
+
+
+def render_cloud(
+    points,
+    values=None,
+    *,
+    view: Sequence[float] = DEFAULT_VIEW,
+    size: int | Sequence[int] = 320,
+    cmap: str = "paper",
+    background: Colour = "white",
+    colours: np.ndarray | None = None,
+    vmin: float = 0.0,
+    vmax: float = 1.0,
+    point_radius: float | None = None,
+    shading: bool = True,
+    up: str = "y",
+    supersample: int = 2,
+    max_points: int = 50_000,
+) -> np.ndarray:
+    """Draw a cloud as shaded spheres; returns an RGB image ``[H, W, 3]`` uint8.
+
+    Args:
+        points: ``[N, 3]`` coordinates (any scale; the cloud is fitted to the image).
+        values: ``[N]`` per-point values (a heatmap), coloured by ``cmap`` over
+            ``[vmin, vmax]``; None draws the cloud in the colour map's low end.
+        view: ``(elevation, azimuth)`` in degrees (see the module docstring).
+        size: side of a square image, or ``(width, height)``.
+        cmap: ``"paper"`` (grey to red) or ``"viridis"``.
+        background: a colour name, ``#rrggbb`` or an RGB triple.
+        colours: ``[N, 3]`` uint8 colours to draw instead of ``values``.
+        point_radius: sphere radius in the cloud's units; None picks it from
+            the point spacing so neighbouring spheres overlap.
+        shading: Lambert shading from estimated normals, a small highlight and
+            a depth cue; False draws flat colours (exactly ``colour_map``).
+        up: the cloud's up axis, ``"y"`` (PIAD) or ``"z"``.
+        supersample: render at this many times the size and average down
+            (anti-aliasing); 1 turns it off.
+        max_points: clouds with more points are drawn from an evenly strided
+            subset of this many (normals and spacing included).
+
+    The projection is orthographic. Each sphere covers the pixels within its
+    radius with a per-pixel depth ``z + r * sqrt(1 - rho^2)``; the nearest
+    covering sphere colours each pixel, so nearer points hide farther ones.
+    """
+    return _render(points, values, None, view=view, size=size, cmap=cmap, background=background, colours=colours,
+                   vmin=vmin, vmax=vmax, point_radius=point_radius, shading=shading, up=up,
+                   supersample=supersample, max_points=max_points)
+
+
+def _base_colours(values, colours, n: int, cmap: str, vmin: float, vmax: float) -> np.ndarray:
+    """``[n, 3]`` float colours before shading, from ``colours`` or ``values``."""
+    if colours is not None:
+        base = np.asarray(colours)
+        if base.shape != (n, 3):
+            raise InputError(f"colours: expected shape [{n}, 3] (one per point), got {list(base.shape)}")
+        return base.astype(np.float64)
+    if values is None:
+        return np.broadcast_to(colour_map(np.array([vmin]), cmap, vmin=vmin, vmax=vmax).astype(np.float64), (n, 3))
+    v = np.asarray(values, dtype=np.float64)
+    if v.shape != (n,):
+        raise InputError(f"values: expected shape [{n}] (one per point), got {list(v.shape)}")
+    return colour_map(v, cmap, vmin=vmin, vmax=vmax).astype(np.float64)
+
+
+def _render(points, values, geometry: _Geometry | None, *, view, size, cmap, background, colours=None, vmin=0.0,
+            vmax=1.0, point_radius=None, shading=True, up="y", supersample=2, max_points=50_000) -> np.ndarray:
+    """:func:`render_cloud`, optionally with the cloud's geometry already computed."""
+    given = _check_cloud(points)
+    base = _base_colours(values, colours, len(given), cmap, vmin, vmax)
+    width, height = _size(size)
+    if not (isinstance(supersample, int) and 1 <= supersample <= 4):
+        raise InputError(f"supersample: expected 1..4, got {supersample!r}")
+    if point_radius is not None and not (math.isfinite(point_radius) and point_radius > 0):
+        raise InputError(f"point_radius: expected a positive number, got {point_radius!r}")
+    if not (isinstance(max_points, int) and max_points >= 1):
+        raise InputError(f"max_points: expected a positive int, got {max_points!r}")
+    back = _rgb(background)
+    basis = _camera_basis(view, up)
+    if geometry is None:
+        geometry = _geometry(given, max_points)
+    xyz = geometry.xyz
+    if geometry.keep is not None:
+        base = base[geometry.keep]
+
+    cam = (xyz - xyz.mean(axis=0)) @ basis.T  # [n, 3]: screen x, screen y, towards the camera
+    if point_radius is None:
+        extent = float(np.ptp(cam[:, :2], axis=0).max())
+        spacing = geometry.spacing
+        point_radius = _RADIUS_FACTOR * spacing if spacing > 0 else 0.01 * max(extent, 1e-9)
+
+    ss = supersample
+    big_w, big_h = width * ss, height * ss
+    lo, hi = cam[:, :2].min(axis=0) - point_radius, cam[:, :2].max(axis=0) + point_radius
+    span = np.maximum(hi - lo, 1e-12)
+    scale = min(big_w * (1 - 2 * _MARGIN) / span[0], big_h * (1 - 2 * _MARGIN) / span[1])
+    centre = (lo + hi) / 2
+    px = (cam[:, 0] - centre[0]) * scale + big_w / 2
+    py = big_h / 2 - (cam[:, 1] - centre[1]) * scale
+    radius_px = max(point_radius * scale, 0.5)
+
+    # Pixel offsets covered by a sphere, and its profile at each.
+    reach = int(math.ceil(radius_px))
+    dy, dx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    inside = dx * dx + dy * dy <= radius_px * radius_px
+    if not inside.any():
+        inside[reach, reach] = True
+    dx, dy = dx[inside].astype(np.float64), dy[inside].astype(np.float64)
+    rho2 = np.minimum((dx * dx + dy * dy) / (radius_px * radius_px), 1.0)
+    bulge = np.sqrt(1.0 - rho2)  # [M]
+
+    cx, cy = np.floor(px).astype(np.int64), np.floor(py).astype(np.int64)
+    pix_x = cx[:, None] + dx.astype(np.int64)[None, :]  # [n, M]
+    pix_y = cy[:, None] + dy.astype(np.int64)[None, :]
+    depth = cam[:, 2:3] + point_radius * bulge[None, :]
+    valid = (pix_x >= 0) & (pix_x < big_w) & (pix_y >= 0) & (pix_y < big_h)
+
+    # z-buffer: for each covered pixel the (point, offset) pair nearest the camera.
+    pair = np.flatnonzero(valid.reshape(-1))
+    pixel = (pix_y * big_w + pix_x).reshape(-1)[pair]
+    order = np.lexsort((-depth.reshape(-1)[pair], pixel))
+    pixel, pair = pixel[order], pair[order]
+    first = np.ones(len(pixel), dtype=bool)
+    first[1:] = pixel[1:] != pixel[:-1]
+    pixel, pair = pixel[first], pair[first]
+    point, offset = np.divmod(pair, len(dx))
+
+    colour = base[point]
+    if shading:
+        normals_cam = geometry.normals @ basis.T
+        normals_cam *= np.where(normals_cam[:, 2:3] < 0, -1.0, 1.0)  # the visible side faces the camera
+        sphere = np.stack([dx[offset] / radius_px, -dy[offset] / radius_px, bulge[offset]], axis=1)
+        normal = (1 - _SPHERE_BLEND) * normals_cam[point] + _SPHERE_BLEND * sphere
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
+        lambert = np.clip(normal @ _LIGHT, 0.0, 1.0)
+        half = _LIGHT + np.array([0.0, 0.0, 1.0])
+        half /= np.linalg.norm(half)
+        highlight = _SPECULAR * np.clip(normal @ half, 0.0, 1.0) ** 24
+        z = cam[:, 2]
+        z_range = max(float(np.ptp(z)), 1e-12)
+        fade = 1.0 - _DEPTH_DARKENING * (z.max() - z[point]) / z_range
+        light = (_AMBIENT + (1 - _AMBIENT) * lambert) * fade
+        colour = colour * light[:, None] + 255.0 * highlight[:, None]
+
+    canvas = np.empty((big_h * big_w, 3))
+    canvas[:] = back
+    canvas[pixel] = colour
+    canvas = canvas.reshape(big_h, big_w, 3)
+    if ss > 1:
+        canvas = canvas.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
+    return np.clip(np.rint(canvas), 0, 255).astype(np.uint8)
+
+
+# --------------------------------------------------------------------- images
+
+
+def _as_pil(image, name: str = "image") -> Image.Image:
+    if isinstance(image, Image.Image):
+        return image.convert("RGB")
+    array = np.asarray(image)
+    if array.ndim == 3 and array.shape[2] in (3, 4) and array.dtype == np.uint8:
+        return Image.fromarray(array[:, :, :3], "RGB")
+    raise InputError(f"{name}: expected a PIL image or an RGB array [H, W, 3] uint8, got {type(image).__name__} {list(array.shape)}")
+
+
+def image_with_boxes(
+    image,
+    boxes: BoxPair | None = None,
+    *,
+    size: int | Sequence[int] | None = None,
+    line_width: int | None = None,
+) -> np.ndarray:
+    """The image as RGB ``[H, W, 3]`` uint8 with the subject box in yellow and the object box in red.
+
+    Args:
+        image: a PIL image or an RGB array ``[H, W, 3]`` uint8.
+        boxes: a :class:`~iag.io.BoxPair` in the image's own pixels (None: no boxes).
+        size: fit the result within this many pixels (an int: the longer
+            side; or ``(width, height)``), keeping the aspect ratio; boxes
+            scale with it.
+        line_width: box outline in pixels of the result; None: about 1/100
+            of the longer side, at least 2.
+    """
+    pil = _as_pil(image)
+    factor = 1.0
+    if size is not None:
+        if isinstance(size, (int, np.integer)) and not isinstance(size, bool):
+            box_w = box_h = int(size)
+        else:
+            box_w, box_h = _size(size)
+        if box_w < 1 or box_h < 1:
+            raise InputError(f"size: expected positive pixels, got {size!r}")
+        factor = min(box_w / pil.width, box_h / pil.height)
+        new = (max(1, round(pil.width * factor)), max(1, round(pil.height * factor)))
+        pil = pil.resize(new, Image.BILINEAR)
+    if boxes is not None:
+        if not isinstance(boxes, BoxPair):
+            raise InputError(f"boxes: expected an iag.io.BoxPair, got {type(boxes).__name__}")
+        width = line_width or max(2, round(max(pil.size) / 100))
+        draw = ImageDraw.Draw(pil)
+        # Object last, so it stays visible where the boxes overlap.
+        for box, colour in ((boxes.subject, SUBJECT_COLOUR), (boxes.object, OBJECT_COLOUR)):
+            if box is None:
+                continue
+            x1, y1, x2, y2 = (float(c) * factor for c in box)
+            draw.rectangle([x1, y1, x2, y2], outline=colour, width=width)
+    return np.asarray(pil, dtype=np.uint8).copy()
+
+
+# --------------------------------------------------------------------- grids
+
+
+@dataclass(frozen=True)
+class CloudPanel:
+    """A cloud coloured by per-point values, for :func:`render_grid`."""
+
+    points: np.ndarray  # [N, 3]
+    values: np.ndarray | None = None  # [N] in [0, 1] (heatmap or ground truth)
+    title: str | None = None
+    view: tuple[float, float] | None = None  # None: the grid's view
+
+
+@dataclass(frozen=True)
+class ImagePanel:
+    """An interaction image with its boxes, for :func:`render_grid`."""
+
+    image: object  # a PIL image or an RGB array [H, W, 3] uint8
+    boxes: BoxPair | None = None
+    title: str | None = None
+
+
+Panel = Union[CloudPanel, ImagePanel, np.ndarray, None]
+
+
+def _fit(array: np.ndarray, width: int, height: int, background: np.ndarray) -> np.ndarray:
+    """``array`` scaled to fit ``width x height`` and centred on the background."""
+    h, w = array.shape[:2]
+    if (w, h) != (width, height):
+        factor = min(width / w, height / h)
+        new = (max(1, round(w * factor)), max(1, round(h * factor)))
+        array = np.asarray(Image.fromarray(array).resize(new, Image.BILINEAR))
+        h, w = array.shape[:2]
+    out = np.empty((height, width, 3), dtype=np.uint8)
+    out[:] = np.rint(background).astype(np.uint8)
+    top, left = (height - h) // 2, (width - w) // 2
+    out[top : top + h, left : left + w] = array[:, :, :3]
+    return out
+
+
+def _panel_pixels(panel: Panel, width: int, height: int, options: dict, where: str) -> np.ndarray | None:
+    if panel is None:
+        return None
+    if isinstance(panel, CloudPanel):
+        # Rows often show one cloud several times (truth, predictions): its geometry is computed once.
+        cache = options["geometries"]
+        key = id(panel.points)
+        if key not in cache:
+            cache[key] = (panel.points, _geometry(panel.points, options["max_points"]))
+        return _render(
+            panel.points,
+            panel.values,
+            cache[key][1],
+            view=panel.view or options["view"],
+            size=(width, height),
+            cmap=options["cmap"],
+            background=options["background"],
+            up=options["up"],
+            supersample=options["supersample"],
+            max_points=options["max_points"],
+        )
+    if isinstance(panel, ImagePanel):
+        array = image_with_boxes(panel.image, panel.boxes, size=(width, height))
+        return _fit(array, width, height, options["back"])
+    array = np.asarray(panel)
+    if array.ndim == 3 and array.shape[2] in (3, 4) and array.dtype == np.uint8:
+        return _fit(array, width, height, options["back"])
+    raise InputError(f"{where}: expected a CloudPanel, ImagePanel, an RGB array [H, W, 3] uint8 or None, got {type(panel).__name__}")
+
+
+def _panel_title(panel: Panel) -> str | None:
+    return getattr(panel, "title", None)
+
+
+def render_grid(
+    panels: Sequence[Sequence[Panel]],
+    *,
+    row_titles: Sequence[str] | None = None,
+    column_titles: Sequence[str] | None = None,
+    colorbar: bool = True,
+    colorbar_label: str = "affordance",
+    cmap: str = "paper",
+    view: Sequence[float] = DEFAULT_VIEW,
+    panel_size: int = 240,
+    gap: int = 6,
+    dpi: int = 100,
+    background: Colour = "white",
+    up: str = "y",
+    supersample: int = 2,
+    font_size: float | None = None,
+):
+    """A figure of ``rows x columns`` panels in the paper's style.
+
+    Args:
+        panels: ``panels[r][c]`` is a :class:`CloudPanel`, an
+            :class:`ImagePanel`, an RGB array or None (left blank); every row
+            has the same number of columns.
+        row_titles: one per row, written rotated on the left (e.g. ``"GT"``).
+        column_titles: one per column, written above the first row.
+        colorbar: a shared colour bar from 0 to 1 on the right.
+        colorbar_label: its label.
+        cmap: ``"paper"`` or ``"viridis"`` for clouds and the colour bar.
+        view: ``(elevation, azimuth)`` of cloud panels without their own view.
+        panel_size: each panel's side in pixels of the saved PNG.
+        gap: pixels between panels.
+        dpi: pixels per inch (a PNG of the figure has exactly the panel geometry above).
+        background: the figure's and the panels' background.
+        up, supersample: passed to :func:`render_cloud`.
+        font_size: in points; None scales with ``panel_size``.
+
+    Panel titles (``CloudPanel.title``, ``ImagePanel.title``) are written
+    under their panel. Returns a :class:`matplotlib.figure.Figure` bound to
+    an Agg canvas; save it with :func:`save_figure`.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    rows = [list(row) for row in panels]
+    if not rows or not rows[0]:
+        raise InputError("panels: expected at least one row with at least one panel")
+    n_cols = len(rows[0])
+    for r, row in enumerate(rows):
+        if len(row) != n_cols:
+            raise InputError(f"panels: row {r} has {len(row)} panels, row 0 has {n_cols}; every row needs the same number")
+    n_rows = len(rows)
+    if row_titles is not None and len(row_titles) != n_rows:
+        raise InputError(f"row_titles: {len(row_titles)} titles for {n_rows} rows")
+    if column_titles is not None and len(column_titles) != n_cols:
+        raise InputError(f"column_titles: {len(column_titles)} titles for {n_cols} columns")
+    if not (isinstance(panel_size, (int, np.integer)) and 16 <= panel_size <= 4096):
+        raise InputError(f"panel_size: expected 16..4096 pixels, got {panel_size!r}")
+    if not (isinstance(dpi, (int, np.integer)) and 10 <= dpi <= 1200):
+        raise InputError(f"dpi: expected 10..1200, got {dpi!r}")
+    if gap < 0:
+        raise InputError(f"gap: expected >= 0 pixels, got {gap}")
+    _matplotlib_cmap(cmap)  # checks the name
+    back = _rgb(background)
+    options = {
+        "view": tuple(view), "cmap": cmap, "background": background, "up": up, "supersample": supersample,
+        "back": back, "max_points": 50_000, "geometries": {},
+    }
+
+    size = int(panel_size)
+    points_per_px = 72.0 / dpi
+    font = font_size or max(6.0, size / 18.0 * points_per_px * 1.4)
+    font_px = font / points_per_px
+    title_h = int(round(font_px * 1.6)) if any(_panel_title(p) for row in rows for p in row) else 0
+    left = int(round(font_px * 2.0)) if row_titles else gap
+    top = int(round(font_px * 2.0)) if column_titles else gap
+    bar_w = int(round(max(10, size * 0.06))) if colorbar else 0
+    right = (gap * 3 + bar_w + int(round(font_px * 4.5))) if colorbar else gap
+    cell_h = size + title_h
+    fig_w = left + n_cols * size + (n_cols - 1) * gap + right
+    fig_h = top + n_rows * cell_h + (n_rows - 1) * gap + gap
+
+    fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor=back / 255.0)
+    FigureCanvasAgg(fig)
+    text_colour = "black"
+
+    def axes_at(x: float, y: float, w: float, h: float):
+        """Axes at pixel box (x from the left, y from the top)."""
+        return fig.add_axes((x / fig_w, 1 - (y + h) / fig_h, w / fig_w, h / fig_h))
+
+    for r, row in enumerate(rows):
+        y = top + r * (cell_h + gap)
+        for c, panel in enumerate(row):
+            x = left + c * (size + gap)
+            pixels = _panel_pixels(panel, size, size, options, f"panels[{r}][{c}]")
+            ax = axes_at(x, y, size, size)
+            ax.set_axis_off()
+            if pixels is not None:
+                ax.imshow(pixels, extent=(0, size, size, 0), interpolation="nearest", aspect="auto")
+                ax.set_xlim(0, size)
+                ax.set_ylim(size, 0)
+            title = _panel_title(panel)
+            if title:
+                fig.text((x + size / 2) / fig_w, 1 - (y + size + title_h * 0.5) / fig_h, title,
+                         ha="center", va="center", fontsize=font * 0.85, color=text_colour)
+        if row_titles:
+            fig.text((left * 0.45) / fig_w, 1 - (y + size / 2) / fig_h, row_titles[r],
+                     ha="center", va="center", rotation=90, fontsize=font, fontweight="bold", color=text_colour)
+    if column_titles:
+        for c, title in enumerate(column_titles):
+            x = left + c * (size + gap)
+            fig.text((x + size / 2) / fig_w, 1 - (top * 0.5) / fig_h, title,
+                     ha="center", va="center", fontsize=font, fontweight="bold", color=text_colour)
+    if colorbar:
+        bar_top = top + size * 0.1
+        bar_h = max(n_rows * cell_h + (n_rows - 1) * gap - size * 0.2, size * 0.5)
+        cax = axes_at(left + n_cols * (size + gap) + gap, bar_top, bar_w, bar_h)
+        mappable = ScalarMappable(norm=Normalize(0.0, 1.0), cmap=_matplotlib_cmap(cmap))
+        bar = fig.colorbar(mappable, cax=cax)
+        bar.set_label(colorbar_label, fontsize=font * 0.85)
+        bar.ax.tick_params(labelsize=font * 0.75)
+    return fig
+
+
+def render_columns(
+    columns: Sequence[Sequence[Panel]],
+    *,
+    row_titles: Sequence[str] | None = None,
+    column_titles: Sequence[str] | None = None,
+    cols: int | None = None,
+    **options,
+):
+    """Samples as columns of panels, wrapped into bands of at most ``cols`` samples.
+
+    ``columns[j]`` holds the panels of sample ``j`` from top to bottom (e.g.
+    image, ground truth, prediction); every sample has the same number.
+    With ``cols`` smaller than the number of samples, the samples continue in
+    further bands below, each band repeating ``row_titles``; the last band is
+    padded with blanks. Other keyword arguments go to :func:`render_grid`.
+    """
+    samples = [list(col) for col in columns]
+    if not samples:
+        raise InputError("columns: expected at least one sample")
+    depth = len(samples[0])
+    if depth == 0 or any(len(s) != depth for s in samples):
+        raise InputError("columns: every sample needs the same, non-zero number of panels")
+    if column_titles is not None and len(column_titles) != len(samples):
+        raise InputError(f"column_titles: {len(column_titles)} titles for {len(samples)} samples")
+    if row_titles is not None and len(row_titles) != depth:
+        raise InputError(f"row_titles: {len(row_titles)} titles for {depth} panels per sample")
+    width = len(samples) if cols is None else int(cols)
+    if width < 1:
+        raise InputError(f"cols: expected a positive number of samples per band, got {cols}")
+    width = min(width, len(samples))
+    bands = math.ceil(len(samples) / width)
+    grid: list[list[Panel]] = []
+    titles: list[str] | None = [] if row_titles is not None else None
+    for band in range(bands):
+        chunk = samples[band * width : (band + 1) * width]
+        chunk += [[None] * depth] * (width - len(chunk))
+        for k in range(depth):
+            grid.append([sample[k] for sample in chunk])
+            if titles is not None:
+                titles.append(row_titles[k])
+    if column_titles is not None and bands > 1:
+        # Only the first band's titles fit above the figure; later samples carry theirs on their top panel.
+        all_titles = list(column_titles)
+        for band in range(1, bands):
+            for c in range(width):
+                j = band * width + c
+                if j < len(samples):
+                    grid[band * depth][c] = _with_title(grid[band * depth][c], all_titles[j])
+        column_titles = all_titles[:width]
+    return render_grid(grid, row_titles=titles, column_titles=column_titles, **options)
+
+
+def _with_title(panel: Panel, title: str) -> Panel:
+    if isinstance(panel, CloudPanel):
+        return CloudPanel(panel.points, panel.values, f"{title}: {panel.title}" if panel.title else title, panel.view)
+    if isinstance(panel, ImagePanel):
+        return ImagePanel(panel.image, panel.boxes, f"{title}: {panel.title}" if panel.title else title)
+    return panel
+
+
+# --------------------------------------------------------------------- output
+
+
+def save_figure(figure, path: str | Path) -> Path:
+    """Write ``figure`` to ``path`` (``.png``, ``.pdf`` or ``.svg``) atomically; returns the path.
+
+    The PNG has the figure's exact pixel size (no tight cropping), so panel
+    geometry is as :func:`render_grid` laid it out.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FIGURE_SUFFIXES:
+        raise InputError(f"{path}: expected a {', '.join(FIGURE_SUFFIXES)} file, got {suffix or 'no suffix'!r}")
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder, expected a file name")
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format=suffix[1:], dpi=figure.dpi, facecolor=figure.get_facecolor())
+    return path
+
+
+def figure_to_image(figure) -> np.ndarray:
+    """The figure drawn as an RGB array ``[H, W, 3]`` uint8."""
+    canvas = figure.canvas
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
