@@ -587,7 +587,7 @@ class _RunFiles:
                 r for r in _read_log(self.log_path)
                 if (r.get("kind") == "step" and r.get("step", math.inf) <= resumed_step)
                 or (r.get("kind") == "epoch" and r.get("epoch", math.inf) <= completed_epochs)
-                or r.get("kind") == "start"
+                or (r.get("kind") in ("start", "resume") and r.get("step", math.inf) <= resumed_step)
             ]
             self.records = kept
             atomic_write_text(self.log_path, "".join(json.dumps(r) + "\n" for r in kept))
@@ -693,9 +693,8 @@ class _Trainer:
         if resume:
             state.update(self._restore(model, optimizer, scheduler))
         self.files.start(c, state["step"] if resume else None, state["completed"])
-        if not resume:
-            self.files.write({"kind": "start", "step": 0, "world_size": self.world.world_size, "device": str(self.device),
-                              "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
+        self.files.write({"kind": "resume" if resume else "start", "step": state["step"], "world_size": self.world.world_size,
+                          "device": str(self.device), "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
         net: nn.Module = model
         if self.world.active:
             ids = [self.device.index] if self.device.type == "cuda" else None
