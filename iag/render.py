@@ -26,7 +26,7 @@ positive elevation looks down from above.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple, Union
@@ -42,6 +42,7 @@ from iag.io import BoxPair
 __all__ = [
     "CMAPS",
     "DEFAULT_VIEW",
+    "FIGURE_SUFFIXES",
     "PAPER_GREY",
     "PAPER_RED",
     "SUBJECT_COLOUR",
@@ -539,8 +540,8 @@ def _panel_title(panel: Panel) -> str | None:
 def render_grid(
     panels: Sequence[Sequence[Panel]],
     *,
-    row_titles: Sequence[str] | None = None,
-    column_titles: Sequence[str] | None = None,
+    row_titles: Sequence[str | None] | None = None,
+    column_titles: Sequence[str] | Mapping[int, Sequence[str]] | None = None,
     colorbar: bool = True,
     colorbar_label: str = "affordance",
     cmap: str = "paper",
@@ -559,8 +560,11 @@ def render_grid(
         panels: ``panels[r][c]`` is a :class:`CloudPanel`, an
             :class:`ImagePanel`, an RGB array or None (left blank); every row
             has the same number of columns.
-        row_titles: one per row, written rotated on the left (e.g. ``"GT"``).
-        column_titles: one per column, written above the first row.
+        row_titles: one per row (None entries allowed), written rotated on
+            the left (e.g. ``"GT"``).
+        column_titles: one per column, written above the first row; or a
+            mapping ``row -> titles`` to write titles above several rows
+            (e.g. above each band of :func:`render_columns`).
         colorbar: a shared colour bar from 0 to 1 on the right.
         colorbar_label: its label.
         cmap: ``"paper"`` or ``"viridis"`` for clouds and the colour bar.
@@ -591,8 +595,16 @@ def render_grid(
     n_rows = len(rows)
     if row_titles is not None and len(row_titles) != n_rows:
         raise InputError(f"row_titles: {len(row_titles)} titles for {n_rows} rows")
-    if column_titles is not None and len(column_titles) != n_cols:
-        raise InputError(f"column_titles: {len(column_titles)} titles for {n_cols} columns")
+    headers: dict[int, list[str]] = {}
+    if isinstance(column_titles, Mapping):
+        headers = {int(r): list(t) for r, t in column_titles.items()}
+    elif column_titles is not None:
+        headers = {0: list(column_titles)}
+    for r, titles in headers.items():
+        if not 0 <= r < n_rows:
+            raise InputError(f"column_titles: row {r} is not one of the {n_rows} rows")
+        if len(titles) != n_cols:
+            raise InputError(f"column_titles: {len(titles)} titles for {n_cols} columns")
     if not (isinstance(panel_size, (int, np.integer)) and 16 <= panel_size <= 4096):
         raise InputError(f"panel_size: expected 16..4096 pixels, got {panel_size!r}")
     if not (isinstance(dpi, (int, np.integer)) and 10 <= dpi <= 1200):
@@ -606,18 +618,25 @@ def render_grid(
         "back": back, "max_points": 50_000, "geometries": {},
     }
 
+    # Layout in pixels from the top left; every panel is size x size.
     size = int(panel_size)
     points_per_px = 72.0 / dpi
     font = font_size or max(6.0, size / 18.0 * points_per_px * 1.4)
     font_px = font / points_per_px
     title_h = int(round(font_px * 1.6)) if any(_panel_title(p) for row in rows for p in row) else 0
-    left = int(round(font_px * 2.0)) if row_titles else gap
-    top = int(round(font_px * 2.0)) if column_titles else gap
+    header_h = int(round(font_px * 2.0))
+    left = int(round(font_px * 2.0)) if row_titles and any(row_titles) else gap
     bar_w = int(round(max(10, size * 0.06))) if colorbar else 0
     right = (gap * 3 + bar_w + int(round(font_px * 4.5))) if colorbar else gap
-    cell_h = size + title_h
+    row_y = []
+    y = 0 if 0 in headers else gap
+    for r in range(n_rows):
+        if r in headers:
+            y += header_h if r == 0 else header_h - gap
+        row_y.append(y)
+        y += size + title_h + gap
     fig_w = left + n_cols * size + (n_cols - 1) * gap + right
-    fig_h = top + n_rows * cell_h + (n_rows - 1) * gap + gap
+    fig_h = y
 
     fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor=back / 255.0)
     FigureCanvasAgg(fig)
@@ -627,8 +646,11 @@ def render_grid(
         """Axes at pixel box (x from the left, y from the top)."""
         return fig.add_axes((x / fig_w, 1 - (y + h) / fig_h, w / fig_w, h / fig_h))
 
+    def text_at(x: float, y: float, text: str, **kwargs) -> None:
+        fig.text(x / fig_w, 1 - y / fig_h, text, ha="center", va="center", color=text_colour, **kwargs)
+
     for r, row in enumerate(rows):
-        y = top + r * (cell_h + gap)
+        y = row_y[r]
         for c, panel in enumerate(row):
             x = left + c * (size + gap)
             pixels = _panel_pixels(panel, size, size, options, f"panels[{r}][{c}]")
@@ -640,20 +662,15 @@ def render_grid(
                 ax.set_ylim(size, 0)
             title = _panel_title(panel)
             if title:
-                fig.text((x + size / 2) / fig_w, 1 - (y + size + title_h * 0.5) / fig_h, title,
-                         ha="center", va="center", fontsize=font * 0.85, color=text_colour)
-        if row_titles:
-            fig.text((left * 0.45) / fig_w, 1 - (y + size / 2) / fig_h, row_titles[r],
-                     ha="center", va="center", rotation=90, fontsize=font, fontweight="bold", color=text_colour)
-    if column_titles:
-        for c, title in enumerate(column_titles):
-            x = left + c * (size + gap)
-            fig.text((x + size / 2) / fig_w, 1 - (top * 0.5) / fig_h, title,
-                     ha="center", va="center", fontsize=font, fontweight="bold", color=text_colour)
+                text_at(x + size / 2, y + size + title_h * 0.5, title, fontsize=font * 0.85)
+            if r in headers and headers[r][c]:
+                text_at(x + size / 2, y - header_h * 0.5, headers[r][c], fontsize=font, fontweight="bold")
+        if row_titles and row_titles[r]:
+            text_at(left * 0.45, y + size / 2, row_titles[r], rotation=90, fontsize=font, fontweight="bold")
     if colorbar:
-        bar_top = top + size * 0.1
-        bar_h = max(n_rows * cell_h + (n_rows - 1) * gap - size * 0.2, size * 0.5)
-        cax = axes_at(left + n_cols * (size + gap) + gap, bar_top, bar_w, bar_h)
+        first, last = row_y[0], row_y[-1] + size
+        bar_h = max((last - first) - size * 0.2, size * 0.5)
+        cax = axes_at(left + n_cols * (size + gap) + gap, first + ((last - first) - bar_h) / 2, bar_w, bar_h)
         mappable = ScalarMappable(norm=Normalize(0.0, 1.0), cmap=_matplotlib_cmap(cmap))
         bar = fig.colorbar(mappable, cax=cax)
         bar.set_label(colorbar_label, fontsize=font * 0.85)
@@ -664,18 +681,31 @@ def render_grid(
 def render_columns(
     columns: Sequence[Sequence[Panel]],
     *,
-    row_titles: Sequence[str] | None = None,
+    row_titles: Sequence[str | None] | None = None,
     column_titles: Sequence[str] | None = None,
     cols: int | None = None,
+    rows: int | None = None,
+    lead: Sequence[Panel] | None = None,
+    lead_title: str = "",
     **options,
 ):
-    """Samples as columns of panels, wrapped into bands of at most ``cols`` samples.
+    """Samples as columns of panels, wrapped into bands of ``cols`` samples.
 
-    ``columns[j]`` holds the panels of sample ``j`` from top to bottom (e.g.
-    image, ground truth, prediction); every sample has the same number.
-    With ``cols`` smaller than the number of samples, the samples continue in
-    further bands below, each band repeating ``row_titles``; the last band is
-    padded with blanks. Other keyword arguments go to :func:`render_grid`.
+    Args:
+        columns: ``columns[j]`` holds the panels of sample ``j`` from top to
+            bottom (e.g. image, ground truth, prediction); every sample has
+            the same number.
+        row_titles: one per panel of a sample, repeated for every band.
+        column_titles: one per sample, written above its band.
+        cols: samples per band; None: ``ceil(samples / rows)``, or all in one band.
+        rows: the number of bands; with ``cols`` it must hold every sample.
+        lead: panels of a column put before the samples in the first band
+            (blank in later bands), e.g. the one image of an
+            image-against-many-clouds study.
+        lead_title: the lead column's title.
+        **options: passed to :func:`render_grid`.
+
+    The last band is padded with blanks.
     """
     samples = [list(col) for col in columns]
     if not samples:
@@ -687,38 +717,39 @@ def render_columns(
         raise InputError(f"column_titles: {len(column_titles)} titles for {len(samples)} samples")
     if row_titles is not None and len(row_titles) != depth:
         raise InputError(f"row_titles: {len(row_titles)} titles for {depth} panels per sample")
-    width = len(samples) if cols is None else int(cols)
-    if width < 1:
-        raise InputError(f"cols: expected a positive number of samples per band, got {cols}")
-    width = min(width, len(samples))
-    bands = math.ceil(len(samples) / width)
+    if lead is not None and len(lead) != depth:
+        raise InputError(f"lead: {len(lead)} panels, expected {depth} (one per row of a sample)")
+    count = len(samples)
+    for name, value in (("cols", cols), ("rows", rows)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
+            raise InputError(f"{name}: expected a positive int, got {value!r}")
+    if cols is None:
+        width = math.ceil(count / rows) if rows is not None else count
+    else:
+        width = int(cols)
+        if rows is not None and rows * width < count:
+            raise InputError(f"rows x cols: {rows} x {cols} holds {rows * width} samples, got {count}")
+    width = min(width, count)
+    bands = math.ceil(count / width)
     grid: list[list[Panel]] = []
-    titles: list[str] | None = [] if row_titles is not None else None
+    titles: list[str | None] | None = [] if row_titles is not None else None
+    headers: dict[int, list[str]] = {}
     for band in range(bands):
         chunk = samples[band * width : (band + 1) * width]
         chunk += [[None] * depth] * (width - len(chunk))
+        if lead is not None:
+            chunk = [list(lead) if band == 0 else [None] * depth] + chunk
         for k in range(depth):
             grid.append([sample[k] for sample in chunk])
             if titles is not None:
                 titles.append(row_titles[k])
-    if column_titles is not None and bands > 1:
-        # Only the first band's titles fit above the figure; later samples carry theirs on their top panel.
-        all_titles = list(column_titles)
-        for band in range(1, bands):
-            for c in range(width):
-                j = band * width + c
-                if j < len(samples):
-                    grid[band * depth][c] = _with_title(grid[band * depth][c], all_titles[j])
-        column_titles = all_titles[:width]
-    return render_grid(grid, row_titles=titles, column_titles=column_titles, **options)
-
-
-def _with_title(panel: Panel, title: str) -> Panel:
-    if isinstance(panel, CloudPanel):
-        return CloudPanel(panel.points, panel.values, f"{title}: {panel.title}" if panel.title else title, panel.view)
-    if isinstance(panel, ImagePanel):
-        return ImagePanel(panel.image, panel.boxes, f"{title}: {panel.title}" if panel.title else title)
-    return panel
+        if column_titles is not None:
+            names = list(column_titles[band * width : (band + 1) * width])
+            names += [""] * (width - len(names))
+            if lead is not None:
+                names = [lead_title if band == 0 else ""] + names
+            headers[band * depth] = names
+    return render_grid(grid, row_titles=titles, column_titles=headers or None, **options)
 
 
 # --------------------------------------------------------------------- output

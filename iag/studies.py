@@ -57,6 +57,8 @@ __all__ = [
     "compare_models",
     "model_name",
     "as_grounder",
+    "image_affordance",
+    "parse_affordance",
     "list_clouds",
     "same_class_clouds",
     "other_class_clouds",
@@ -137,7 +139,7 @@ def _prepare_image(grounder: Grounder, image: Any, boxes: BoxesInput, name: str 
         return image, None
     affordance = None
     if isinstance(image, (str, Path)):
-        affordance = _affordance_from_name(image)
+        affordance = image_affordance(image)
         image = load_image(image)
     if not isinstance(image, Image.Image):
         raise InputError(f"{name}: expected a PreparedImage, a PIL image or an image file, got {type(image).__name__}")
@@ -146,7 +148,7 @@ def _prepare_image(grounder: Grounder, image: Any, boxes: BoxesInput, name: str 
     return grounder.prepare_image(image, _read_boxes(boxes, f"{name} boxes"), name=f"{name} boxes"), affordance
 
 
-def _affordance_from_name(path: str | Path) -> str | None:
+def image_affordance(path: str | Path) -> str | None:
     """The affordance of a PIAD image name (``Img_Test_Bag_lift_1.jpg`` -> ``lift``), else None."""
     fields = Path(path).stem.split("_")
     if len(fields) >= 3 and fields[-3] in OBJECTS and fields[-2] in AFFORDANCE_INDEX:
@@ -192,7 +194,8 @@ def _truth(labels: Any, affordance: str | None, n: int, where: str, *, required:
     raise InputError(f"{where}: expected labels [{n}] or [{n}, {len(AFFORDANCES)}], got {list(array.shape)}")
 
 
-def _check_affordance(affordance: str | int | None, name: str = "affordance") -> str | None:
+def parse_affordance(affordance: str | int | None, name: str = "affordance") -> str | None:
+    """An affordance name (any case) or index 0..16 as its name; None stays None."""
     if affordance is None:
         return None
     if isinstance(affordance, (int, np.integer)) and not isinstance(affordance, bool):
@@ -285,7 +288,7 @@ def one_image_many_clouds(
     if not clouds:
         raise InputError("clouds: expected at least one cloud")
     prepared_image, named_affordance = _prepare_image(grounder, image, boxes)
-    affordance = _check_affordance(affordance) or named_affordance
+    affordance = parse_affordance(affordance) or named_affordance
     given_labels = _per_cell_labels(labels, len(clouds), "labels")
     read = [_read_cloud(cloud, i) for i, cloud in enumerate(clouds)]
     prepared = [c.prepared if c.prepared is not None else grounder.prepare_cloud(c.points) for c in read]
@@ -344,7 +347,7 @@ def one_cloud_many_images(
             raise InputError(f"images_with_boxes[{i}]: expected a PreparedImage or an (image, boxes) pair, got {type(item).__name__}")
         ready, named = _prepare_image(grounder, image, boxes, name=f"images_with_boxes[{i}]")
         prepared_images.append(ready)
-        given = _check_affordance(affordances[i], f"affordances[{i}]") if affordances is not None else None
+        given = parse_affordance(affordances[i], f"affordances[{i}]") if affordances is not None else None
         truth_affordances.append(given or named)
         defaults.append(Path(image).stem if isinstance(image, (str, Path)) else f"image {i}")
     source = _read_cloud(cloud, 0)
@@ -425,7 +428,7 @@ def robustness(
     grounder = as_grounder(grounder_or_model)
     conditions = _levels(kinds, levels)
     prepared_image, named_affordance = _prepare_image(grounder, image, boxes)
-    affordance = _check_affordance(affordance) or named_affordance
+    affordance = parse_affordance(affordance) or named_affordance
     source = _read_cloud(cloud, 0)
     points = np.asarray(source.points, dtype=np.float64)
     truth = _truth(labels if labels is not None else source.labels, affordance, len(points), "labels",
@@ -501,7 +504,7 @@ def compare_models(
     cells = []
     for name, (_, grounder) in zip(names, grounders):
         prepared_image, named_affordance = _prepare_image(grounder, image, boxes)
-        wanted = _check_affordance(affordance) or named_affordance
+        wanted = parse_affordance(affordance) or named_affordance
         ready = source.prepared if source.prepared is not None else grounder.prepare_cloud(source.points)
         result = grounder.ground(prepared_image, ready)
         truth = _truth(labels if labels is not None else source.labels, wanted, ready.num_points, "labels",
