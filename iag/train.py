@@ -805,7 +805,7 @@ class _Trainer:
         c = self.config
         shard = list(range(self.world.rank, len(val_set), self.world.world_size))
         result = evaluate(model, val_set, batch_size=c.batch_size * c.pairs_per_image, device=self.device,
-                          progress=False, indices=shard) if shard else None
+                          progress=False, num_workers=c.num_workers, indices=shard) if shard else None
         samples = result.samples if result is not None else []
         if self.world.active:
             gathered: list[Any] = [None] * self.world.world_size
