@@ -69,8 +69,8 @@ DEFAULT_VIEW = (20.0, -45.0)  # a three-quarter view from slightly above, as in 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 # Shading: light from the upper left, slightly towards the viewer (camera coordinates).
-_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
-_AMBIENT = 0.6
+_LIGHT = np.array([-0.3, 0.4, 0.87]) / np.linalg.norm([-0.3, 0.4, 0.87])
+_AMBIENT = 0.62
 _SPECULAR = 0.08
 _DEPTH_DARKENING = 0.15  # the farthest point is this much darker than the nearest
 _SPHERE_BLEND = 0.3  # share of the sphere profile in a disc's normal (the rest: the surface normal)
@@ -371,15 +371,18 @@ def _render(points, values, geometry: _Geometry | None, *, view, size, cmap, bac
     depth = cam[:, 2:3] + point_radius * bulge[None, :]
     valid = (pix_x >= 0) & (pix_x < big_w) & (pix_y >= 0) & (pix_y < big_h)
 
-    # z-buffer: for each covered pixel the (point, offset) pair nearest the camera.
+    # z-buffer: for each covered pixel the (point, offset) pair nearest the camera;
+    # on equal depth the lowest pair index, so the result never depends on evaluation order.
     pair = np.flatnonzero(valid.reshape(-1))
     pixel = (pix_y * big_w + pix_x).reshape(-1)[pair]
-    order = np.lexsort((-depth.reshape(-1)[pair], pixel))
-    pixel, pair = pixel[order], pair[order]
-    first = np.ones(len(pixel), dtype=bool)
-    first[1:] = pixel[1:] != pixel[:-1]
-    pixel, pair = pixel[first], pair[first]
-    point, offset = np.divmod(pair, len(dx))
+    pair_depth = depth.reshape(-1)[pair]
+    zbuffer = np.full(big_w * big_h, -np.inf)
+    np.maximum.at(zbuffer, pixel, pair_depth)
+    front = pair_depth == zbuffer[pixel]
+    owner = np.full(big_w * big_h, len(pair), dtype=np.int64)
+    np.minimum.at(owner, pixel[front], np.flatnonzero(front))
+    pixel = np.flatnonzero(owner < len(pair))
+    point, offset = np.divmod(pair[owner[pixel]], len(dx))
 
     colour = base[point]
     if shading:
