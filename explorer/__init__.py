@@ -1,0 +1,1 @@
+"""iag-explore: the viser web app for inspecting IAG live (see :mod:`explorer.app`)."""

@@ -1,0 +1,183 @@
+"""Pictures the explorer shows: the image preview with its boxes, and the matrix phi.
+
+Both are numpy images made on the server (PIL and matplotlib's Agg canvas,
+no display needed).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from PIL import Image, ImageDraw, ImageFont
+
+from iag.constants import IMAGE_SIZE
+
+__all__ = [
+    "SUBJECT_COLOR",
+    "OBJECT_COLOR",
+    "REGION_COLOR",
+    "SELECTED_COLOR",
+    "object_regions",
+    "region_of_pixel",
+    "preview_image",
+    "region_close_up",
+    "SimilarityFigure",
+]
+
+SUBJECT_COLOR = (255, 215, 0)  # yellow, as the paper draws the subject box
+OBJECT_COLOR = (230, 0, 0)  # red, the object box
+REGION_COLOR = (255, 255, 255)
+SELECTED_COLOR = (0, 200, 255)
+# The published network widens the object ROI by half a feature cell on the
+# right (x2 + 0.5 on the 7x7 map of a stride-32 backbone), see the reference spec.
+_ROI_PAD_NETWORK_PX = 0.5 * IMAGE_SIZE / 7
+
+
+def object_regions(object_box: tuple[float, float, float, float], image_size: tuple[int, int]) -> np.ndarray:
+    """``[16, 4]`` the 4x4 ROI-Align bins of the object box, ``x1, y1, x2, y2`` in image pixels.
+
+    Row ``r * 4 + c`` is the bin in row ``r`` (top to bottom) and column ``c``
+    (left to right): column ``r * 4 + c`` of phi. The ROI includes the
+    network's half-cell widening on the right, clipped to the image.
+    """
+    width, height = image_size
+    x1, y1, x2, y2 = (float(v) for v in object_box)
+    x2 = min(x2 + _ROI_PAD_NETWORK_PX * width / IMAGE_SIZE, float(width))
+    xs = np.linspace(x1, x2, 5)
+    ys = np.linspace(y1, y2, 5)
+    regions = np.empty((16, 4), dtype=np.float64)
+    for r in range(4):
+        for c in range(4):
+            regions[r * 4 + c] = (xs[c], ys[r], xs[c + 1], ys[r + 1])
+    return regions
+
+
+def region_of_pixel(regions: np.ndarray, x: float, y: float) -> int | None:
+    """The index of the region holding pixel ``(x, y)``, or None outside all of them."""
+    inside = (regions[:, 0] <= x) & (x <= regions[:, 2]) & (regions[:, 1] <= y) & (y <= regions[:, 3])
+    hits = np.flatnonzero(inside)
+    return int(hits[0]) if hits.size else None
+
+
+def preview_image(
+    image: Image.Image,
+    subject: tuple[float, float, float, float] | None,
+    object_box: tuple[float, float, float, float] | None,
+    *,
+    max_size: int = 480,
+    regions: np.ndarray | None = None,
+    region_weights: np.ndarray | None = None,
+    selected_region: int | None = None,
+) -> np.ndarray:
+    """``[h, w, 3]`` uint8: ``image`` scaled to ``max_size`` on its longer side, with both boxes drawn.
+
+    Args:
+        image: the RGB image the boxes refer to.
+        subject / object_box: ``x1, y1, x2, y2`` in the image's pixels, or None.
+        regions: ``[16, 4]`` bins to outline (see :func:`object_regions`).
+        region_weights: ``[16]`` in [0, 1] to shade the bins with (a row of phi).
+        selected_region: a bin to outline in the selection colour.
+    """
+    scale = max_size / max(image.width, image.height)
+    size = (max(1, round(image.width * scale)), max(1, round(image.height * scale)))
+    canvas = image.convert("RGB").resize(size, Image.BILINEAR) if size != image.size else image.convert("RGB").copy()
+    line = max(2, round(max(size) / 160))
+    if regions is not None and region_weights is not None:
+        shade = Image.new("RGBA", size, (0, 0, 0, 0))
+        shade_draw = ImageDraw.Draw(shade)
+        for box, weight in zip(regions, np.clip(region_weights, 0.0, 1.0)):
+            shade_draw.rectangle(list(box * scale), fill=SELECTED_COLOR + (int(15 + 125 * weight),))
+        canvas = Image.alpha_composite(canvas.convert("RGBA"), shade).convert("RGB")
+    draw = ImageDraw.Draw(canvas)
+    if regions is not None:
+        for box in regions:
+            draw.rectangle(list(box * scale), outline=REGION_COLOR, width=1)
+    font = ImageFont.load_default(size=max(11, round(max(size) / 32)))
+    for box, colour, label in ((subject, SUBJECT_COLOR, "subject"), (object_box, OBJECT_COLOR, "object")):
+        if box is None:
+            continue
+        x1, y1, x2, y2 = (v * scale for v in box)
+        draw.rectangle([x1, y1, x2, y2], outline=colour, width=line)
+        text_y = y1 - font.size - 3 if y1 - font.size - 3 >= 0 else y1 + line + 1
+        draw.text((x1 + line + 1, text_y), label, fill=colour, font=font, stroke_width=1, stroke_fill=(0, 0, 0))
+    if regions is not None and selected_region is not None:
+        draw.rectangle(list(regions[selected_region] * scale), outline=SELECTED_COLOR, width=line + 1)
+    return np.asarray(canvas)
+
+
+def region_close_up(
+    image: Image.Image,
+    object_box: tuple[float, float, float, float],
+    *,
+    size: int = 320,
+    region_weights: np.ndarray | None = None,
+    selected_region: int | None = None,
+) -> np.ndarray:
+    """``[h, w, 3]`` uint8: the object box's neighbourhood enlarged to ``size``, its 4x4 regions drawn."""
+    regions = object_regions(object_box, image.size)
+    x1, y1 = regions[:, 0].min(), regions[:, 1].min()
+    x2, y2 = regions[:, 2].max(), regions[:, 3].max()
+    margin = 0.12 * max(x2 - x1, y2 - y1)
+    left, top = max(0.0, x1 - margin), max(0.0, y1 - margin)
+    right, bottom = min(float(image.width), x2 + margin), min(float(image.height), y2 + margin)
+    crop = image.crop((int(left), int(top), int(np.ceil(right)), int(np.ceil(bottom))))
+    scale = size / max(crop.width, crop.height)
+    crop = crop.resize((max(1, round(crop.width * scale)), max(1, round(crop.height * scale))), Image.BILINEAR)
+    shift = np.array([int(left), int(top)] * 2, dtype=np.float64)
+    moved = (regions - shift) * scale
+    box = tuple((np.asarray(object_box, dtype=np.float64) - shift) * scale)
+    return preview_image(
+        crop, None, box, max_size=size, regions=moved, region_weights=region_weights, selected_region=selected_region
+    )
+
+
+class SimilarityFigure:
+    """The cross-similarity phi ``[64, 16]`` as a picture with labelled axes.
+
+    Rows are the 64 sa3 centres of the cloud, columns the 16 object-box
+    regions of the image (row-major 4x4). One figure per client, redrawn in
+    place (making a figure is the slow part).
+    """
+
+    def __init__(self, width_px: int = 340, height_px: int = 370, dpi: int = 100):
+        self.figure = Figure(figsize=(width_px / dpi, height_px / dpi), dpi=dpi)
+        self.canvas = FigureCanvasAgg(self.figure)
+        self.axes = self.figure.add_axes((0.17, 0.12, 0.62, 0.8))
+        self.colorbar_axes = self.figure.add_axes((0.83, 0.12, 0.04, 0.8))
+        self.picture = self.axes.imshow(np.zeros((64, 16)), aspect="auto", cmap="magma", interpolation="nearest")
+        self.figure.colorbar(self.picture, cax=self.colorbar_axes)
+        self.colorbar_axes.tick_params(labelsize=7)
+        self.axes.set_xlabel("image region j (4x4, row-major)", fontsize=8)
+        self.axes.set_ylabel("sa3 centre i", fontsize=8)
+        self.axes.set_xticks(range(0, 16, 3))
+        self.axes.set_yticks(range(0, 64, 8))
+        self.axes.tick_params(labelsize=7)
+        self.title = self.axes.set_title("phi[i, j]", fontsize=9)
+        self.row_mark = Rectangle((-0.5, -0.5), 16, 1, fill=False, edgecolor="#00c8ff", linewidth=1.6, visible=False)
+        self.column_mark = Rectangle((-0.5, -0.5), 1, 64, fill=False, edgecolor="#00c8ff", linewidth=1.6, visible=False)
+        self.axes.add_patch(self.row_mark)
+        self.axes.add_patch(self.column_mark)
+
+    def render(self, phi: np.ndarray | None, row: int | None = None, column: int | None = None) -> np.ndarray:
+        """``[h, w, 3]`` uint8 of ``phi [64, 16]`` (blank when None) with the chosen row / column outlined."""
+        if phi is None:
+            data = np.zeros((64, 16))
+            self.picture.set_data(data)
+            self.picture.set_clim(0.0, 1.0)
+            self.title.set_text("phi: no grounding yet")
+        else:
+            data = np.asarray(phi, dtype=np.float64)
+            self.picture.set_data(data)
+            low, high = float(data.min()), float(data.max())
+            self.picture.set_clim(low, high if high > low else low + 1e-6)
+            self.title.set_text("phi[i, j], before softmax")
+        self.row_mark.set_visible(row is not None)
+        if row is not None:
+            self.row_mark.set_xy((-0.5, row - 0.5))
+        self.column_mark.set_visible(column is not None)
+        if column is not None:
+            self.column_mark.set_xy((column - 0.5, -0.5))
+        self.canvas.draw()
+        return np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()

@@ -1,0 +1,113 @@
+"""Live grounding: the heatmap on the cloud, the top-3 affordances, and how long grounding took.
+
+:func:`build_summary_panel` is the line at the top of the sidebar (top-3
+with probabilities, the server time of the last grounding, what is being
+grounded). :func:`build_grounding_panel` holds the display: the model (when
+several are loaded), the colour map with its colour bar, the binary mask at
+a threshold, and the point size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from explorer.colors import COLORMAPS, colorbar_image, heat_colors, mask_colors
+from explorer.panels import escape_markdown, user_event
+from explorer.session import ClientSession
+
+__all__ = ["build_summary_panel", "build_grounding_panel", "prediction_colors"]
+
+
+def prediction_colors(session: ClientSession) -> np.ndarray | None:
+    """``[N, 3]`` uint8 colours of the current prediction under the display settings; None before one."""
+    state = session.state
+    result = state.current_result()
+    if result is None:
+        return None
+    heatmap = result.grounding.heatmap
+    if state.show_mask:
+        return mask_colors(heatmap, state.threshold, state.colormap)
+    return heat_colors(heatmap, state.colormap)
+
+
+def build_summary_panel(gui: viser.GuiApi, session: ClientSession) -> None:
+    state = session.state
+    summary = gui.add_markdown("Loading ...")
+
+    @session.on_redraw
+    def _(changes: frozenset[str]) -> None:
+        if not changes & {"grounding", "image", "cloud"}:
+            return
+        image = state.image.name if state.image is not None else "none"
+        cloud = state.cloud.name if state.cloud is not None else "none"
+        inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
+        result = state.result
+        if state.problem is not None and not state.is_current:
+            summary.content = f"**Not grounded:** {escape_markdown(state.problem)}  \n{inputs}"
+            return
+        if result is None:
+            summary.content = f"Waiting for an image and a cloud.  \n{inputs}"
+            return
+        top = " · ".join(
+            (f"**{name} {100 * p:.1f}%**" if k == 0 else f"{name} {100 * p:.1f}%") for k, (name, p) in enumerate(result.grounding.top)
+        )
+        summary.content = f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
+
+
+def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
+    state, context, view = session.state, session.context, session.view
+
+    with gui.add_folder("Heatmap"):
+        model = gui.add_dropdown("Model", context.model_names, initial_value=state.model, visible=len(context.model_names) > 1)
+        colormap = gui.add_dropdown("Colour map", COLORMAPS, initial_value=state.colormap, hint="grey-red: the paper's; viridis: perceptual")
+        colorbar = gui.add_image(colorbar_image(state.colormap), label="heatmap value")
+        show_mask = gui.add_checkbox("Binary mask", state.show_mask, hint="colour points at or above the threshold only")
+        threshold = gui.add_slider("Threshold", 0.0, 1.0, 0.01, state.threshold)
+        point_size = gui.add_slider("Point size", 0.005, 0.08, 0.0025, state.point_size)
+        top = gui.add_markdown("")
+
+    @model.on_update
+    def _(event) -> None:
+        if user_event(event):
+            state.set_model(model.value)
+            session.changed("model")
+
+    @colormap.on_update
+    def _(event) -> None:
+        state.set_colormap(colormap.value)
+        session.changed("display")
+
+    @show_mask.on_update
+    def _(event) -> None:
+        state.show_mask = bool(show_mask.value)
+        session.changed("display")
+
+    @threshold.on_update
+    def _(event) -> None:
+        state.threshold = float(threshold.value)
+        session.changed("display")
+
+    @point_size.on_update
+    def _(event) -> None:
+        state.point_size = float(point_size.value)
+        session.changed("display", "compare")
+
+    @session.on_redraw
+    def _(changes: frozenset[str]) -> None:
+        if "display" in changes:
+            colorbar.image = colorbar_image(state.colormap, threshold=state.threshold if state.show_mask else None)
+        if not changes & {"grounding", "display", "cloud"}:
+            return
+        prepared = state.prepared
+        colours = prediction_colors(session)
+        if prepared is None:
+            return
+        points = prepared.normalised
+        if colours is None or colours.shape[0] != points.shape[0]:
+            colours = np.full((points.shape[0], 3), 190, dtype=np.uint8)
+        view.show_prediction(points, colours, state.point_size)
+        result = state.result
+        if result is not None:
+            rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.top)
+            top.content = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"

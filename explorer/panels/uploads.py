@@ -1,0 +1,69 @@
+"""Uploads: an interaction image (JPEG, PNG, WebP) and a point cloud (any format iag-infer reads).
+
+Uploads are capped (20 MB, 20 megapixels, 500k points before resampling).
+A bad file gives a notification saying what is wrong and changes nothing
+else. The uploaded file's name only labels it; it is never used as a path.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import viser
+
+from iag.errors import IagError
+from iag.io import CLOUD_SUFFIXES
+
+from explorer.session import ClientSession
+from explorer.state import MAX_UPLOAD_BYTES, MAX_UPLOAD_POINTS, UPLOAD_IMAGE_SUFFIXES, read_cloud_upload, read_image_upload, safe_name
+
+__all__ = ["build_uploads_panel"]
+
+log = logging.getLogger(__name__)
+
+
+def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
+    state, context = session.state, session.context
+    with gui.add_folder("Upload"):
+        gui.add_markdown(
+            f"Images: {', '.join(UPLOAD_IMAGE_SUFFIXES)}. Clouds: {', '.join(CLOUD_SUFFIXES)} "
+            f"(PIAD point files keep their labels). At most {MAX_UPLOAD_BYTES // 1_000_000} MB, "
+            f"20 megapixels, {MAX_UPLOAD_POINTS:,} points."
+        )
+        image_button = gui.add_upload_button("Upload image", icon=viser.Icon.PHOTO, mime_type="image/jpeg,image/png,image/webp")
+        cloud_button = gui.add_upload_button("Upload point cloud", icon=viser.Icon.CUBE)
+
+    @image_button.on_upload
+    def _(event) -> None:
+        upload = image_button.value
+        try:
+            image = read_image_upload(upload.content, upload.name)
+        except IagError as exc:
+            session.notify("Image not loaded", str(exc), error=True)
+            return
+        except Exception as exc:  # a decoder failure we did not foresee must not end the session
+            log.exception("reading an uploaded image failed")
+            session.notify("Image not loaded", f"{safe_name(upload.name)}: could not be read ({type(exc).__name__})", error=True)
+            return
+        state.set_image(image)
+        session.changed("image", "boxes")
+        width, height = image.size
+        session.notify("Image loaded", f"{image.name} ({width}x{height}). The object box is the whole image: draw the boxes (Boxes).")
+
+    @cloud_button.on_upload
+    def _(event) -> None:
+        upload = cloud_button.value
+        name = safe_name(upload.name)
+        try:
+            cloud = read_cloud_upload(upload.content, upload.name, context.upload_key(name))
+            state.set_cloud(cloud)
+        except IagError as exc:
+            session.notify("Point cloud not loaded", str(exc), error=True)
+            return
+        except Exception as exc:
+            log.exception("reading an uploaded cloud failed")
+            session.notify("Point cloud not loaded", f"{name}: could not be read ({type(exc).__name__})", error=True)
+            return
+        session.changed("cloud")
+        labels = "with ground truth" if cloud.labels is not None else "no ground truth"
+        session.notify("Point cloud loaded", f"{cloud.name}: {cloud.num_points:,} points, {labels}.")

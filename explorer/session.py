@@ -1,0 +1,142 @@
+"""One connected browser tab: its state, its scene, and the loop that keeps them in step.
+
+Panels change the :class:`~explorer.state.ExplorerState` and call
+:meth:`ClientSession.changed` with what changed. A single worker thread per
+client then grounds (when an input of the network changed) and calls every
+panel's redraw function, in one ``client.atomic()`` block. Requests that
+arrive while it works are merged, so a fast drag on the image re-grounds as
+often as the CPU allows and always ends on the latest box.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+import viser
+
+from explorer.scene import SceneView
+from explorer.state import ExplorerContext, ExplorerState
+
+__all__ = ["ClientSession", "INPUT_CHANGES", "Redraw"]
+
+log = logging.getLogger(__name__)
+
+# Changes that need a new grounding; anything else only redraws.
+INPUT_CHANGES = frozenset({"image", "boxes", "cloud", "model"})
+Redraw = Callable[[frozenset[str]], None]
+
+
+class ClientSession:
+    """The explorer of one client: per-client state, scene handles and GUI redraws.
+
+    Args:
+        client: the viser client (its ``gui`` and ``scene`` are this tab's own).
+        context: what all clients share.
+    """
+
+    def __init__(self, client: viser.ClientHandle, context: ExplorerContext):
+        self.client = client
+        self.context = context
+        self.state = ExplorerState(context)
+        self.view = SceneView(client.scene)
+        self._redraws: list[Redraw] = []
+        self._starters: list[Callable[[], None]] = []
+        self._lock = threading.Lock()
+        self._pending: set[str] = set()
+        self._scheduled = False
+        self._idle = threading.Event()
+        self._idle.set()
+        self._closed = False
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"explorer-client-{client.client_id}")
+        self.updates = 0  # completed update passes (tests wait on it)
+        self.last_pass_seconds = 0.0  # server time of the last pass: grounding and every redraw
+
+    # -- wiring ------------------------------------------------------------
+
+    def on_redraw(self, redraw: Redraw) -> Redraw:
+        """Register ``redraw(changes)``, called after every update pass (usable as a decorator)."""
+        self._redraws.append(redraw)
+        return redraw
+
+    def on_start(self, start: Callable[[], None]) -> Callable[[], None]:
+        """Register ``start()``, called once when every panel is built (e.g. to pick a first sample)."""
+        self._starters.append(start)
+        return start
+
+    def start(self) -> None:
+        """Run the registered start functions, then one full redraw."""
+        for start in self._starters:
+            start()
+        self.changed("image", "boxes", "cloud", "display", "compare", "selection")
+
+    def notify(self, title: str, body: str, *, error: bool = False) -> None:
+        """Show a notification in this tab only."""
+        try:
+            self.client.add_notification(title, body, color="red" if error else "blue", auto_close_seconds=None if error else 6.0)
+        except Exception:  # a tab that just closed; nothing to tell
+            log.debug("notification to a closed client dropped", exc_info=True)
+
+    # -- the update loop ---------------------------------------------------
+
+    def changed(self, *changes: str) -> None:
+        """Schedule an update pass for ``changes`` (returns at once)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._pending.update(changes)
+            self._idle.clear()
+            if self._scheduled:
+                return
+            self._scheduled = True
+        self._worker.submit(self._run)
+
+    def update_now(self, *changes: str) -> None:
+        """Run an update pass for ``changes`` in this thread (start-up and tests)."""
+        with self._lock:
+            self._pending.update(changes)
+        self._pass()
+
+    def wait_idle(self, timeout: float = 10.0) -> bool:
+        """Block until no update is pending or running; False on timeout."""
+        return self._idle.wait(timeout)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            self._pending.clear()
+        self._worker.shutdown(wait=False, cancel_futures=True)
+        self._idle.set()
+
+    def _run(self) -> None:
+        with self._lock:
+            self._scheduled = False
+        try:
+            self._pass()
+        finally:
+            with self._lock:
+                if not self._pending and not self._scheduled:
+                    self._idle.set()
+
+    def _pass(self) -> None:
+        with self._lock:
+            changes = frozenset(self._pending)
+            self._pending.clear()
+        if not changes:
+            return
+        started = time.perf_counter()
+        if changes & INPUT_CHANGES:
+            self.state.ground()
+            changes = changes | {"grounding"}
+        try:
+            with self.client.atomic():
+                for redraw in self._redraws:
+                    redraw(changes)
+        except Exception as exc:  # a redraw bug must not take the tab down
+            log.exception("redraw failed")
+            self.notify("Display error", f"{type(exc).__name__}: {exc}", error=True)
+        self.last_pass_seconds = time.perf_counter() - started
+        self.updates += 1

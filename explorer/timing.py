@@ -1,0 +1,111 @@
+"""How long the explorer takes to re-ground after a box or image change, on this machine.
+
+    python -m explorer.timing [--data DIR] [--checkpoint CKPT | --config demo|published] [--repeats 30]
+
+Grounds one dataset sample through the same state object the app uses, then
+moves the object box (or swaps the image) ``repeats`` times and prints the
+median and 95th percentile of the server time per re-grounding, as JSON.
+Without ``--checkpoint`` the model has fresh weights of ``--config``
+(timings do not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import iag
+from iag.errors import IagError
+from iag.inference import Grounder
+from iag.model import IAG, IAGConfig
+
+from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA
+from explorer.catalog import DatasetCatalog
+from explorer.state import ExplorerContext, ExplorerState
+
+CONFIGS = {
+    "published": IAGConfig(),
+    "demo": IAGConfig(image_backbone="mobilenet_v3_small", dim=128, point_width=0.25),
+}
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    ordered = sorted(values)
+    return {
+        "median_ms": round(1000 * statistics.median(ordered), 1),
+        "p95_ms": round(1000 * ordered[min(len(ordered) - 1, int(round(0.95 * (len(ordered) - 1))))], 1),
+    }
+
+
+def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
+    catalog = context.catalog
+    items = catalog.filter_images("Test") or list(catalog.images)
+    state = ExplorerState(context)
+    first = items[0]
+    state.set_image(context.dataset_image(first))
+    started = time.perf_counter()
+    state.set_cloud(context.dataset_cloud(catalog.default_cloud(first)))
+    encode = time.perf_counter() - started
+    state.ground()
+    width, height = state.image.size
+    rng = np.random.default_rng(0)
+    box_times, ground_times = [], []
+    for _ in range(repeats):
+        x1, y1 = rng.uniform(0, 0.5 * width), rng.uniform(0, 0.5 * height)
+        started = time.perf_counter()
+        state.set_box("object", (x1, y1, x1 + 0.4 * width, y1 + 0.4 * height))
+        result = state.ground()
+        box_times.append(time.perf_counter() - started)
+        ground_times.append(result.seconds)
+    image_times = []
+    images = [context.dataset_image(item) for item in items[: max(2, min(len(items), 8))]]
+    for k in range(repeats):
+        image = images[k % len(images)]
+        started = time.perf_counter()
+        state.set_image(image)
+        state.ground()
+        image_times.append(time.perf_counter() - started)
+    return {
+        "box_change": _percentiles(box_times),
+        "box_change_forward_only": _percentiles(ground_times),
+        "image_change_cached_file": _percentiles(image_times),
+        "cloud_encoding_ms": round(1000 * encode, 1),
+        "repeats": repeats,
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m explorer.timing", description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser.add_argument("--setting", default="Seen")
+    parser.add_argument("--checkpoint", type=Path, default=None, help=f"a model file (default: fresh weights of --config; {DEFAULT_CHECKPOINT} is the app's)")
+    parser.add_argument("--config", choices=tuple(CONFIGS), default="demo")
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args(argv)
+    try:
+        if args.checkpoint is not None:
+            model, name = iag.load_model(args.checkpoint), args.checkpoint.name
+        else:
+            torch.manual_seed(0)
+            model, name = IAG(CONFIGS[args.config]).eval(), f"fresh {args.config}"
+        context = ExplorerContext({"model": Grounder(model)}, DatasetCatalog.scan(args.data, args.setting))
+        context.warm_up()
+        report = {"model": name, "config": model.config.to_dict(), **measure(context, args.repeats)}
+    except IagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""The explorer in headless Chromium: connect, choose a sample, draw a box, see colours, upload.
+
+The app runs in this process on a free loopback port; the tests drive the
+page with Playwright and check the server's per-client state and scene
+handles (what the browser was sent). Screenshots: /tmp/explorer_shots/.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser.transforms as vtf
+from PIL import Image
+
+from explorer.app import ExplorerApp, create_app
+from explorer.colors import heat_colors
+from explorer.session import ClientSession
+
+from test_explorer_state import build_small_checkpoint, build_tiny_tree
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
+SHOTS = Path("/tmp/explorer_shots")
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    root = tmp_path_factory.mktemp("explorer")
+    tree = build_tiny_tree(root / "piad")
+    checkpoint = build_small_checkpoint(root / "small.pt")
+    explorer = create_app(tree, "Seen", [checkpoint], host="127.0.0.1", port=0)
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    try:
+        yield explorer
+    finally:
+        explorer.stop()
+
+
+def wait_for(condition: Callable[[], object], timeout: float = 20.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def open_explorer(app: ExplorerApp, page) -> ClientSession:
+    """Load the page; the new client's session once it has grounded its first sample."""
+    before = set(app.sessions)
+    page.goto(f"http://127.0.0.1:{app.port}/")
+    new = wait_for(lambda: sorted(set(app.sessions) - before), what="the page to connect")  # client ids start at 0
+    session = app.session(new[0])
+    wait_for(lambda: session.state.is_current and session.wait_idle(0.1), what="the first grounding")
+    return session
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick ``option`` in the dropdown labelled ``label``."""
+    page.get_by_role("combobox", name=label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def shown_colours(session: ClientSession) -> np.ndarray:
+    return np.asarray(session.view.prediction.colors).copy()
+
+
+def screen_position(page, session: ClientSession, world: np.ndarray) -> tuple[float, float]:
+    """Page coordinates of a world point, from the camera the browser reported (OpenCV convention)."""
+    camera = session.client.camera
+    rotation = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    local = rotation.T @ (np.asarray(world, dtype=np.float64) - np.asarray(camera.position))
+    width, height = camera.image_width, camera.image_height
+    focal = (height / 2.0) / np.tan(camera.fov / 2.0)
+    u = focal * local[0] / local[2] + width / 2.0
+    v = focal * local[1] / local[2] + height / 2.0
+    canvases = [c.bounding_box() for c in page.locator("canvas").all()]
+    box = max((b for b in canvases if b), key=lambda b: b["width"] * b["height"])
+    return box["x"] + u * box["width"] / width, box["y"] + v * box["height"] / height
+
+
+def test_page_connects_and_each_tab_keeps_its_sample(app, page, browser):
+    session = open_explorer(app, page)
+    state = session.state
+    assert state.image.name == "Img_Test_Bag_lift_1" and state.cloud.name == "Point_Test_Bag_1"
+    # What the browser was sent: the paper's grey-red of this grounding's heatmap.
+    np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
+
+    choose(page, "Image", "Img_Test_Chair_sit_1")
+    wait_for(lambda: state.image.name == "Img_Test_Chair_sit_1" and state.is_current and session.wait_idle(0.1), what="the chosen sample")
+    assert state.cloud.name == "Point_Test_Chair_1"  # its test pair came with it
+    assert state.boxes["object"] == pytest.approx(state.image.boxes.object)
+    np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
+    page.screenshot(path=str(SHOTS / "chosen_sample.png"))
+
+    # A second tab starts on its own sample and does not see the first one's choice.
+    other_context = browser.new_context(viewport={"width": 1200, "height": 800})
+    try:
+        other = open_explorer(app, other_context.new_page())
+        assert other is not session and other.state.image.name == "Img_Test_Bag_lift_1"
+        assert state.image.name == "Img_Test_Chair_sit_1"
+    finally:
+        other_context.close()
+
+
+def test_box_drawn_with_the_mouse(app, page):
+    session = open_explorer(app, page)
+    state, view = session.state, session.view
+    before = shown_colours(session)
+    page.get_by_role("tab", name="Boxes").click()
+    choose(page, "Draw", "object")
+    wait_for(lambda: state.draw_mode == "object", what="draw mode")
+    wait_for(lambda: session.client.camera.update_timestamp > 0, what="the camera state")
+
+    width, height = state.image.size
+    start, end = (0.15 * width, 0.2 * height), (0.7 * width, 0.55 * height)
+    x0, y0 = screen_position(page, session, view.pixel_to_world(*start))
+    x1, y1 = screen_position(page, session, view.pixel_to_world(*end))
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for t in np.linspace(0.0, 1.0, 12)[1:]:
+        page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+        page.wait_for_timeout(40)
+    page.mouse.up()
+
+    expected = (*start, *end)
+    # Within 2% of the image: a screen pixel here is about 0.4% of its height.
+    tolerance = 0.02 * max(width, height)
+    wait_for(
+        lambda: np.allclose(state.boxes["object"], expected, atol=tolerance) and state.is_current and session.wait_idle(0.1),
+        what=f"object box {expected} (have {state.boxes['object']})",
+    )
+    after = shown_colours(session)
+    assert not np.array_equal(after, before)  # the heatmap moved with the box
+    np.testing.assert_array_equal(after, heat_colors(state.result.grounding.heatmap))
+    page.screenshot(path=str(SHOTS / "box_drawn.png"))
+
+
+def _png(size=(96, 64)) -> bytes:
+    buffer = io.BytesIO()
+    gradient = np.linspace(0, 255, size[0], dtype=np.uint8)[None, :, None].repeat(size[1], 0).repeat(3, 2)
+    Image.fromarray(gradient).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def test_image_upload_and_a_bad_upload(app, page):
+    session = open_explorer(app, page)
+    state = session.state
+    image_input = page.locator("input[type=file]").first
+    image_input.set_input_files(files=[{"name": "my photo.png", "mimeType": "image/png", "buffer": _png()}])
+    wait_for(lambda: state.image.source == "upload" and state.is_current and session.wait_idle(0.1), what="the uploaded image grounded")
+    assert state.image.name == "my photo.png" and state.image.size == (96, 64)
+    assert state.boxes["object"] == (0.0, 0.0, 96.0, 64.0)
+    page.get_by_text("Image loaded").first.wait_for(timeout=10_000)
+
+    updates = session.updates
+    image_input.set_input_files(files=[{"name": "notes.jpg", "mimeType": "image/jpeg", "buffer": b"plain text, not an image\n" * 40}])
+    page.get_by_text("Image not loaded").first.wait_for(timeout=10_000)
+    assert page.get_by_text("notes.jpg").first.is_visible()
+    page.screenshot(path=str(SHOTS / "bad_upload.png"))
+    assert state.image.name == "my photo.png" and session.updates == updates
+
+    # Still working: a dataset image grounds as before.
+    choose(page, "Image", "Img_Test_Chair_sit_1")
+    wait_for(lambda: state.image.name == "Img_Test_Chair_sit_1" and state.is_current and session.wait_idle(0.1), what="grounding after the bad upload")
+    np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))

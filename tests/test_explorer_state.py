@@ -1,0 +1,366 @@
+"""The explorer's logic without a browser: dataset index, boxes, grounding on changes, clients, uploads."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+import iag
+from iag.errors import DatasetError, FileFormatError, IagError, InputError
+from iag.inference import Grounder
+from iag.io import load_image, read_labelme_boxes, read_piad_points
+from iag.metrics import per_sample_metrics
+from iag.model import IAG, IAGConfig
+
+from explorer.catalog import ALL, DatasetCatalog
+from explorer.colors import heat_colors, mask_colors
+from explorer.figures import object_regions, region_of_pixel
+from explorer.state import (
+    IMAGE_AFFORDANCE,
+    MAX_UPLOAD_BYTES,
+    ExplorerContext,
+    ExplorerState,
+    clamp_box,
+    read_cloud_upload,
+    read_image_upload,
+    safe_name,
+)
+
+SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+SMALL_CONFIG = IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125)
+
+
+# ------------------------------------------------------------------ builders (also used by the browser tests)
+
+
+def build_tiny_tree(root: Path) -> Path:
+    """A PIAD-format Seen tree from the four real samples: test lists, and a training split found by name.
+
+    Test: Bag/lift and Chair/sit, each with its cloud on the same list line.
+    Train: copies of the same files under training names, without lists.
+    """
+    if not SAMPLES.is_dir():
+        pytest.skip(f"the PIAD samples are not here ({SAMPLES})")
+    seen = root / "Seen"
+    lists: dict[str, list[str]] = {"Img": [], "Box": [], "Point": []}
+    for obj, aff in (("Bag", "lift"), ("Chair", "sit")):
+        for split in ("Test", "Train"):
+            img = seen / "Img" / split / obj / aff / f"Img_{split}_{obj}_{aff}_1.jpg"
+            box = seen / "Box" / split / obj / aff / f"Img_{split}_{obj}_{aff}_1.json"
+            pts = seen / "Point" / split / obj / f"Point_{split}_{obj}_1.txt"
+            for path, source in ((img, f"Img_Test_{obj}_{aff}_1.jpg"), (box, f"Img_Test_{obj}_{aff}_1.json"), (pts, f"Point_Test_{obj}_1.txt")):
+                path.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(SAMPLES / source, path)
+            if split == "Test":
+                lists["Img"].append(str(img.relative_to(root)))
+                lists["Box"].append(str(box.relative_to(root)))
+                lists["Point"].append(str(pts.relative_to(root)))
+    for kind, lines in lists.items():
+        (seen / f"{kind}_Test.txt").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def build_small_checkpoint(path: Path) -> Path:
+    """A fast model with fresh seeded weights, saved as a checkpoint.
+
+    The weight matrices are drawn with Kaiming-normal scale: PyTorch's default
+    initialisation shrinks activations layer by layer, so that a fresh network
+    answers nearly the same whatever the box; this one visibly depends on it.
+    """
+    torch.manual_seed(0)
+    model = IAG(SMALL_CONFIG)
+    with torch.no_grad():
+        for parameter in model.parameters():
+            if parameter.dim() >= 2:
+                torch.nn.init.kaiming_normal_(parameter)
+    iag.save_checkpoint(path, model)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory) -> Path:
+    return build_tiny_tree(tmp_path_factory.mktemp("piad"))
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    return build_small_checkpoint(tmp_path_factory.mktemp("model") / "small.pt")
+
+
+@pytest.fixture(scope="module")
+def context(tree, checkpoint) -> ExplorerContext:
+    grounder = Grounder(iag.load_model(checkpoint), device="cpu")
+    return ExplorerContext({"small": grounder}, DatasetCatalog.scan(tree, "Seen"))
+
+
+def _state_on(context: ExplorerContext, name: str = "Img_Test_Chair_sit_1") -> ExplorerState:
+    state = ExplorerState(context)
+    item = context.catalog.image(name)
+    state.set_image(context.dataset_image(item))
+    state.set_cloud(context.dataset_cloud(context.catalog.default_cloud(item)))
+    return state
+
+
+# ------------------------------------------------------------------ dataset index
+
+
+def test_catalog_reads_lists_and_names(tree):
+    catalog = DatasetCatalog.scan(tree, "Seen")
+    assert sorted(i.name for i in catalog.images) == [
+        "Img_Test_Bag_lift_1", "Img_Test_Chair_sit_1", "Img_Train_Bag_lift_1", "Img_Train_Chair_sit_1",
+    ]
+    assert sorted(c.name for c in catalog.clouds) == ["Point_Test_Bag_1", "Point_Test_Chair_1", "Point_Train_Bag_1", "Point_Train_Chair_1"]
+    chair = catalog.image("Img_Test_Chair_sit_1")
+    assert (chair.object_class, chair.affordance, chair.split) == ("Chair", "sit", "Test")
+    assert chair.box_path.name == "Img_Test_Chair_sit_1.json"
+    assert chair.paired_cloud.name == "Point_Test_Chair_1.txt"  # line 2 of Point_Test.txt
+    assert catalog.default_cloud(chair).path == chair.paired_cloud
+    # A training image has no pair; its default cloud is one of its class in its split.
+    train = catalog.image("Img_Train_Bag_lift_1")
+    assert train.paired_cloud is None and catalog.default_cloud(train).name == "Point_Train_Bag_1"
+
+
+def test_catalog_filters(tree):
+    catalog = DatasetCatalog.scan(tree, "Seen")
+    assert [i.name for i in catalog.filter_images("Test", "Bag", ALL)] == ["Img_Test_Bag_lift_1"]
+    assert [i.name for i in catalog.filter_images(ALL, ALL, "sit")] == ["Img_Test_Chair_sit_1", "Img_Train_Chair_sit_1"]
+    assert catalog.filter_images("Test", "Chair", "lift") == []
+    assert catalog.object_classes("Train") == ("Bag", "Chair")  # in OBJECTS order
+    assert catalog.affordances(ALL, "Bag") == ("lift",)
+    assert [c.name for c in catalog.clouds_for("Chair", "Test")] == ["Point_Test_Chair_1"]
+    with pytest.raises(InputError, match="Img_Test_Nope"):
+        catalog.image("Img_Test_Nope")
+
+
+def test_catalog_bad_roots(tmp_path, tree):
+    with pytest.raises(DatasetError, match="no such folder"):
+        DatasetCatalog.scan(tmp_path / "missing")
+    with pytest.raises(DatasetError, match="Unseen"):
+        DatasetCatalog.scan(tree, "Unseen")  # the tree has Seen/ only
+    (tmp_path / "empty" / "Seen").mkdir(parents=True)
+    with pytest.raises(DatasetError, match="no PIAD images"):
+        DatasetCatalog.scan(tmp_path / "empty")
+
+
+# ------------------------------------------------------------------ boxes
+
+
+def test_clamp_box_orders_clips_and_keeps_a_minimum():
+    assert clamp_box((50, 40, 10, 20), (100, 80)) == (10.0, 20.0, 50.0, 40.0)
+    assert clamp_box((-30, -5, 130, 90), (100, 80)) == (0.0, 0.0, 100.0, 80.0)
+    # A click without a drag: grown to 2 px around the point.
+    assert clamp_box((40, 30, 40, 30), (100, 80)) == (39.0, 29.0, 41.0, 31.0)
+    # At the border it slides back inside.
+    assert clamp_box((100, 80, 100, 80), (100, 80)) == (98.0, 78.0, 100.0, 80.0)
+    with pytest.raises(InputError, match="NaN or infinite"):
+        clamp_box((0, 0, float("nan"), 3), (100, 80))
+    with pytest.raises(InputError, match="4 numbers"):
+        clamp_box((0, 0, 3), (100, 80))
+
+
+def test_set_box_clamps_and_versions(context):
+    state = _state_on(context)
+    width, height = state.image.size
+    version = state.version
+    kept = state.set_box("object", (width + 50, 10, 100, -20))
+    assert kept == (100.0, 0.0, float(width), 10.0)
+    assert state.boxes["object"] == kept and state.version == version + 1
+    state.set_box("object", kept)  # no change, no new version
+    assert state.version == version + 1
+    assert state.set_box("subject", None) is None and state.boxes["subject"] is None
+    with pytest.raises(InputError, match="cannot be removed"):
+        state.set_box("object", None)
+    with pytest.raises(InputError, match="subject, object"):
+        state.set_box("hand", (0, 0, 1, 1))
+    state.reset_boxes()
+    expected = read_labelme_boxes(SAMPLES / "Img_Test_Chair_sit_1.json")
+    assert np.allclose(state.boxes["object"], expected.object) and np.allclose(state.boxes["subject"], expected.subject)
+    with pytest.raises(InputError, match="image first"):
+        ExplorerState(context).set_box("object", (0, 0, 5, 5))
+
+
+# ------------------------------------------------------------------ grounding
+
+
+def test_grounding_matches_the_grounder_and_follows_box_changes(context, checkpoint):
+    state = _state_on(context)
+    first = state.ground()
+    assert first is not None and state.is_current and first.seconds > 0
+    # Independently: the public Grounder on the files themselves.
+    grounder = Grounder(iag.load_model(checkpoint))
+    image = load_image(SAMPLES / "Img_Test_Chair_sit_1.jpg")
+    expected = grounder.ground(
+        grounder.prepare_image(image, read_labelme_boxes(SAMPLES / "Img_Test_Chair_sit_1.json")),
+        grounder.prepare_cloud(read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points),
+    )
+    np.testing.assert_allclose(first.grounding.heatmap, expected.heatmap, atol=1e-5)
+    np.testing.assert_allclose(first.grounding.similarity, expected.similarity, atol=1e-4)
+    assert [name for name, _ in first.grounding.top] == [name for name, _ in expected.top]
+
+    # A new object box re-grounds on the same cached encoding.
+    prepared = state.prepared
+    width, height = state.image.size
+    state.set_box("object", (0, 0, width / 3, height / 3))
+    assert not state.is_current
+    second = state.ground()
+    assert state.prepared is prepared and second.version == state.version
+    expected_box = grounder.ground(
+        grounder.prepare_image(image, iag.io.BoxPair(object=(0, 0, width / 3, height / 3), subject=state.boxes["subject"])),
+        grounder.prepare_cloud(read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points),
+    )
+    np.testing.assert_allclose(second.grounding.heatmap, expected_box.heatmap, atol=1e-5)
+    assert not np.allclose(second.grounding.heatmap, first.grounding.heatmap, atol=1e-4)
+
+
+def test_cloud_is_encoded_once_per_model(context, monkeypatch):
+    grounder = context.grounder("small")
+    calls = []
+    original = grounder.prepare_cloud
+    monkeypatch.setattr(grounder, "prepare_cloud", lambda points: calls.append(1) or original(points))
+    item = context.catalog.clouds_for("Bag", "Train")[0]
+    cloud = context.dataset_cloud(item)
+    state_a, state_b = ExplorerState(context), ExplorerState(context)
+    state_a.set_cloud(cloud)
+    state_b.set_cloud(cloud)
+    assert state_a.prepared is state_b.prepared and len(calls) == 1
+
+
+def test_ground_without_inputs_says_why(context):
+    state = ExplorerState(context)
+    assert state.ground() is None and "no point cloud" in state.problem
+    state.set_cloud(context.dataset_cloud(context.catalog.clouds_for("Bag")[0]))
+    assert state.ground() is None and "no image" in state.problem
+
+
+def test_ground_truth_and_metrics_of_the_pair(context):
+    state = _state_on(context, "Img_Test_Bag_lift_1")
+    result = state.ground()
+    labels = read_piad_points(SAMPLES / "Point_Test_Bag_1.txt").labels
+    lift = iag.AFFORDANCES.index("lift")
+    assert state.gt_affordance() == "lift"
+    np.testing.assert_array_equal(state.ground_truth(), labels[:, lift])
+    expected = per_sample_metrics(result.grounding.heatmap, labels[:, lift])
+    found = state.metrics()
+    for name in ("AUC", "aIOU", "SIM", "MAE"):
+        assert found[name] == pytest.approx(float(expected[name][0]))
+    assert found["MAE"] == pytest.approx(float(np.mean(np.abs(result.grounding.heatmap - labels[:, lift]))))
+    state.set_gt_column("contain")
+    np.testing.assert_array_equal(state.ground_truth(), labels[:, iag.AFFORDANCES.index("contain")])
+    state.set_gt_column(IMAGE_AFFORDANCE)
+    with pytest.raises(InputError):
+        state.set_gt_column("fly")
+
+
+def test_clients_keep_their_own_state(context):
+    a, b = _state_on(context, "Img_Test_Chair_sit_1"), _state_on(context, "Img_Test_Chair_sit_1")
+    a.ground(), b.ground()
+    before = b.result.grounding.heatmap.copy()
+    a.set_box("object", (0, 0, 30, 30))
+    a.set_colormap("viridis")
+    a.select(row=5, column=3)
+    a.ground()
+    assert b.boxes["object"] != a.boxes["object"] and b.colormap == "grey-red" and b.selected_row is None
+    np.testing.assert_array_equal(b.result.grounding.heatmap, before)
+    assert not np.allclose(a.result.grounding.heatmap, before, atol=1e-4)
+
+
+def test_selection_and_sa3_centres(context):
+    state = _state_on(context)
+    centres = state.sa3_centres()
+    assert centres.shape == (64, 3)
+    # The centres are points of the network's (normalised) cloud.
+    network = state.prepared.network_points[0].T.numpy()
+    assert np.min(np.linalg.norm(network[None] - centres[:, None], axis=2), axis=1).max() < 1e-5
+    with pytest.raises(InputError, match="0..63"):
+        state.select(row=64)
+    with pytest.raises(InputError, match="0..15"):
+        state.select(column=-1)
+
+
+# ------------------------------------------------------------------ uploads
+
+
+def _png_bytes(size=(64, 48)) -> bytes:
+    buffer = io.BytesIO()
+    Image.new("RGB", size, (10, 200, 30)).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def test_image_upload_validation():
+    image = read_image_upload(_png_bytes(), "../../etc/photo.png")
+    assert image.name == "photo.png" and image.size == (64, 48) and image.tensor.shape == (3, 224, 224)
+    with pytest.raises(FileFormatError, match="notes.jpg"):
+        read_image_upload(b"this is text, not a JPEG\n" * 20, "notes.jpg")
+    with pytest.raises(InputError, match="JPEG, PNG or WebP"):
+        read_image_upload(_png_bytes(), "photo.gif")
+    with pytest.raises(InputError, match="empty"):
+        read_image_upload(b"", "photo.png")
+    with pytest.raises(InputError, match="20 MB"):
+        read_image_upload(b"\0" * (MAX_UPLOAD_BYTES + 1), "big.png")
+
+
+def test_image_upload_pixel_cap():
+    # 5000 x 4001 > 20 megapixels; PNG compresses the flat image far below the byte cap.
+    buffer = io.BytesIO()
+    Image.new("L", (5000, 4001), 0).save(buffer, format="PNG")
+    with pytest.raises(FileFormatError, match="pixels"):
+        read_image_upload(buffer.getvalue(), "huge.png")
+
+
+def test_cloud_upload_validation(context):
+    text = (SAMPLES / "Point_Test_Bag_1.txt").read_bytes() if SAMPLES.is_dir() else None
+    if text is not None:
+        cloud = read_cloud_upload(text, "my_bag.txt", context.upload_key("my_bag.txt"))
+        assert cloud.num_points == 2048 and cloud.labels.shape == (2048, 17) and cloud.object_class == "Bag"
+    buffer = io.BytesIO()
+    np.save(buffer, np.random.default_rng(0).normal(size=(3000, 3)).astype(np.float32))
+    cloud = read_cloud_upload(buffer.getvalue(), "scan.npy", context.upload_key("scan.npy"))
+    assert cloud.num_points == 3000 and cloud.labels is None
+    state = ExplorerState(context)
+    state.set_cloud(cloud)
+    assert state.prepared.normalised.shape == (3000, 3)
+    buffer = io.BytesIO()
+    np.save(buffer, np.zeros((500_001, 3), dtype=np.float32))
+    with pytest.raises(IagError, match="500,000"):
+        read_cloud_upload(buffer.getvalue(), "dense.npy", context.upload_key("dense.npy"))
+    with pytest.raises(IagError, match="broken.ply"):
+        read_cloud_upload(b"ply\nthis is not a ply file\n", "broken.ply", context.upload_key("broken.ply"))
+
+
+def test_upload_names_are_only_labels():
+    assert safe_name("C:\\Users\\x\\..\\img.jpg") == "img.jpg"
+    assert safe_name("/etc/passwd") == "passwd"
+    assert safe_name("a\x00b\nc.png") == "abc.png"
+    assert len(safe_name("x" * 500 + ".png")) == 60
+    assert safe_name("") == "upload"
+
+
+# ------------------------------------------------------------------ pictures
+
+
+def test_colours():
+    colours = heat_colors(np.array([0.0, 1.0, 0.5, 2.0]), "grey-red")
+    assert colours[0].tolist() == [190, 190, 190] and colours[1].tolist() == [255, 0, 0]
+    assert colours[2].tolist() == [222, 95, 95] and colours[3].tolist() == [255, 0, 0]
+    viridis = heat_colors(np.array([0.0, 1.0]), "viridis")
+    assert viridis[0].tolist() == [68, 1, 84] and viridis[1].tolist() == [253, 231, 37]
+    mask = mask_colors(np.array([0.2, 0.5, 0.7]), 0.5)
+    assert mask.tolist() == [[190, 190, 190], [255, 0, 0], [255, 0, 0]]
+
+
+def test_object_regions_tile_the_roi():
+    regions = object_regions((10.0, 20.0, 90.0, 100.0), (448, 448))
+    assert regions.shape == (16, 4)
+    # The right edge is widened by half a 7x7 cell: 16 network px = 32 px of this 448-px image.
+    assert regions[0, :2].tolist() == [10.0, 20.0] and regions[15, 2:].tolist() == [122.0, 100.0]
+    assert region_of_pixel(regions, 11, 21) == 0
+    assert region_of_pixel(regions, 121, 99) == 15
+    assert region_of_pixel(regions, 11 + 28, 21 + 20) == 5  # row 1, column 1
+    assert region_of_pixel(regions, 5, 5) is None
