@@ -84,7 +84,7 @@ def make_data(args: argparse.Namespace, workdir: Path) -> tuple[Path, str]:
     except ImportError:
         return random_tree(workdir / "random"), "random PIAD-format tree (iag.synth.generate_dataset not available)"
     started = time.perf_counter()
-    root = generate_dataset(workdir / "synth", scale=args.scale, seed=0)
+    root = generate_dataset(workdir / "synth", scale=args.scale, seed=0, progress=False)
     return Path(root), f"SynthPIAD {args.scale} (generated in {time.perf_counter() - started:.1f} s)"
 
 
