@@ -1,0 +1,57 @@
+"""iag-synth: generate SynthPIAD, a procedural dataset in PIAD's exact format.
+
+    iag-synth --out data/synth_small --scale small --seed 0
+
+Writes ``Seen/`` and ``Unseen/`` with PIAD's split lists, JPEG interaction
+images, LabelMe boxes and 2048-point clouds with 17 soft label columns,
+plus ``synth_config.json``. Scales: ``tiny`` (a few dozen images, for
+tests), ``small`` (about 2,000), ``full`` (about PIAD's size). The folder is
+built beside ``--out`` and renamed when complete; an existing non-empty
+folder is refused unless ``--overwrite``. Bad input prints ``error: ...``
+and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from iag.errors import IagError
+from iag.synth.dataset import SCALES, generate_dataset
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="iag-synth", description="Generate SynthPIAD, a procedural dataset in PIAD's format.")
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder to create (must not exist or be empty)")
+    parser.add_argument("--scale", default="tiny", help=f"one of {', '.join(SCALES)} (default: tiny)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives identical files (default: 0)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing folder once the new one is complete")
+    parser.add_argument("--workers", type=int, default=None, help="processes to use (default: up to 2)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``iag-synth``; returns the exit status (2 on bad input)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    started = time.monotonic()
+    try:
+        out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite,
+                               progress=not args.quiet, workers=args.workers)
+    except IagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted (no dataset was written)", file=sys.stderr)
+        return 130
+    print(f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

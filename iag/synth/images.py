@@ -1,0 +1,278 @@
+"""Interaction images: a subject using an object, rendered headlessly, with tight boxes.
+
+:func:`render_interaction` builds the scene of an (object, affordance) pair
+(:mod:`iag.synth.scenes`), picks a random camera around the side the scene
+prefers, colours the object at random and the subject in a constant skin
+tone, paints a cluttered background (a wall with shapes, a floor or table
+plane with a soft contact shadow), and measures the subject and object
+boxes from the pixels each one covers.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFilter
+
+from iag.constants import OBJECT_AFFORDANCES
+from iag.errors import InputError
+from iag.synth.geometry import Primitive, apply_rotation, sample_surface
+from iag.synth.objects import SynthObject
+from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
+from iag.synth.scenes import Scene, build_scene
+
+__all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR"]
+
+IMAGE_SIDES = (256, 400)  # each side of an image is drawn from this range (pixels)
+SKIN_COLOUR = (0.88, 0.66, 0.52)
+_MIN_PIXELS = {OBJECT: 500, SUBJECT: 120}
+_ATTEMPTS = 8
+_TOUCH_PX = 2.0  # subject and object boxes must overlap or come this close
+
+Box = tuple[float, float, float, float]
+
+
+def _random_colour(rng: np.random.Generator, *, sat=(0.25, 0.85), val=(0.3, 0.9)) -> tuple[float, float, float]:
+    """A random colour that is not skin-like, so the subject stands out."""
+    while True:
+        h, s, v = rng.random(), rng.uniform(*sat), rng.uniform(*val)
+        if 0.02 < h < 0.13 and s < 0.75 and v > 0.5:
+            continue
+        return colorsys.hsv_to_rgb(h, s, v)
+
+
+def _screen_texture(rng: np.random.Generator):
+    """A colourful 'desktop' as a function of a screen's local coordinates ``[n, 3] -> [n, 3]``."""
+    base_a, base_b = np.array(_random_colour(rng, val=(0.5, 1.0))), np.array(_random_colour(rng, val=(0.5, 1.0)))
+    rects = []
+    for _ in range(int(rng.integers(2, 6))):
+        x0, y0 = rng.uniform(0.0, 0.7, 2)
+        rects.append((x0, y0, x0 + rng.uniform(0.15, 0.45), y0 + rng.uniform(0.15, 0.45), np.array(_random_colour(rng, val=(0.7, 1.0)))))
+
+    def texture(local: np.ndarray) -> np.ndarray:
+        u, v = local[:, 0], local[:, 1]
+        col = base_a * (1 - v[:, None]) + base_b * v[:, None]
+        for x0, y0, x1, y1, c in rects:
+            inside = (u >= x0) & (u <= x1) & (v >= y0) & (v <= y1)
+            col[inside] = c
+        return col * 0.95 + 0.05
+
+    return texture
+
+
+def _palette(rng: np.random.Generator, screen_on: bool) -> dict:
+    main = _random_colour(rng)
+    accent = _random_colour(rng) if rng.random() < 0.6 else tuple(np.array(main) * 0.55)
+    grey = rng.uniform(0.62, 0.85)
+    return {
+        "main": main,
+        "accent": accent,
+        "metal": (grey, grey, grey * 1.02),
+        "dark": (rng.uniform(0.07, 0.16),) * 3,
+        "white": (rng.uniform(0.84, 0.95),) * 3,
+        "fabric": colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.05, 0.3), rng.uniform(0.78, 0.95)),
+        "keys": (rng.uniform(0.1, 0.2),) * 3 if rng.random() < 0.6 else (rng.uniform(0.85, 0.95),) * 3,
+        "screen": _screen_texture(rng) if screen_on else (0.05, 0.06, 0.09),
+        "skin": tuple(np.array(SKIN_COLOUR) * rng.uniform(0.95, 1.04)),
+        "liquid": (0.45, 0.66, 0.95),
+        "coffee": (0.3, 0.17, 0.08),
+        "paper": (0.95, 0.95, 0.9),
+        "plant": (0.22, 0.55, 0.2),
+        "board": colorsys.hsv_to_rgb(rng.uniform(0.06, 0.1), rng.uniform(0.4, 0.6), rng.uniform(0.45, 0.7)),
+        "bread": (0.8, 0.58, 0.32),
+    }
+
+
+_FRUIT = ((0.95, 0.5, 0.08), (0.82, 0.1, 0.1), (0.45, 0.75, 0.18), (0.95, 0.82, 0.15))
+_FLOWER = ((0.9, 0.1, 0.2), (0.98, 0.85, 0.1), (0.95, 0.5, 0.75), (0.55, 0.25, 0.8), (0.97, 0.97, 0.97))
+
+
+def _colour_of(prim: Primitive, palette: dict, rng: np.random.Generator):
+    m = prim.material
+    if m == "fruit":
+        return _FRUIT[int(rng.integers(len(_FRUIT)))]
+    if m == "flower":
+        return _FLOWER[int(rng.integers(len(_FLOWER)))]
+    if m == "item":
+        return _random_colour(rng)
+    return palette.get(m, palette["main"])
+
+
+def _items(scene: Scene, palette: dict, rng: np.random.Generator) -> list[RenderItem]:
+    out = []
+    for layer, prims in ((OBJECT, scene.obj), (SUBJECT, scene.subject.primitives), (PROP, scene.props)):
+        for p in prims:
+            colour = _colour_of(p, palette, rng) if layer != SUBJECT else palette["skin"]
+            shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
+            out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"]))))
+    return out
+
+
+def _view(scene: Scene, rng: np.random.Generator) -> tuple[float, float, np.ndarray]:
+    """Azimuth, elevation (radians) and the unit vector towards the camera.
+
+    Views looking down a forearm are redrawn: the arm would fill the picture.
+    """
+    for _ in range(24):
+        az = math.radians(scene.azimuth + rng.uniform(-scene.spread, scene.spread) + rng.uniform(-8, 8))
+        el = math.radians(rng.uniform(*scene.elevation))
+        back = np.array([math.sin(az) * math.cos(el), math.sin(el), math.cos(az) * math.cos(el)])
+        if len(scene.subject.arms) == 0 or float((scene.subject.arms @ back).max()) < 0.15:
+            break
+    return az, el, back
+
+
+def _camera(scene: Scene, frame_points: np.ndarray, rng: np.random.Generator) -> Camera:
+    width, height = (int(v) for v in rng.integers(IMAGE_SIDES[0], IMAGE_SIDES[1] + 1, 2))
+    az, el, back = _view(scene, rng)
+    lo, hi = frame_points.min(axis=0), frame_points.max(axis=0)
+    target = (lo + hi) / 2
+    radius = float(np.linalg.norm(hi - lo)) / 2
+    # Never inside the scene: farther than every framed point along the view.
+    nearest = float(((frame_points - target) @ back).max())
+    # Far enough that an arm reaching in from the side is not blown up by perspective.
+    distance = max(radius * rng.uniform(2.6, 4.0), rng.uniform(0.6, 0.9), nearest + radius * 0.6 + 0.05)
+    return look_at_camera(target, az, el, distance, width=width, height=height, frame_points=frame_points,
+                          fill=rng.uniform(0.62, 0.88), offset=rng.uniform(-0.8, 0.8, 2), roll=math.radians(rng.uniform(-6, 6)))
+
+
+def _rays(camera: Camera) -> np.ndarray:
+    """``[H, W, 3]`` world directions through the pixel centres."""
+    ys, xs = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64) + 0.5
+    cam = np.stack([(xs - camera.cx) / camera.focal, -(ys - camera.cy) / camera.focal, np.ones_like(xs)], axis=-1)
+    return apply_rotation(camera.rotation.T, cam.reshape(-1, 3)).reshape(cam.shape)
+
+
+def _background(camera: Camera, scene: Scene, obj_points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``[H, W, 3]`` float: a wall with clutter and, when the scene has one, a floor plane."""
+    w, h = camera.width, camera.height
+    top, bottom = np.array(_random_colour(rng, sat=(0.05, 0.45), val=(0.45, 0.95))), np.array(_random_colour(rng, sat=(0.05, 0.45), val=(0.3, 0.85)))
+    t = np.linspace(0, 1, h)[:, None, None]
+    wall = top * (1 - t) + bottom * t + np.zeros((1, w, 3))
+    canvas = Image.fromarray((np.clip(wall, 0, 1) * 255).astype(np.uint8))
+    draw = ImageDraw.Draw(canvas, "RGBA")
+    for _ in range(int(rng.integers(5, 13))):
+        c = tuple(int(v * 255) for v in _random_colour(rng, sat=(0.1, 0.7), val=(0.25, 0.95))) + (int(rng.integers(90, 230)),)
+        x0, y0 = rng.uniform(-0.1, 1.0) * w, rng.uniform(-0.1, 1.0) * h
+        x1, y1 = x0 + rng.uniform(0.05, 0.45) * w, y0 + rng.uniform(0.05, 0.45) * h
+        kind = rng.random()
+        if kind < 0.45:
+            draw.rectangle((x0, y0, x1, y1), fill=c)
+        elif kind < 0.8:
+            draw.ellipse((x0, y0, x1, y1), fill=c)
+        else:
+            pts = [tuple(p) for p in rng.uniform([x0, y0], [x1 + 1, y1 + 1], (int(rng.integers(3, 6)), 2))]
+            draw.polygon(pts, fill=c)
+    canvas = canvas.filter(ImageFilter.GaussianBlur(rng.uniform(0.5, 2.5)))
+    bg = np.asarray(canvas, dtype=np.float64) / 255.0
+    if scene.ground is not None:
+        rays = _rays(camera)
+        down = rays[..., 1] < -1e-6
+        tt = np.where(down, (scene.ground - camera.position[1]) / np.where(down, rays[..., 1], -1.0), np.inf)
+        hit = camera.position + rays * tt[..., None]
+        floor_a = np.array(_random_colour(rng, sat=(0.05, 0.5), val=(0.35, 0.85)))
+        floor_b = floor_a * rng.uniform(0.75, 0.92)
+        tile = rng.uniform(0.15, 0.6)
+        if rng.random() < 0.5:
+            pattern = ((np.floor(hit[..., 0] / tile) + np.floor(hit[..., 2] / tile)) % 2)[..., None]
+        else:
+            pattern = (np.floor(hit[..., 0] / tile * 2) % 2)[..., None]
+        floor = floor_a * (1 - pattern) + floor_b * pattern
+        fog = np.clip(np.where(down, tt, 1e9) / (np.linalg.norm(camera.position) * 6 + 1e-6), 0, 1)[..., None]
+        floor = floor * (1 - fog) + bg * fog
+        floor = _contact_shadow(camera, scene.ground, obj_points, floor, rng)
+        bg = np.where(down[..., None] & (fog < 1), floor, bg)
+    return bg
+
+
+def _contact_shadow(camera: Camera, ground: float, points: np.ndarray, floor: np.ndarray, rng) -> np.ndarray:
+    """Darken the floor under the points that stand near it."""
+    low = points[points[:, 1] < ground + 0.25 * (points[:, 1].max() - ground) + 1e-3]
+    if len(low) == 0:
+        return floor
+    flat = low.copy()
+    flat[:, 1] = ground
+    px, depth = camera.project(flat)
+    mask = Image.new("L", (camera.width, camera.height), 0)
+    draw = ImageDraw.Draw(mask)
+    for (x, y), z in zip(px, depth):
+        if z > 0:
+            draw.ellipse((x - 3, y - 2, x + 3, y + 2), fill=255)
+    mask = mask.filter(ImageFilter.GaussianBlur(6))
+    m = np.asarray(mask, dtype=np.float64)[..., None] / 255.0
+    return floor * (1 - rng.uniform(0.25, 0.45) * m)
+
+
+def _bbox(layer: np.ndarray, which: int) -> tuple[Box | None, int]:
+    ys, xs = np.nonzero(layer == which)
+    if len(xs) == 0:
+        return None, 0
+    return (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)), len(xs)
+
+
+def _touching(a: Box, b: Box, tol: float) -> bool:
+    gap_x = max(a[0] - b[2], b[0] - a[2], 0.0)
+    gap_y = max(a[1] - b[3], b[1] - a[3], 0.0)
+    return gap_x <= tol and gap_y <= tol
+
+
+def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
+    """Both the subject and the object show enough pixels, and their boxes overlap or touch."""
+    obj_box, n_obj = _bbox(layer, OBJECT)
+    sub_box, n_sub = _bbox(layer, SUBJECT)
+    area = scale * scale
+    return (obj_box is not None and sub_box is not None and n_obj >= _MIN_PIXELS[OBJECT] * area
+            and n_sub >= _MIN_PIXELS[SUBJECT] * area and _touching(obj_box, sub_box, max(_TOUCH_PX * scale, 1.0)))
+
+
+def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generator) -> tuple[Image.Image, Box, Box]:
+    """Render a subject performing ``affordance`` on ``obj``.
+
+    Args:
+        obj: the instance shown (a dataset pairs the image with clouds of
+            *other* instances of the class).
+        affordance: one of the affordances of ``obj``'s class.
+        rng: drives the pose, props, camera, colours and background.
+
+    Returns:
+        ``(image, subject_box, object_box)``: an RGB image with sides in
+        :data:`IMAGE_SIDES` and two ``(x1, y1, x2, y2)`` boxes in its
+        pixels, tight around what the subject and the object cover. They
+        overlap or touch: the subject is in contact with the object.
+
+    Raises:
+        InputError: the class does not afford ``affordance``.
+    """
+    if affordance not in OBJECT_AFFORDANCES[obj.class_name]:
+        raise InputError(
+            f"{obj.class_name} does not afford {affordance!r}, expected one of {', '.join(OBJECT_AFFORDANCES[obj.class_name])}"
+        )
+    scene = build_scene(obj, affordance, rng)
+    palette = _palette(rng, scene.screen_on)
+    items = _items(scene, palette, rng)
+    coarse = sample_surface(scene.obj, 400, rng).points
+    frame_points = [coarse, scene.subject.frame]
+    framed_props = [p for p in scene.props if p.part != "setting"]
+    if framed_props:
+        frame_points.append(sample_surface(framed_props, 200, rng).points)
+    frame_points = np.concatenate(frame_points)
+    for attempt in range(_ATTEMPTS):
+        camera = _camera(scene, frame_points, rng)
+        # A quarter-resolution preview weeds out views that hide the subject or the object.
+        last = attempt == _ATTEMPTS - 1
+        if not last and not _usable(*render_items(items, camera.scaled(0.25), rng), scale=0.25):
+            continue
+        rgb, layer = render_items(items, camera, rng)
+        if _usable(rgb, layer, scale=1.0) or last:
+            break
+    obj_box, _ = _bbox(layer, OBJECT)
+    sub_box, _ = _bbox(layer, SUBJECT)
+    bg = _background(camera, scene, coarse, rng)
+    image = np.where((layer != BACKGROUND)[..., None], rgb, bg)
+    image = image + rng.normal(0.0, 0.012, image.shape)
+    pil = Image.fromarray((np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)).filter(ImageFilter.GaussianBlur(0.5))
+    if obj_box is None or sub_box is None:
+        raise RuntimeError(f"{obj.class_name}/{affordance}: the scene left the subject or the object out of every view")
+    return pil, sub_box, obj_box
