@@ -75,7 +75,8 @@ _SPECULAR = 0.08
 _DEPTH_DARKENING = 0.15  # the farthest point is this much darker than the nearest
 _SPHERE_BLEND = 0.3  # share of the sphere profile in a disc's normal (the rest: the surface normal)
 _NEIGHBOURS = 10  # for normals and the point spacing
-_RADIUS_FACTOR = 0.9  # disc radius as a multiple of the median distance to the 4th neighbour
+_RADIUS_FACTOR = 0.95  # sphere radius as a multiple of the distance to the 4th neighbour
+_RADIUS_CLIP = (0.8, 1.8)  # that distance bounded to these multiples of its median
 _MARGIN = 0.05  # empty border of a cloud panel, as a fraction of its side
 
 Colour = Union[str, Sequence[float]]
@@ -239,7 +240,7 @@ class _Geometry(NamedTuple):
     xyz: np.ndarray  # [n, 3] float64, the points drawn
     keep: np.ndarray | None  # [n] indices into the given points when subsampled, else None
     normals: np.ndarray  # [n, 3] unit, sign arbitrary
-    spacing: float  # median distance to the 4th nearest neighbour (0 for a single point)
+    spacing: np.ndarray  # [n] distance of each point to its 4th nearest neighbour (zeros for one point)
 
 
 def _geometry(points, max_points: int) -> _Geometry:
@@ -251,10 +252,10 @@ def _geometry(points, max_points: int) -> _Geometry:
     n = len(xyz)
     k = min(_NEIGHBOURS, n - 1)
     if k < 1:
-        return _Geometry(xyz, keep, np.tile([0.0, 0.0, 1.0], (n, 1)), 0.0)
+        return _Geometry(xyz, keep, np.tile([0.0, 0.0, 1.0], (n, 1)), np.zeros(n))
     index, dist = _neighbours(xyz, k)
     normals = _normals_from(xyz, index) if k >= 3 else np.tile([0.0, 0.0, 1.0], (n, 1))
-    return _Geometry(xyz, keep, normals, float(np.median(dist[:, min(3, k - 1)])))
+    return _Geometry(xyz, keep, normals, dist[:, min(3, k - 1)])
 
 
 def render_cloud(
@@ -340,36 +341,41 @@ def _render(points, values, geometry: _Geometry | None, *, view, size, cmap, bac
         base = base[geometry.keep]
 
     cam = (xyz - xyz.mean(axis=0)) @ basis.T  # [n, 3]: screen x, screen y, towards the camera
-    if point_radius is None:
-        extent = float(np.ptp(cam[:, :2], axis=0).max())
-        spacing = geometry.spacing
-        point_radius = _RADIUS_FACTOR * spacing if spacing > 0 else 0.01 * max(extent, 1e-9)
+    if point_radius is not None:
+        radius = np.full(len(xyz), float(point_radius))
+    else:
+        # Each sphere sized by its own neighbourhood, so sparse parts close up without
+        # bloating dense ones; bounded around the typical spacing.
+        typical = float(np.median(geometry.spacing))
+        if typical > 0:
+            radius = _RADIUS_FACTOR * np.clip(geometry.spacing, _RADIUS_CLIP[0] * typical, _RADIUS_CLIP[1] * typical)
+        else:
+            extent = float(np.ptp(cam[:, :2], axis=0).max())
+            radius = np.full(len(xyz), 0.01 * max(extent, 1e-9))
 
     ss = supersample
     big_w, big_h = width * ss, height * ss
-    lo, hi = cam[:, :2].min(axis=0) - point_radius, cam[:, :2].max(axis=0) + point_radius
+    lo, hi = (cam[:, :2] - radius[:, None]).min(axis=0), (cam[:, :2] + radius[:, None]).max(axis=0)
     span = np.maximum(hi - lo, 1e-12)
     scale = min(big_w * (1 - 2 * _MARGIN) / span[0], big_h * (1 - 2 * _MARGIN) / span[1])
     centre = (lo + hi) / 2
     px = (cam[:, 0] - centre[0]) * scale + big_w / 2
     py = big_h / 2 - (cam[:, 1] - centre[1]) * scale
-    radius_px = max(point_radius * scale, 0.5)
+    radius_px = np.maximum(radius * scale, 0.5)  # [n]
 
-    # Pixel offsets covered by a sphere, and its profile at each.
-    reach = int(math.ceil(radius_px))
+    # Pixel offsets within the largest sphere; each sphere keeps those within its own radius.
+    reach = int(math.ceil(radius_px.max()))
     dy, dx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-    inside = dx * dx + dy * dy <= radius_px * radius_px
-    if not inside.any():
-        inside[reach, reach] = True
-    dx, dy = dx[inside].astype(np.float64), dy[inside].astype(np.float64)
-    rho2 = np.minimum((dx * dx + dy * dy) / (radius_px * radius_px), 1.0)
-    bulge = np.sqrt(1.0 - rho2)  # [M]
+    dx, dy = dx.reshape(-1).astype(np.float64), dy.reshape(-1).astype(np.float64)
+    rho2 = (dx * dx + dy * dy)[None, :] / (radius_px * radius_px)[:, None]  # [n, M]
+    rho2[:, (dx == 0) & (dy == 0)] = 0.0  # every sphere covers at least its centre pixel
+    bulge = np.sqrt(np.clip(1.0 - rho2, 0.0, 1.0))
 
     cx, cy = np.floor(px).astype(np.int64), np.floor(py).astype(np.int64)
     pix_x = cx[:, None] + dx.astype(np.int64)[None, :]  # [n, M]
     pix_y = cy[:, None] + dy.astype(np.int64)[None, :]
-    depth = cam[:, 2:3] + point_radius * bulge[None, :]
-    valid = (pix_x >= 0) & (pix_x < big_w) & (pix_y >= 0) & (pix_y < big_h)
+    depth = cam[:, 2:3] + radius[:, None] * bulge
+    valid = (rho2 <= 1.0) & (pix_x >= 0) & (pix_x < big_w) & (pix_y >= 0) & (pix_y < big_h)
 
     # z-buffer: for each covered pixel the (point, offset) pair nearest the camera;
     # on equal depth the lowest pair index, so the result never depends on evaluation order.
@@ -388,7 +394,8 @@ def _render(points, values, geometry: _Geometry | None, *, view, size, cmap, bac
     if shading:
         normals_cam = geometry.normals @ basis.T
         normals_cam *= np.where(normals_cam[:, 2:3] < 0, -1.0, 1.0)  # the visible side faces the camera
-        sphere = np.stack([dx[offset] / radius_px, -dy[offset] / radius_px, bulge[offset]], axis=1)
+        r_px = radius_px[point]
+        sphere = np.stack([dx[offset] / r_px, -dy[offset] / r_px, bulge[point, offset]], axis=1)
         normal = (1 - _SPHERE_BLEND) * normals_cam[point] + _SPHERE_BLEND * sphere
         normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
         lambert = np.clip(normal @ _LIGHT, 0.0, 1.0)

@@ -21,14 +21,23 @@ from iag.model import IAG, IAGConfig
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
 
-DEMO = IAGConfig(image_backbone="mobilenet_v3_small", dim=128, point_width=0.25)
+SMALL = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)  # fast; studies do not depend on size
 BOXES = BoxPair(object=(40.0, 60.0, 200.0, 220.0), subject=(10.0, 5.0, 150.0, 230.0))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One intra-op thread: on a shared 2-core machine, two threads per process stall each other."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
 def model() -> IAG:
     torch.manual_seed(0)
-    return IAG(DEMO).eval()
+    return IAG(IAGConfig(**SMALL)).eval()
 
 
 @pytest.fixture(scope="module")
@@ -267,7 +276,7 @@ def test_robustness_rejects_unknown_kinds_and_levels(model, image):
 
 def test_compare_models_grounds_each_model(model, image):
     torch.manual_seed(1)
-    baseline = IAG(IAGConfig.baseline(image_backbone="mobilenet_v3_small", dim=128, point_width=0.25)).eval()
+    baseline = IAG(IAGConfig.baseline(**SMALL)).eval()
     cloud = make_cloud(8)
     cells = studies.compare_models([model, baseline], image, BOXES, cloud)
     assert [c.name for c in cells] == ["IAG", "Baseline"]
@@ -278,7 +287,7 @@ def test_compare_models_grounds_each_model(model, image):
     assert [c.name for c in named] == ["ours"]
     np.testing.assert_allclose(named[0].heatmap, cells[0].heatmap, atol=1e-6)
     assert studies.model_name(model) == "IAG"
-    assert studies.model_name(IAG(IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.25, use_arm=False))) == "IAG w/o ARM"
+    assert studies.model_name(IAG(IAGConfig(**SMALL, use_arm=False))) == "IAG w/o ARM"
 
 
 # --------------------------------------------------------------------- inputs
