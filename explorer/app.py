@@ -23,7 +23,7 @@ on the points, without writing code. Features:
 from ``assets/``::
 
     iag-explore [--data DIR] [--setting Seen|Unseen] [--checkpoint CKPT]
-                [--host 127.0.0.1] [--port 8080] [--device cpu|cuda]
+                [--host 127.0.0.1] [--port 8080] [--device cpu|cuda] [--threads N]
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import contextlib
 import io
 import ipaddress
 import logging
+import os
 import sys
 import threading
 import time
@@ -55,7 +56,7 @@ from explorer.panels.grounding import build_grounding_panel, build_summary_panel
 from explorer.panels.similarity import build_similarity_panel
 from explorer.panels.uploads import build_uploads_panel
 from explorer.session import ClientSession
-from explorer.state import ExplorerContext
+from explorer.state import CloudData, ExplorerContext, ImageData
 
 __all__ = ["ExplorerApp", "TABS", "open_context", "create_app", "serve", "main", "DEFAULT_DATA", "DEFAULT_CHECKPOINT"]
 
@@ -193,8 +194,23 @@ def open_context(
     catalog = DatasetCatalog.scan(data, setting) if data is not None else None
     context = ExplorerContext(grounders, catalog)
     if warm_up:
-        context.warm_up()
+        image, cloud = _first_sample(context)
+        context.warm_up(image, cloud)
     return context
+
+
+def _first_sample(context: ExplorerContext) -> tuple[ImageData | None, CloudData | None]:
+    """The sample every new tab starts on, read now, so that warming up also encodes its cloud."""
+    catalog = context.catalog
+    if catalog is None:
+        return None, None
+    first = (catalog.filter_images("Test") or list(catalog.images))[0]
+    try:
+        cloud = catalog.default_cloud(first)
+        return context.dataset_image(first), (context.dataset_cloud(cloud) if cloud is not None else None)
+    except IagError as exc:  # the tab says so when it opens this sample
+        log.warning("could not preload %s: %s", first.name, exc)
+        return None, None
 
 
 def create_app(
@@ -243,6 +259,13 @@ def _default_paths(data: Path | None, checkpoints: Sequence[Path] | None) -> tup
     return Path(data), [Path(p) for p in checkpoints]
 
 
+def default_threads() -> int:
+    """CPU threads for the network: half the cores. Groundings are small and one at a time; on
+    a busy machine more threads than free cores make torch's threads wait on each other (on
+    the 2-core development machine, 2 threads under load took 10x longer than 1)."""
+    return max(1, (os.cpu_count() or 2) // 2)
+
+
 def serve(
     data: Path | None = None,
     setting: str = "Seen",
@@ -250,8 +273,12 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     device: str = "cpu",
+    threads: int | None = None,
 ) -> None:
     """Serve the explorer until interrupted; the parameters are the command line's options."""
+    if threads is not None and threads < 1:
+        raise InputError(f"--threads: {threads}, expected a positive number of CPU threads")
+    torch.set_num_threads(threads or default_threads())
     data, checkpoints = _default_paths(data, checkpoint)
     if not is_loopback(host):
         print(
@@ -262,8 +289,10 @@ def serve(
     app = create_app(data, setting, checkpoints, host=host, port=port, device=device)
     if port and app.port != port:
         print(f"iag-explore: port {port} is taken, serving on {app.port} instead", file=sys.stderr)
-    print(f"iag-explore: {app.context.catalog.root if app.context.catalog else 'no dataset'} ({setting}), "
-          f"model {', '.join(app.context.model_names)} on {device}")
+    print(
+        f"iag-explore: {app.context.catalog.root if app.context.catalog else 'no dataset'} ({setting}), "
+        f"model {', '.join(app.context.model_names)} on {device} ({torch.get_num_threads()} CPU threads)"
+    )
     print(f"iag-explore: open {app.url}", flush=True)
     try:
         while True:
@@ -291,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
     parser.add_argument("--port", type=int, default=8080, help="port (default: 8080; the next free one when taken)")
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the network runs (default: cpu)")
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads for the network (default: half the cores)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log what is loaded and how long it takes")
     return parser
 
@@ -306,7 +336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"iag-explore: error: --port {args.port}: expected 0..65535", file=sys.stderr)
         return 2
     try:
-        serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device)
+        serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device, args.threads)
     except IagError as exc:
         print(f"iag-explore: error: {exc}", file=sys.stderr)
         return 2

@@ -137,47 +137,52 @@ class SimilarityFigure:
     """The cross-similarity phi ``[64, 16]`` as a picture with labelled axes.
 
     Rows are the 64 sa3 centres of the cloud, columns the 16 object-box
-    regions of the image (row-major 4x4). One figure per client, redrawn in
-    place (making a figure is the slow part).
+    regions of the image (row-major 4x4). The colours span each matrix's own
+    range (the title gives it). The axes are drawn once; each update redraws
+    only the matrix, the marks and the title on a copy of that background, so
+    it costs a few milliseconds instead of a full figure draw.
     """
 
     def __init__(self, width_px: int = 340, height_px: int = 370, dpi: int = 100):
         self.figure = Figure(figsize=(width_px / dpi, height_px / dpi), dpi=dpi)
         self.canvas = FigureCanvasAgg(self.figure)
         self.axes = self.figure.add_axes((0.17, 0.12, 0.62, 0.8))
-        self.colorbar_axes = self.figure.add_axes((0.83, 0.12, 0.04, 0.8))
-        self.picture = self.axes.imshow(np.zeros((64, 16)), aspect="auto", cmap="magma", interpolation="nearest")
-        self.figure.colorbar(self.picture, cax=self.colorbar_axes)
-        self.colorbar_axes.tick_params(labelsize=7)
+        colorbar_axes = self.figure.add_axes((0.83, 0.12, 0.04, 0.8))
+        self.picture = self.axes.imshow(
+            np.zeros((64, 16)), aspect="auto", cmap="magma", interpolation="nearest", vmin=0.0, vmax=1.0, animated=True
+        )
+        colorbar = self.figure.colorbar(self.picture, cax=colorbar_axes, ticks=[0.0, 0.5, 1.0])
+        colorbar.ax.set_yticklabels(["min", "mid", "max"])
+        colorbar_axes.tick_params(labelsize=7)
         self.axes.set_xlabel("image region j (4x4, row-major)", fontsize=8)
         self.axes.set_ylabel("sa3 centre i", fontsize=8)
         self.axes.set_xticks(range(0, 16, 3))
         self.axes.set_yticks(range(0, 64, 8))
         self.axes.tick_params(labelsize=7)
-        self.title = self.axes.set_title("phi[i, j]", fontsize=9)
-        self.row_mark = Rectangle((-0.5, -0.5), 16, 1, fill=False, edgecolor="#00c8ff", linewidth=1.6, visible=False)
-        self.column_mark = Rectangle((-0.5, -0.5), 1, 64, fill=False, edgecolor="#00c8ff", linewidth=1.6, visible=False)
-        self.axes.add_patch(self.row_mark)
-        self.axes.add_patch(self.column_mark)
+        self.title = self.axes.set_title("", fontsize=8.5, animated=True)
+        style = dict(fill=False, edgecolor="#00c8ff", linewidth=1.6, animated=True)
+        self.row_mark = self.axes.add_patch(Rectangle((-0.5, -0.5), 16, 1, **style))
+        self.column_mark = self.axes.add_patch(Rectangle((-0.5, -0.5), 1, 64, **style))
+        self.canvas.draw()  # animated artists are left out of this background
+        self.background = self.canvas.copy_from_bbox(self.figure.bbox)
 
     def render(self, phi: np.ndarray | None, row: int | None = None, column: int | None = None) -> np.ndarray:
         """``[h, w, 3]`` uint8 of ``phi [64, 16]`` (blank when None) with the chosen row / column outlined."""
+        self.canvas.restore_region(self.background)
         if phi is None:
-            data = np.zeros((64, 16))
-            self.picture.set_data(data)
-            self.picture.set_clim(0.0, 1.0)
+            self.picture.set_data(np.zeros((64, 16)))
             self.title.set_text("phi: no grounding yet")
         else:
             data = np.asarray(phi, dtype=np.float64)
-            self.picture.set_data(data)
             low, high = float(data.min()), float(data.max())
-            self.picture.set_clim(low, high if high > low else low + 1e-6)
-            self.title.set_text("phi[i, j], before softmax")
-        self.row_mark.set_visible(row is not None)
+            self.picture.set_data((data - low) / (high - low) if high > low else np.zeros_like(data))
+            self.title.set_text(f"phi[i, j] before softmax: {low:.3g} .. {high:.3g}")
+        self.axes.draw_artist(self.picture)
+        self.axes.draw_artist(self.title)
         if row is not None:
             self.row_mark.set_xy((-0.5, row - 0.5))
-        self.column_mark.set_visible(column is not None)
+            self.axes.draw_artist(self.row_mark)
         if column is not None:
             self.column_mark.set_xy((column - 0.5, -0.5))
-        self.canvas.draw()
+            self.axes.draw_artist(self.column_mark)
         return np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()

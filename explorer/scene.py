@@ -63,11 +63,12 @@ class SceneView:
             receive_shadow=False,
         )
         self._box_nodes: dict[str, viser.LineSegmentsHandle] = {}
+        empty = np.zeros((1, 3), dtype=np.float32)
         self.prediction = scene.add_point_cloud(
-            "/prediction", np.zeros((1, 3), dtype=np.float32), (190, 190, 190), point_size=0.025, position=tuple(PREDICTION_CENTRE)
+            "/prediction", empty, (190, 190, 190), point_size=0.03, point_shape="circle", position=tuple(PREDICTION_CENTRE)
         )
         self.compare = scene.add_point_cloud(
-            "/compare", np.zeros((1, 3), dtype=np.float32), (190, 190, 190), point_size=0.025, position=tuple(COMPARE_CENTRE), visible=False
+            "/compare", empty, (190, 190, 190), point_size=0.03, point_shape="circle", position=tuple(COMPARE_CENTRE), visible=False
         )
         self.centres = self._add_centres(np.zeros((1, 3), dtype=np.float32), np.array(SELECTED_COLOR, dtype=np.uint8), visible=False)
         self.centre = scene.add_icosphere("/centre", radius=0.09, color=SELECTED_COLOR, cast_shadow=False, visible=False)
@@ -184,7 +185,9 @@ class SceneView:
         points = np.asarray(points, dtype=np.float32)
         if node.points.shape[0] != points.shape[0]:
             # Another number of points: a new node of the same name replaces the old one.
-            return self.scene.add_point_cloud(name, points, colors, point_size=point_size, position=tuple(position), visible=visible)
+            return self.scene.add_point_cloud(
+                name, points, colors, point_size=point_size, point_shape="circle", position=tuple(position), visible=visible
+            )
         node.points = points
         node.colors = colors
         node.point_size = point_size

@@ -324,17 +324,28 @@ class ExplorerContext:
             seconds = time.perf_counter() - started
         return result, seconds
 
-    def warm_up(self) -> None:
-        """Run every model once, so that a client's first grounding is as fast as the rest."""
+    def warm_up(self, image: ImageData | None = None, cloud: CloudData | None = None) -> None:
+        """Run every model twice, so that a client's first grounding is as fast as the rest.
+
+        With a dataset sample given, its cloud is encoded (and cached) for every
+        model on the way; otherwise a random cloud and image are used.
+        """
         rng = np.random.default_rng(0)
-        points = rng.normal(size=(2048, 3)).astype(np.float32)
-        picture = Image.fromarray(rng.integers(0, 255, size=(64, 64, 3), dtype=np.uint8))
-        for name, grounder in self.grounders.items():
-            with self._model_lock:
-                prepared = grounder.prepare_cloud(points)
-                image = grounder.prepare_image(picture, BoxPair(object=(8.0, 8.0, 56.0, 56.0), subject=(0.0, 0.0, 20.0, 30.0)))
-                for _ in range(2):
-                    grounder.ground(image, prepared)
+        if image is None:
+            picture = Image.fromarray(rng.integers(0, 255, size=(64, 64, 3), dtype=np.uint8))
+            image = ImageData("warm-up", picture, image_to_tensor(picture), "warm-up", boxes=BoxPair(object=(8.0, 8.0, 56.0, 56.0)))
+        boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(image.size[0]), float(image.size[1])))
+        checked = check_boxes(boxes, image.size)
+        sub_box, obj_box = boxes_to_network(checked, image.size)
+        prepared_image = PreparedImage(image.tensor, sub_box, obj_box, checked, image.size)
+        for name in self.grounders:
+            if cloud is None:
+                with self._model_lock:
+                    prepared = self.grounders[name].prepare_cloud(rng.normal(size=(2048, 3)).astype(np.float32))
+            else:
+                prepared = self.prepared_cloud(cloud, name)
+            for _ in range(2):
+                self.ground(prepared_image, prepared, name)
             log.info("warmed up %s", name)
 
 
@@ -364,7 +375,7 @@ class ExplorerState:
         self.colormap: str = COLORMAPS[0]
         self.show_mask = False
         self.threshold = 0.5
-        self.point_size = 0.025
+        self.point_size = 0.03
         self.gt_column: str = IMAGE_AFFORDANCE
         self.compare_view: str = COMPARE_VIEWS[0]
         self.draw_mode: str = "off"

@@ -1,6 +1,6 @@
 """How long the explorer takes to re-ground after a box or image change, on this machine.
 
-    python -m explorer.timing [--data DIR] [--checkpoint CKPT | --config demo|published] [--repeats 30]
+    python -m explorer.timing [--data DIR] [--checkpoint CKPT | --config demo|published] [--repeats 30] [--threads N]
 
 Grounds one dataset sample through the same state object the app uses, then
 moves the object box (or swaps the image) ``repeats`` times and prints the
@@ -27,7 +27,7 @@ from iag.errors import IagError
 from iag.inference import Grounder
 from iag.model import IAG, IAGConfig
 
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA
+from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads
 from explorer.catalog import DatasetCatalog
 from explorer.state import ExplorerContext, ExplorerState
 
@@ -90,7 +90,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--checkpoint", type=Path, default=None, help=f"a model file (default: fresh weights of --config; {DEFAULT_CHECKPOINT} is the app's)")
     parser.add_argument("--config", choices=tuple(CONFIGS), default="demo")
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads (default: the app's, half the cores)")
     args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads or default_threads())
     try:
         if args.checkpoint is not None:
             model, name = iag.load_model(args.checkpoint), args.checkpoint.name

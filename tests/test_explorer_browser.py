@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import viser.transforms as vtf
 from PIL import Image
 
@@ -21,10 +22,21 @@ from explorer.app import ExplorerApp, create_app
 from explorer.colors import heat_colors
 from explorer.session import ClientSession
 
-from test_explorer_state import build_small_checkpoint, build_tiny_tree
+from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
 SHOTS = Path("/tmp/explorer_shots")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def app_threads():
+    """Torch threads as the app sets them (explorer.app.default_threads), restored afterwards."""
+    from explorer.app import default_threads
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(default_threads())
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -168,4 +180,11 @@ def test_image_upload_and_a_bad_upload(app, page):
     # Still working: a dataset image grounds as before.
     choose(page, "Image", "Img_Test_Chair_sit_1")
     wait_for(lambda: state.image.name == "Img_Test_Chair_sit_1" and state.is_current and session.wait_idle(0.1), what="grounding after the bad upload")
+    np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
+
+    # A PIAD point file uploaded as a cloud keeps its labels: the comparison has a ground truth.
+    cloud_input = page.locator("input[type=file]").nth(1)
+    cloud_input.set_input_files(files=[{"name": "bag.txt", "mimeType": "text/plain", "buffer": (SAMPLES / "Point_Test_Bag_1.txt").read_bytes()}])
+    wait_for(lambda: state.cloud.source == "upload" and state.is_current and session.wait_idle(0.1), what="the uploaded cloud grounded")
+    assert state.cloud.name == "bag.txt" and state.metrics() is not None
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))

@@ -67,14 +67,14 @@ def build_tiny_tree(root: Path) -> Path:
     return root
 
 
-def build_small_checkpoint(path: Path) -> Path:
+def build_small_checkpoint(path: Path, seed: int = 0) -> Path:
     """A fast model with fresh seeded weights, saved as a checkpoint.
 
     The weight matrices are drawn with Kaiming-normal scale: PyTorch's default
     initialisation shrinks activations layer by layer, so that a fresh network
     answers nearly the same whatever the box; this one visibly depends on it.
     """
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     model = IAG(SMALL_CONFIG)
     with torch.no_grad():
         for parameter in model.parameters():
@@ -82,6 +82,17 @@ def build_small_checkpoint(path: Path) -> Path:
                 torch.nn.init.kaiming_normal_(parameter)
     iag.save_checkpoint(path, model)
     return path
+
+
+@pytest.fixture(scope="module", autouse=True)
+def app_threads():
+    """Torch threads as the app sets them (explorer.app.default_threads), restored afterwards."""
+    from explorer.app import default_threads
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(default_threads())
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -232,6 +243,22 @@ def test_cloud_is_encoded_once_per_model(context, monkeypatch):
     assert state_a.prepared is state_b.prepared and len(calls) == 1
 
 
+def test_switching_models_re_encodes_and_re_grounds(context, tmp_path):
+    other = Grounder(iag.load_model(build_small_checkpoint(tmp_path / "other.pt", seed=1)))
+    both = ExplorerContext({"small": context.grounder("small"), "other": other}, context.catalog)
+    state = _state_on(both)
+    first, prepared = state.ground(), state.prepared
+    state.set_model("other")
+    assert state.prepared is not prepared and not state.is_current
+    second = state.ground()
+    assert second.model == "other" and not np.allclose(second.grounding.heatmap, first.grounding.heatmap, atol=1e-3)
+    state.set_model("small")
+    assert state.prepared is prepared  # the first model's encoding was kept
+    np.testing.assert_array_equal(state.ground().grounding.heatmap, first.grounding.heatmap)
+    with pytest.raises(InputError, match="small, other"):
+        state.set_model("large")
+
+
 def test_ground_without_inputs_says_why(context):
     state = ExplorerState(context)
     assert state.ground() is None and "no point cloud" in state.problem
@@ -364,3 +391,83 @@ def test_object_regions_tile_the_roi():
     assert region_of_pixel(regions, 121, 99) == 15
     assert region_of_pixel(regions, 11 + 28, 21 + 20) == 5  # row 1, column 1
     assert region_of_pixel(regions, 5, 5) is None
+
+
+# ------------------------------------------------------------------ scene geometry and the command line
+
+
+def test_image_plane_pixels_and_rays():
+    import contextlib
+
+    import viser
+
+    from explorer.scene import IMAGE_CENTRE, SceneView
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        view = SceneView(server.scene)
+        view.show_image(Image.new("RGB", (400, 300)))
+        assert view.render_size == pytest.approx((2.4, 1.8))  # capped at 2.4 wide, aspect kept
+        # Pixel (0, 0) is the top-left corner, in world +y up and -x left of the plane's centre.
+        np.testing.assert_allclose(view.pixel_to_world(0, 0), IMAGE_CENTRE + [-1.2, 0.9, 0.0])
+        np.testing.assert_allclose(view.pixel_to_world(400, 300), IMAGE_CENTRE + [1.2, -0.9, 0.0])
+        for x, y in ((0.0, 0.0), (123.0, 45.0), (400.0, 300.0)):
+            assert view.world_to_pixel(view.pixel_to_world(x, y)) == pytest.approx((x, y))
+            camera = np.array([0.7, 0.4, 5.6])
+            assert view.ray_to_pixel(camera, view.pixel_to_world(x, y) - camera) == pytest.approx((x, y))
+        assert view.ray_to_pixel(np.array([0.0, 0.0, 5.0]), np.array([0.0, 0.0, 1.0])) is None  # pointing away
+        local = view.pixel_to_local(np.array([[0.0, 0.0, 400.0, 300.0]]))
+        np.testing.assert_allclose(local, [[-1.2, -0.9, 1.2, 0.9]])  # local y grows downwards like pixels
+    finally:
+        server.stop()
+
+
+def test_loopback_detection():
+    from explorer.app import is_loopback
+
+    assert all(is_loopback(h) for h in ("127.0.0.1", "127.1.2.3", "::1", "localhost"))
+    assert not any(is_loopback(h) for h in ("0.0.0.0", "192.168.1.20", "::", "example.org"))
+
+
+def test_command_line_errors_are_messages(tmp_path, checkpoint, capsys, monkeypatch):
+    from explorer import app as app_module
+
+    assert app_module.main(["--data", str(tmp_path / "nope"), "--checkpoint", str(checkpoint)]) == 2
+    err = capsys.readouterr().err
+    assert "iag-explore: error:" in err and "nope" in err and "no such folder" in err and "Traceback" not in err
+
+    assert app_module.main(["--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path)]) == 2
+    assert "missing.pt: no such checkpoint file" in capsys.readouterr().err
+
+    # Without arguments the bundled assets are used; when absent, the message says how to make them.
+    monkeypatch.setattr(app_module, "DEFAULT_DATA", tmp_path / "assets" / "synthpiad")
+    monkeypatch.setattr(app_module, "DEFAULT_CHECKPOINT", tmp_path / "assets" / "demo_model.pt")
+    assert app_module.main([]) == 2
+    err = capsys.readouterr().err
+    assert "iag-synth" in err and "--data" in err
+    (tmp_path / "assets" / "synthpiad").mkdir(parents=True)
+    assert app_module.main([]) == 2
+    err = capsys.readouterr().err
+    assert "demo_model.pt" in err and "--checkpoint" in err
+
+    # Listening beyond loopback is announced before anything else happens.
+    assert app_module.main(["--host", "0.0.0.0", "--data", str(tmp_path / "nope"), "--checkpoint", str(checkpoint)]) == 2
+    assert "warning: listening on 0.0.0.0, not on loopback" in capsys.readouterr().err
+
+
+def test_a_taken_port_moves_to_the_next_free_one(context):
+    import socket
+
+    from explorer.app import ExplorerApp
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        app = ExplorerApp(context, host="127.0.0.1", port=port)
+        try:
+            assert app.port != port and app.port > 0
+            assert app.url == f"http://127.0.0.1:{app.port}"
+        finally:
+            app.stop()
