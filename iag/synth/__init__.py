@@ -12,12 +12,12 @@ subject using an object (:func:`render_interaction`) and the dataset writer
 (2048, 17)
 """
 
-from iag.synth.dataset import GENERATOR_VERSION, SCALES, ScaleConfig, generate_dataset
+from iag.synth.dataset import GENERATOR_VERSION, SCALES, ScaleConfig, generate_dataset, plan_lists
 from iag.synth.images import render_interaction
 from iag.synth.labels import affordance_labels
 from iag.synth.objects import SynthObject, make_object
 
 __all__ = [
-    "generate_dataset", "make_object", "affordance_labels", "render_interaction",
+    "generate_dataset", "plan_lists", "make_object", "affordance_labels", "render_interaction",
     "SynthObject", "ScaleConfig", "SCALES", "GENERATOR_VERSION",
 ]

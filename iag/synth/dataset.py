@@ -47,7 +47,7 @@ from iag.synth.images import render_interaction
 from iag.synth.labels import LABEL_WIDTH, affordance_labels
 from iag.synth.objects import make_object
 
-__all__ = ["ScaleConfig", "SCALES", "GENERATOR_VERSION", "generate_dataset", "format_point_file", "labelme_json"]
+__all__ = ["ScaleConfig", "SCALES", "GENERATOR_VERSION", "generate_dataset", "plan_lists", "format_point_file", "labelme_json"]
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +110,26 @@ def _image_paths(setting: str, split: str, class_name: str, affordance: str, n: 
 
 def _cloud_path(setting: str, split: str, class_name: str, n: int) -> str:
     return f"{setting}/Point/{split}/{class_name}/Point_{split}_{class_name}_{n}.txt"
+
+
+def plan_lists(scale: str) -> dict[str, dict[str, list[str]]]:
+    """The split lists a scale produces, without generating anything.
+
+    Returns ``{setting: {"Img_Train": [...], "Box_Train": [...], "Point_Train": [...],
+    "Img_Test": [...], "Box_Test": [...], "Point_Test": [...]}}``, paths
+    relative to the dataset folder, exactly as :func:`generate_dataset`
+    writes them.
+
+    Raises:
+        InputError: unknown scale.
+    """
+    return _plan(_scale_config(scale))[1]
+
+
+def _scale_config(scale: str) -> ScaleConfig:
+    if scale not in SCALES:
+        raise InputError(f"unknown scale {scale!r}, expected one of {', '.join(SCALES)}")
+    return SCALES[scale]
 
 
 def _plan(scale: ScaleConfig) -> tuple[list[_Item], dict[str, dict[str, list[str]]]]:
@@ -196,8 +216,14 @@ def format_point_file(shape_id: str, class_name: str, points: np.ndarray, labels
     return "\n".join(rows) + "\n"
 
 
-def labelme_json(image_rel: str, box_rel: str, size: tuple[int, int], subject: Sequence[float], obj: Sequence[float]) -> str:
-    """A LabelMe annotation with ``subject`` and ``object`` rectangles (``x1, y1, x2, y2`` pixels)."""
+def labelme_json(image_rel: str, box_rel: str, size: tuple[int, int], subject: Sequence[float], obj: Sequence[float],
+                 shape_id: str | None = None) -> str:
+    """A LabelMe annotation with ``subject`` and ``object`` rectangles (``x1, y1, x2, y2`` pixels).
+
+    ``imagePath`` is the image relative to the box file, as LabelMe writes
+    it. ``shape_id``, when given, records which generated instance the
+    image shows (under ``"synth"``, a key LabelMe readers ignore).
+    """
 
     def shape(label: str, b: Sequence[float]) -> dict:
         return {"label": label, "line_color": None, "fill_color": None,
@@ -215,6 +241,8 @@ def labelme_json(image_rel: str, box_rel: str, size: tuple[int, int], subject: S
         "imageHeight": int(height),
         "imageWidth": int(width),
     }
+    if shape_id is not None:
+        doc["synth"] = {"shape_id": shape_id, "generator_version": GENERATOR_VERSION}
     return json.dumps(doc, indent=2) + "\n"
 
 
@@ -239,7 +267,7 @@ def _make(task: tuple[str, int, _Item]) -> tuple[int, int]:
             (base / img_rel).parent.mkdir(parents=True, exist_ok=True)
             (base / img_rel).write_bytes(data)
             (base / box_rel).parent.mkdir(parents=True, exist_ok=True)
-            (base / box_rel).write_text(labelme_json(img_rel, box_rel, image.size, subject, box))
+            (base / box_rel).write_text(labelme_json(img_rel, box_rel, image.size, subject, box, obj.shape_id))
         return len(item.dests), 0
     text = format_point_file(obj.shape_id, item.class_name, _normalise(obj.points), affordance_labels(obj))
     for (rel,) in item.dests:
@@ -275,11 +303,9 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
         OutputError: ``out`` exists and is not an empty folder (without
             ``overwrite``), or cannot be written.
     """
-    if scale not in SCALES:
-        raise InputError(f"unknown scale {scale!r}, expected one of {', '.join(SCALES)}")
+    config = _scale_config(scale)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed {seed!r}: expected a non-negative integer")
-    config = SCALES[scale]
     out = Path(out)
     items, lists = _plan(config)
     if workers is None:

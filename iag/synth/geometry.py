@@ -36,7 +36,10 @@ def apply_rotation(rotation: np.ndarray, points: np.ndarray) -> np.ndarray:
     """
     r = rotation
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    return np.stack([r[i, 0] * x + r[i, 1] * y + r[i, 2] * z for i in range(3)], axis=1)
+    out = np.empty(points.shape, dtype=np.result_type(points, r))
+    for i in range(3):
+        out[:, i] = r[i, 0] * x + r[i, 1] * y + r[i, 2] * z
+    return out
 
 
 def rotation_about(axis: Sequence[float], angle: float) -> np.ndarray:

@@ -106,7 +106,8 @@ def _items(scene: Scene, palette: dict, rng: np.random.Generator) -> list[Render
         for p in prims:
             colour = _colour_of(p, palette, rng) if layer != SUBJECT else palette["skin"]
             shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
-            out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"]))))
+            out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"])),
+                                  probe=p.sample(48, rng)[0]))
     return out
 
 
@@ -166,13 +167,13 @@ def _background(camera: Camera, scene: Scene, obj_points: np.ndarray, rng: np.ra
             pts = [tuple(p) for p in rng.uniform([x0, y0], [x1 + 1, y1 + 1], (int(rng.integers(3, 6)), 2))]
             draw.polygon(pts, fill=c)
     canvas = canvas.filter(ImageFilter.GaussianBlur(rng.uniform(0.5, 2.5)))
-    bg = np.asarray(canvas, dtype=np.float64) / 255.0
+    bg = np.asarray(canvas, dtype=np.float32) / np.float32(255.0)
     if scene.ground is not None:
-        rays = _rays(camera)
+        rays = _rays(camera).astype(np.float32)
         down = rays[..., 1] < -1e-6
         tt = np.where(down, (scene.ground - camera.position[1]) / np.where(down, rays[..., 1], -1.0), np.inf)
-        hit = camera.position + rays * tt[..., None]
-        floor_a = np.array(_random_colour(rng, sat=(0.05, 0.5), val=(0.35, 0.85)))
+        hit = camera.position.astype(np.float32) + rays * np.where(down, tt, 0.0).astype(np.float32)[..., None]
+        floor_a = np.array(_random_colour(rng, sat=(0.05, 0.5), val=(0.35, 0.85)), dtype=np.float32)
         floor_b = floor_a * rng.uniform(0.75, 0.92)
         tile = rng.uniform(0.15, 0.6)
         if rng.random() < 0.5:
@@ -201,8 +202,8 @@ def _contact_shadow(camera: Camera, ground: float, points: np.ndarray, floor: np
         if z > 0:
             draw.ellipse((x - 3, y - 2, x + 3, y + 2), fill=255)
     mask = mask.filter(ImageFilter.GaussianBlur(6))
-    m = np.asarray(mask, dtype=np.float64)[..., None] / 255.0
-    return floor * (1 - rng.uniform(0.25, 0.45) * m)
+    m = np.asarray(mask, dtype=np.float32)[..., None] / np.float32(255.0)
+    return floor * (1 - np.float32(rng.uniform(0.25, 0.45)) * m)
 
 
 def _bbox(layer: np.ndarray, which: int) -> tuple[Box | None, int]:
@@ -271,7 +272,7 @@ def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generat
     sub_box, _ = _bbox(layer, SUBJECT)
     bg = _background(camera, scene, coarse, rng)
     image = np.where((layer != BACKGROUND)[..., None], rgb, bg)
-    image = image + rng.normal(0.0, 0.012, image.shape)
+    image = image + np.float32(0.012) * rng.standard_normal(image.shape, dtype=np.float32)
     pil = Image.fromarray((np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)).filter(ImageFilter.GaussianBlur(0.5))
     if obj_box is None or sub_box is None:
         raise RuntimeError(f"{obj.class_name}/{affordance}: the scene left the subject or the object out of every view")

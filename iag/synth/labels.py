@@ -32,7 +32,8 @@ def _knn_graph(points: np.ndarray, normals: np.ndarray, k: int) -> tuple[np.ndar
     nbr = np.argpartition(d2, k, axis=1)[:, :k]
     a = np.repeat(np.arange(len(points)), k)
     b = nbr.reshape(-1)
-    length = np.sqrt(d2[a, b]).astype(np.float64)
+    # Exact lengths for the chosen edges: the float32 Gram-matrix distances above undershoot.
+    length = np.linalg.norm(points[a] - points[b], axis=1)
     facing = (normals[a] * normals[b]).sum(axis=1) >= _MIN_NORMAL_DOT
     # Long edges would jump across gaps between parts that do not touch.
     keep = facing & (length <= 3.0 * np.median(length))

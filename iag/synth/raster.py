@@ -19,7 +19,7 @@ from iag.synth.geometry import Primitive, apply_rotation
 __all__ = ["Camera", "look_at_camera", "RenderItem", "render_items", "BACKGROUND", "OBJECT", "SUBJECT", "PROP"]
 
 BACKGROUND, OBJECT, SUBJECT, PROP = -1, 0, 1, 2
-_SAMPLES_PER_PIXEL = 1.0  # surface samples per pixel of a surface facing the camera (each covers 2x2)
+_SAMPLES_PER_PIXEL = 0.75  # surface samples per pixel of a surface facing the camera (each covers 2x2)
 _MAX_SAMPLES = 120_000  # per primitive: a huge plane close to the camera stays affordable
 
 
@@ -101,6 +101,7 @@ class RenderItem:
     colour: Sequence[float] | Callable[[np.ndarray], np.ndarray]
     shine: float = 0.0
     emissive: bool = False
+    probe: np.ndarray | None = None  # [k, 3] a few surface points, to size the sampling per view
 
 
 def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Generator, *,
@@ -118,7 +119,7 @@ def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Gen
     for item in items:
         prim = item.primitive
         # A coarse probe: how near the primitive is and how much of it falls in the picture.
-        probe, _, _ = prim.sample(48, rng)
+        probe = item.probe if item.probe is not None else prim.sample(48, rng)[0]
         ppx, pdepth = camera.project(probe)
         seen = (pdepth > 0.02) & (ppx[:, 0] > -0.1 * w) & (ppx[:, 0] < 1.1 * w) & (ppx[:, 1] > -0.1 * h) & (ppx[:, 1] < 1.1 * h)
         if not seen.any():
@@ -129,28 +130,26 @@ def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Gen
         if count <= 0:
             continue
         xyz, normals, local = prim.sample(max(count, 4), rng)
-        view = camera.position - xyz
-        view /= np.linalg.norm(view, axis=1, keepdims=True)
-        facing = np.sum(normals * view, axis=1, keepdims=True)
+        to_cam = camera.position - xyz
+        facing = np.einsum("ij,ij->i", normals, to_cam)
         if prim.closed:  # the far side of a solid is hidden by its near side
-            front = facing[:, 0] > -0.05
-            xyz, normals, local, view, facing = xyz[front], normals[front], local[front], view[front], facing[front]
+            front = facing > 0.0
+            xyz, normals, local, to_cam, facing = xyz[front], normals[front], local[front], to_cam[front], facing[front]
         if callable(item.colour):
             base = np.asarray(item.colour(local), dtype=np.float64)
         else:
-            base = np.broadcast_to(np.asarray(item.colour, dtype=np.float64), xyz.shape)
+            base = np.asarray(item.colour, dtype=np.float64)[None, :]
         if item.emissive:
-            shade = base
+            shade = np.broadcast_to(base, xyz.shape)
         else:
             # Two-sided surfaces: a normal facing away from the camera is flipped.
-            nrm = np.where(facing < 0, -normals, normals)
-            diffuse = np.clip(nrm @ light, 0.0, 1.0)[:, None]
-            ambient = 0.38 + 0.12 * nrm[:, 1:2]
-            shade = base * (ambient + 0.62 * diffuse)
+            nrm = normals * np.where(facing < 0, -1.0, 1.0)[:, None]
+            diffuse = np.clip(nrm[:, 0] * light[0] + nrm[:, 1] * light[1] + nrm[:, 2] * light[2], 0.0, 1.0)[:, None]
+            shade = base * (0.38 + 0.12 * nrm[:, 1:2] + 0.62 * diffuse)
             if item.shine:
-                half = view + light
+                half = to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True) + light
                 half /= np.linalg.norm(half, axis=1, keepdims=True)
-                spec = np.clip(np.sum(nrm * half, axis=1, keepdims=True), 0.0, 1.0) ** 24
+                spec = np.clip(np.einsum("ij,ij->i", nrm, half), 0.0, 1.0)[:, None] ** 24
                 shade = shade + item.shine * spec
         pts.append(xyz.astype(np.float32))
         cols.append(np.clip(shade, 0.0, 1.0).astype(np.float32))

@@ -255,9 +255,9 @@ def _bottle_contain(obj, rng):
     lie = rotation_about(X, math.pi / 2)
     spot = _random_side(rng) * rng.uniform(0.08, 0.14)
     props += [_prop(p.moved(np.eye(3), -Y * yn).moved(lie, spot + Y * 0.015), "accent") for p in cap]
+    # The hand holds the funnel by its spout, where it sits in the bottle's mouth.
     side = _random_side(rng)
-    rim = np.array([0.0, top, 0.0]) + side * wide
-    hand = grip_hand(rim, np.cross(Y, side), -side, 0.003, left=bool(rng.random() < 0.3),
+    hand = grip_hand((0.0, yn + 0.012, 0.0), Y, -side, rn * 0.85, thumb_dir=Y, left=bool(rng.random() < 0.3),
                      arm_dir=_unit(side * 0.9 + np.cross(Y, side) * 0.3 + Y * 0.1))
     return Scene(pose.prims, hand, props, _az(side) + rng.choice([-1.0, 1.0]) * rng.uniform(50, 100), 0, (5, 30))
 
@@ -513,8 +513,8 @@ def _viewer(obj, rng, *, desk: bool, sitting: bool):
         person = figure(pelvis, -normal, head_turn=face)
     person = Subject(person.primitives, np.array([head + Y * 0.1, head - Y * 0.25 + lateral * 0.2, head - Y * 0.25 - lateral * 0.2]))
     props = [_desk(-normal * 0.1)] if desk else []
-    # Over the shoulder: from behind the viewer, looking past its head at the screen.
-    az = _az(normal) - side * rng.uniform(15, 40)
+    # Over the shoulder: from behind the viewer and a little to its side, its head against the screen's edge.
+    az = _az(normal) + side * rng.uniform(5, 25)
     return Scene(pose.prims, person, props, az, 6, (8, 25), ground=None if not desk else 0.0, screen_on=True)
 
 

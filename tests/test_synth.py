@@ -1,0 +1,442 @@
+"""SynthPIAD: procedural objects, soft labels, renders and the PIAD-format writer.
+
+Fast tests cover the pieces; the tests marked slow generate the ``tiny``
+scale once per module (and once more for the determinism check) and check
+the files the way a PIAD reader sees them.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import itertools
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from iag.cli.synth import main as synth_main
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECT_AFFORDANCES, OBJECTS, UNSEEN_TEST_OBJECTS
+from iag.errors import InputError, OutputError
+from iag.io import read_labelme_boxes, read_piad_points
+from iag.synth import affordance_labels, generate_dataset, make_object, plan_lists, render_interaction
+from iag.synth import dataset as synth_dataset
+from iag.synth.dataset import format_point_file, labelme_json
+from iag.synth.geometry import Box, sample_surface
+from iag.synth.labels import LABEL_FLOOR, LABEL_WIDTH, surface_distances
+
+IMG_RE = re.compile(r"^(Seen|Unseen)/Img/(Train|Test)/(\w+)/(\w+)/Img_(Train|Test)_(\w+?)_([a-z]+)_(\d+)\.jpg$")
+BOX_RE = re.compile(r"^(Seen|Unseen)/Box/(Train|Test)/(\w+)/(\w+)/Img_(Train|Test)_(\w+?)_([a-z]+)_(\d+)\.json$")
+POINT_RE = re.compile(r"^(Seen|Unseen)/Point/(Train|Test)/(\w+)/Point_(Train|Test)_(\w+)_(\d+)\.txt$")
+LIST_NAMES = ("Img_Train", "Box_Train", "Point_Train", "Img_Test", "Box_Test", "Point_Test")
+SIDES = (256, 400)
+
+
+def sim(p: np.ndarray, q: np.ndarray) -> float:
+    """PIAD's SIM: the overlap of the two maps, each normalised to sum 1."""
+    p = p / max(p.sum(), 1e-12)
+    q = q / max(q.sum(), 1e-12)
+    return float(np.minimum(p, q).sum())
+
+
+def image_fields(path: str) -> tuple[str, str]:
+    """(object, affordance): third- and second-from-last ``_`` fields of the stem."""
+    fields = Path(path).stem.split("_")
+    return fields[-3], fields[-2]
+
+
+def gap(a, b) -> float:
+    """Largest axis gap between two boxes (0 when they overlap or touch)."""
+    return max(a[0] - b[2], b[0] - a[2], a[1] - b[3], b[1] - a[3], 0.0)
+
+
+@pytest.fixture(scope="module")
+def labelled():
+    """Two instances of every class with their soft labels."""
+    out = {}
+    for name in OBJECTS:
+        for seed in (0, 1):
+            obj = make_object(name, np.random.default_rng([seed, 11]))
+            out[name, seed] = (obj, affordance_labels(obj))
+    return out
+
+
+# ------------------------------------------------------------------ objects
+
+
+def test_every_class_makes_a_cloud_with_its_functional_regions(labelled):
+    for name in OBJECTS:
+        obj, _ = labelled[name, 0]
+        assert obj.class_name == name
+        assert obj.points.shape == (NUM_POINTS, 3) and np.isfinite(obj.points).all()
+        assert np.allclose(np.linalg.norm(obj.normals, axis=1), 1.0, atol=1e-6)
+        assert re.fullmatch(r"[0-9a-f]{32}", obj.shape_id)
+        assert set(obj.functional) == set(OBJECT_AFFORDANCES[name])
+        for affordance in OBJECT_AFFORDANCES[name]:
+            assert obj.region_mask(affordance).sum() >= 10, (name, affordance)
+
+
+def test_instances_differ_and_repeat_with_the_same_generator(labelled):
+    for name in OBJECTS:
+        a, _ = labelled[name, 0]
+        b, _ = labelled[name, 1]
+        extent_a = np.ptp(a.points, axis=0)
+        extent_b = np.ptp(b.points, axis=0)
+        assert a.shape_id != b.shape_id
+        assert not np.allclose(extent_a, extent_b, rtol=1e-3), name
+    again = make_object("Mug", np.random.default_rng([0, 11]))
+    first, _ = labelled["Mug", 0]
+    assert again.shape_id == first.shape_id
+    assert np.array_equal(again.points, first.points)
+
+
+def test_unknown_class_is_an_input_error():
+    with pytest.raises(InputError, match="unknown object class 'Teapot'"):
+        make_object("Teapot", np.random.default_rng(0))
+
+
+# ------------------------------------------------------------------ labels
+
+
+def test_maps_are_one_on_the_functional_part_and_zero_for_other_affordances(labelled):
+    for (name, _), (obj, labels) in labelled.items():
+        assert labels.shape == (NUM_POINTS, len(AFFORDANCES)) and labels.dtype == np.float32
+        assert labels.min() >= 0.0 and labels.max() <= 1.0
+        afforded = [AFFORDANCE_INDEX[a] for a in OBJECT_AFFORDANCES[name]]
+        others = [k for k in range(len(AFFORDANCES)) if k not in afforded]
+        assert not labels[:, others].any(), name
+        for affordance in OBJECT_AFFORDANCES[name]:
+            column = labels[:, AFFORDANCE_INDEX[affordance]]
+            mask = obj.region_mask(affordance)
+            assert (column[mask] == 1.0).all()
+            assert (column[~mask] < 1.0).all()
+            assert (column == 0).any() or name in ("Keyboard", "Display"), (name, affordance)
+
+
+def test_maps_never_exceed_the_gaussian_of_the_straight_line_distance(labelled):
+    # Distances along the surface are never shorter than straight ones.
+    for (name, _), (obj, labels) in labelled.items():
+        sigma = LABEL_WIDTH * obj.radius
+        for affordance in OBJECT_AFFORDANCES[name]:
+            mask = obj.region_mask(affordance)
+            region = obj.points[mask]
+            d = np.sqrt(((obj.points[:, None, :] - region[None, :, :]) ** 2).sum(-1)).min(axis=1)
+            bound = np.exp(-0.5 * (d / sigma) ** 2)
+            column = labels[:, AFFORDANCE_INDEX[affordance]]
+            assert (column <= bound + 1e-5).all(), (name, affordance)
+            far = bound < LABEL_FLOOR
+            assert (column[far] == 0).all()
+
+
+def test_maps_of_different_affordances_of_a_class_mostly_differ(labelled):
+    values = []
+    for (name, _), (_, labels) in labelled.items():
+        for a, b in itertools.combinations(OBJECT_AFFORDANCES[name], 2):
+            values.append(sim(labels[:, AFFORDANCE_INDEX[a]], labels[:, AFFORDANCE_INDEX[b]]))
+    values = np.array(values)
+    assert len(values) >= 60
+    assert (values < 0.5).mean() >= 0.9
+    assert values.mean() < 0.3
+
+
+def test_surface_distance_along_a_circle_is_the_arc_length():
+    angles = np.linspace(0, 2 * math.pi, 720, endpoint=False)
+    points = np.stack([np.cos(angles), np.zeros_like(angles), np.sin(angles)], axis=1)
+    source = np.zeros(len(points), dtype=bool)
+    source[0] = True
+    d = surface_distances(points, points.copy(), source)
+    arc = np.minimum(angles, 2 * math.pi - angles)
+    assert np.allclose(d, arc, rtol=0.01, atol=1e-3)
+
+
+def test_surface_distance_goes_around_a_thin_wall():
+    # The two faces of a 1 cm sheet are 1 cm apart in space but 0.5 m apart along it.
+    sheet = Box(size=(1.0, 0.01, 1.0))
+    sample = sample_surface([sheet], 4000, np.random.default_rng(0))
+    top = sample.normals[:, 1] > 0.5
+    bottom = sample.normals[:, 1] < -0.5
+    source = top & (np.abs(sample.points[:, 0]) < 0.1) & (np.abs(sample.points[:, 2]) < 0.1)
+    d = surface_distances(sample.points, sample.normals, source)
+    below = bottom & (np.abs(sample.points[:, 0]) < 0.1) & (np.abs(sample.points[:, 2]) < 0.1)
+    assert below.sum() > 10
+    assert d[below].min() > 0.7
+
+
+# ------------------------------------------------------------------ renders
+
+
+@pytest.mark.parametrize("name, affordance", [("Mug", "grasp"), ("Chair", "sit"), ("Knife", "stab")])
+def test_render_is_deterministic_with_touching_boxes_inside_the_image(name, affordance):
+    results = []
+    for _ in range(2):
+        rng = np.random.default_rng(5)
+        obj = make_object(name, rng)
+        results.append(render_interaction(obj, affordance, rng))
+    (img_a, sub_a, obj_a), (img_b, sub_b, obj_b) = results
+    assert np.array_equal(np.asarray(img_a), np.asarray(img_b)) and sub_a == sub_b and obj_a == obj_b
+    w, h = img_a.size
+    assert SIDES[0] <= w <= SIDES[1] and SIDES[0] <= h <= SIDES[1] and img_a.mode == "RGB"
+    for box in (sub_a, obj_a):
+        assert 0 <= box[0] < box[2] <= w and 0 <= box[1] < box[3] <= h
+    assert gap(sub_a, obj_a) <= 2.0
+
+
+def test_render_refuses_an_affordance_the_class_lacks():
+    obj = make_object("Mug", np.random.default_rng(0))
+    with pytest.raises(InputError, match="Mug does not afford 'sit'"):
+        render_interaction(obj, "sit", np.random.default_rng(0))
+
+
+def test_the_image_not_the_class_decides_where_the_subject_is():
+    # Same mug, two affordances: the hand is on the handle side for grasp, above the opening for contain.
+    rng = np.random.default_rng(3)
+    obj = make_object("Mug", rng)
+    _, sub_grasp, obj_grasp = render_interaction(obj, "grasp", np.random.default_rng(1))
+    _, sub_contain, obj_contain = render_interaction(obj, "contain", np.random.default_rng(1))
+    # Contain: the hand reaches in from above, so its box starts above the mug's top.
+    assert sub_contain[1] < obj_contain[1]
+    assert sub_grasp != sub_contain
+
+
+# ------------------------------------------------------------------ writers
+
+
+def test_point_file_text_has_22_compact_tokens_and_reads_back():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(NUM_POINTS, 3)) * 0.4
+    labels = np.zeros((NUM_POINTS, len(AFFORDANCES)), dtype=np.float32)
+    labels[:, AFFORDANCE_INDEX["grasp"]] = rng.random(NUM_POINTS)
+    labels[:5, AFFORDANCE_INDEX["lift"]] = 1.0
+    text = format_point_file("ab" * 16, "Bag", points, labels)
+    lines = text.splitlines()
+    assert len(lines) == NUM_POINTS
+    for line in lines[:50]:
+        tokens = line.split(" ")
+        assert len(tokens) == 22 and tokens[:2] == ["ab" * 16, "Bag"]
+        assert tokens[5 + AFFORDANCE_INDEX["contain"]] == "0"
+    parsed = np.array([[float(t) for t in line.split()[2:]] for line in lines])
+    assert np.allclose(parsed[:, :3], points, rtol=1e-5, atol=1e-6)
+    assert np.allclose(parsed[:, 3:], labels, rtol=1e-3, atol=1e-4)
+    cloud = read_piad_points((text.encode(), "Point_Train_Bag_1.txt"))
+    assert cloud.object_class == "Bag" and cloud.labels.shape == (NUM_POINTS, 17)
+
+
+def test_labelme_json_is_read_by_the_project_reader():
+    text = labelme_json("Seen/Img/Test/Bag/lift/Img_Test_Bag_lift_3.jpg", "Seen/Box/Test/Bag/lift/Img_Test_Bag_lift_3.json",
+                        (300, 260), (10.0, 20.0, 110.0, 200.0), (50.0, 120.0, 250.0, 255.0), "cd" * 16)
+    doc = json.loads(text)
+    assert doc["imagePath"] == "../../../../Img/Test/Bag/lift/Img_Test_Bag_lift_3.jpg"
+    assert doc["imageData"] is None and doc["imageWidth"] == 300 and doc["imageHeight"] == 260
+    assert [s["label"] for s in doc["shapes"]] == ["subject", "object"]
+    assert all(s["shape_type"] == "rectangle" for s in doc["shapes"])
+    boxes = read_labelme_boxes((text.encode(), "Img_Test_Bag_lift_3.json"))
+    assert boxes.subject == (10.0, 20.0, 110.0, 200.0) and boxes.object == (50.0, 120.0, 250.0, 255.0)
+    assert boxes.image_size == (300, 260)
+
+
+@pytest.mark.parametrize("scale", ["tiny", "small", "full"])
+def test_split_lists_follow_piad(scale):
+    lists = plan_lists(scale)
+    for setting, lines in lists.items():
+        for name in LIST_NAMES:
+            assert len(set(lines[name])) == len(lines[name]) or name.startswith("Point")
+        assert len(lines["Img_Test"]) == len(lines["Box_Test"]) == len(lines["Point_Test"])
+        assert len(lines["Img_Train"]) == len(lines["Box_Train"])
+        for img, box, cloud in zip(lines["Img_Test"], lines["Box_Test"], lines["Point_Test"]):
+            m_img, m_box, m_pt = IMG_RE.match(img), BOX_RE.match(box), POINT_RE.match(cloud)
+            assert m_img and m_box and m_pt, (img, box, cloud)
+            obj, aff = image_fields(img)
+            assert m_img.group(1) == setting and m_img.group(3) == obj == m_img.group(6) and m_img.group(4) == aff
+            assert Path(box).stem == Path(img).stem
+            assert m_pt.group(3) == m_pt.group(5) == obj
+            assert aff in OBJECT_AFFORDANCES[obj]
+        train_classes = {image_fields(p)[0] for p in lines["Img_Train"]}
+        cloud_classes = {POINT_RE.match(p).group(3) for p in lines["Point_Train"]}
+        test_classes = {image_fields(p)[0] for p in lines["Img_Test"]}
+        assert test_classes == set(OBJECTS)
+        if setting == "Seen":
+            assert train_classes == cloud_classes == set(OBJECTS)
+        else:
+            assert train_classes == cloud_classes == set(OBJECTS) - set(UNSEEN_TEST_OBJECTS)
+    if scale == "small":
+        images = sum(len(lines["Img_Train"]) + len(lines["Img_Test"]) for lines in lists.values())
+        assert 1800 <= images <= 2300
+        seen = lists["Seen"]
+        per_class = {c: sum(1 for p in seen["Point_Train"] if f"/{c}/" in p) for c in OBJECTS}
+        assert set(per_class.values()) == {12}
+    if scale == "full":
+        assert 6000 <= len(lists["Seen"]["Img_Train"]) + len(lists["Seen"]["Img_Test"]) <= 8000
+
+
+def test_bad_scale_seed_and_existing_folder_are_refused(tmp_path):
+    with pytest.raises(InputError, match="unknown scale 'huge'"):
+        generate_dataset(tmp_path / "a", scale="huge")
+    with pytest.raises(InputError, match="seed -1"):
+        generate_dataset(tmp_path / "a", seed=-1)
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "keep.txt").write_text("mine")
+    with pytest.raises(OutputError, match="not empty"):
+        generate_dataset(full, progress=False)
+    assert (full / "keep.txt").read_text() == "mine"
+    assert not (tmp_path / "a").exists()
+
+
+def _stub_make(fail_after: int | None = None):
+    """A stand-in for the item maker: writes placeholder files, optionally failing like a full disk."""
+    calls = []
+
+    def make(task):
+        root, _, item = task
+        calls.append(item)
+        if fail_after is not None and len(calls) > fail_after:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        for paths in item.dests:
+            for rel in paths:
+                (Path(root) / rel).parent.mkdir(parents=True, exist_ok=True)
+                (Path(root) / rel).write_text("x")
+        return 0, 0
+
+    return make
+
+
+def test_a_failure_mid_write_leaves_no_dataset_behind(tmp_path, monkeypatch):
+    monkeypatch.setattr(synth_dataset, "_make", _stub_make(fail_after=5))
+    out = tmp_path / "data"
+    with pytest.raises(OutputError, match="No space left"):
+        generate_dataset(out, progress=False, workers=1)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+    # With --overwrite the old dataset survives a failed replacement.
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    with pytest.raises(OutputError):
+        generate_dataset(out, progress=False, workers=1, overwrite=True)
+    assert (out / "old.txt").read_text() == "old"
+    monkeypatch.setattr(synth_dataset, "_make", _stub_make())
+    generate_dataset(out, progress=False, workers=1, overwrite=True)
+    assert not (out / "old.txt").exists()
+    config = json.loads((out / "synth_config.json").read_text())
+    assert config["scale"] == "tiny" and config["seed"] == 0
+    assert config["counts"]["Seen"]["test_pairs"] == len((out / "Seen" / "Img_Test.txt").read_text().splitlines())
+
+
+def test_cli_prints_errors_without_traceback_and_exits_2(tmp_path, capsys):
+    assert synth_main(["--out", str(tmp_path / "x"), "--scale", "huge"]) == 2
+    err = capsys.readouterr().err
+    assert "error: unknown scale 'huge'" in err and "Traceback" not in err
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "f").write_text("1")
+    assert synth_main(["--out", str(busy), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "not empty" in err and "--overwrite" in err and "Traceback" not in err
+
+
+# ------------------------------------------------------------ generated tiny
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    return generate_dataset(tmp_path_factory.mktemp("synth") / "tiny", scale="tiny", seed=0, progress=False)
+
+
+def _lists(root: Path, setting: str) -> dict[str, list[str]]:
+    return {name: (root / setting / f"{name}.txt").read_text().splitlines() for name in LIST_NAMES}
+
+
+@pytest.mark.slow
+def test_tiny_tree_matches_its_lists_and_config(tiny):
+    config = json.loads((tiny / "synth_config.json").read_text())
+    assert config["scale"] == "tiny" and config["seed"] == 0 and config["num_points"] == NUM_POINTS
+    assert config["generator_version"]
+    listed = set()
+    for setting in ("Seen", "Unseen"):
+        lines = _lists(tiny, setting)
+        assert lines == plan_lists("tiny")[setting]
+        assert config["counts"][setting]["test_pairs"] == len(lines["Img_Test"])
+        for name in LIST_NAMES:
+            for rel in lines[name]:
+                assert (tiny / rel).is_file(), rel
+                listed.add(rel)
+    on_disk = {p.relative_to(tiny).as_posix() for p in tiny.rglob("*") if p.is_file() and p.parent != tiny
+               and p.parent.name not in ("Seen", "Unseen")}
+    assert on_disk == listed
+    seen_test = {image_fields(p)[0] for p in _lists(tiny, "Seen")["Img_Test"]}
+    assert seen_test == set(OBJECTS)
+
+
+@pytest.mark.slow
+def test_tiny_point_files_are_piad_clouds_with_the_class_labels(tiny):
+    for path in sorted(tiny.glob("*/Point/*/*/*.txt")):
+        lines = path.read_text().splitlines()
+        assert len(lines) == NUM_POINTS
+        rows = [line.split(" ") for line in lines]
+        assert {len(r) for r in rows} == {22}
+        assert len({r[0] for r in rows}) == 1 and re.fullmatch(r"[0-9a-f]{32}", rows[0][0])
+        name = path.parent.name
+        assert {r[1] for r in rows} == {name}
+        values = np.array([[float(t) for t in r[2:]] for r in rows])
+        xyz, labels = values[:, :3], values[:, 3:]
+        radius = np.linalg.norm(xyz - xyz.mean(axis=0), axis=1)
+        assert abs(radius.max() - 1.0) < 1e-3 and np.abs(xyz.mean(axis=0)).max() < 1e-3
+        assert labels.min() >= 0 and labels.max() <= 1
+        afforded = {AFFORDANCE_INDEX[a] for a in OBJECT_AFFORDANCES[name]}
+        assert {k for k in range(17) if labels[:, k].any()} == afforded
+        assert all(labels[:, k].max() == 1.0 for k in afforded)
+
+
+@pytest.mark.slow
+def test_tiny_images_decode_and_boxes_fit_and_touch(tiny):
+    boxes = sorted(tiny.glob("*/Box/*/*/*/*.json"))
+    assert len(boxes) == 92
+    for box_path in boxes:
+        doc = json.loads(box_path.read_text())
+        image_path = (box_path.parent / doc["imagePath"]).resolve()
+        assert image_path.name == box_path.stem + ".jpg" and image_path.is_file()
+        with Image.open(image_path) as im:
+            im.load()
+            assert im.format == "JPEG" and im.mode == "RGB"
+            w, h = im.size
+        assert SIDES[0] <= w <= SIDES[1] and SIDES[0] <= h <= SIDES[1]
+        assert (doc["imageWidth"], doc["imageHeight"]) == (w, h)
+        pair = read_labelme_boxes(box_path)
+        for box in (pair.subject, pair.object):
+            assert 0 <= box[0] < box[2] <= w and 0 <= box[1] < box[3] <= h
+        assert gap(pair.subject, pair.object) <= 2.0, box_path
+
+
+@pytest.mark.slow
+def test_tiny_test_pairs_match_by_class_but_never_by_instance(tiny):
+    for setting in ("Seen", "Unseen"):
+        lines = _lists(tiny, setting)
+        for img, box, cloud in zip(lines["Img_Test"], lines["Box_Test"], lines["Point_Test"]):
+            obj, _ = image_fields(img)
+            parsed = read_piad_points(tiny / cloud)
+            assert parsed.object_class == obj
+            shown = json.loads((tiny / box).read_text())["synth"]["shape_id"]
+            assert shown != parsed.shape_id
+
+
+@pytest.mark.slow
+def test_tiny_loads_with_the_project_dataset_reader(tiny):
+    data = pytest.importorskip("iag.data")
+    for setting in ("Seen", "Unseen"):
+        test = data.PiadDataset(tiny, setting=setting, split="test")
+        assert len(test) == len(_lists(tiny, setting)["Img_Test"])
+        item = test[0]
+        assert tuple(item["img"].shape) == (3, 224, 224) and item["points"].shape[-1] == NUM_POINTS
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_identical_files_in_one_process_or_two(tiny, tmp_path):
+    again = generate_dataset(tmp_path / "again", scale="tiny", seed=0, progress=False, workers=1)
+
+    def digest(root: Path) -> dict[str, str]:
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in root.rglob("*") if p.is_file()}
+
+    assert digest(again) == digest(tiny)
