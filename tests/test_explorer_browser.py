@@ -19,7 +19,9 @@ import viser.transforms as vtf
 from PIL import Image
 
 from explorer.app import ExplorerApp, create_app
-from explorer.colors import heat_colors
+from explorer.colors import heat_colors, mask_colors
+from explorer.figures import object_regions
+from explorer.scene import PREDICTION_CENTRE
 from explorer.session import ClientSession
 
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
@@ -188,3 +190,35 @@ def test_image_upload_and_a_bad_upload(app, page):
     wait_for(lambda: state.cloud.source == "upload" and state.is_current and session.wait_idle(0.1), what="the uploaded cloud grounded")
     assert state.cloud.name == "bag.txt" and state.metrics() is not None
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
+
+
+def test_phi_selection_and_the_binary_mask(app, page):
+    session = open_explorer(app, page)
+    state, view = session.state, session.view
+
+    # A click on a cell of the object box (drawing off) picks that column of phi.
+    wait_for(lambda: session.client.camera.update_timestamp > 0, what="the camera state")
+    regions = object_regions(state.boxes["object"], state.image.size)
+    x1, y1, x2, y2 = regions[9]  # row 2, column 1 of the 4x4 grid
+    page.mouse.move(*screen_position(page, session, view.pixel_to_world((x1 + x2) / 2, (y1 + y2) / 2)))
+    page.wait_for_timeout(300)  # the scene picks what lies under the pointer from its last move
+    page.mouse.down()
+    page.mouse.up()
+    wait_for(lambda: state.selected_column == 9 and session.wait_idle(0.1), what="column 9 picked by a click")
+
+    # A row chosen on the phi tab marks its sa3 centre in the cloud.
+    page.get_by_role("tab", name="phi").click()
+    row = page.locator("input[value='-1']:not([type=hidden])").first.element_handle()  # the row slider's number
+    row.fill("17")
+    row.press("Enter")
+    wait_for(lambda: state.selected_row == 17 and session.wait_idle(0.1), what="row 17")
+    centre = state.sa3_centres()[17] + PREDICTION_CENTRE
+    assert view.centre.visible
+    np.testing.assert_allclose(view.centre.position, centre, atol=1e-5)
+    page.screenshot(path=str(SHOTS / "phi_selection.png"))
+
+    # The binary mask colours the points at or above the threshold only.
+    page.get_by_role("tab", name="Heatmap").click()
+    page.get_by_role("checkbox").first.check()
+    wait_for(lambda: state.show_mask and session.wait_idle(0.1), what="the mask")
+    np.testing.assert_array_equal(shown_colours(session), mask_colors(state.result.grounding.heatmap, state.threshold))
