@@ -363,39 +363,46 @@ def _render(points, values, geometry: _Geometry | None, *, view, size, cmap, bac
     py = big_h / 2 - (cam[:, 1] - centre[1]) * scale
     radius_px = np.maximum(radius * scale, 0.5)  # [n]
 
-    # Pixel offsets within the largest sphere; each sphere keeps those within its own radius.
-    reach = int(math.ceil(radius_px.max()))
-    dy, dx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-    dx, dy = dx.reshape(-1).astype(np.float64), dy.reshape(-1).astype(np.float64)
-    rho2 = (dx * dx + dy * dy)[None, :] / (radius_px * radius_px)[:, None]  # [n, M]
-    rho2[:, (dx == 0) & (dy == 0)] = 0.0  # every sphere covers at least its centre pixel
-    bulge = np.sqrt(np.clip(1.0 - rho2, 0.0, 1.0))
-
+    # (point, pixel) pairs of every sphere, built per integer reach so that small spheres do
+    # not pay for the largest one's footprint.
     cx, cy = np.floor(px).astype(np.int64), np.floor(py).astype(np.int64)
-    pix_x = cx[:, None] + dx.astype(np.int64)[None, :]  # [n, M]
-    pix_y = cy[:, None] + dy.astype(np.int64)[None, :]
-    depth = cam[:, 2:3] + radius[:, None] * bulge
-    valid = (rho2 <= 1.0) & (pix_x >= 0) & (pix_x < big_w) & (pix_y >= 0) & (pix_y < big_h)
+    reach = np.ceil(radius_px).astype(np.int64)
+    parts = []
+    for r in np.unique(reach):
+        members = np.flatnonzero(reach == r)
+        oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
+        disc = ox * ox + oy * oy <= r * r
+        ox, oy = ox[disc], oy[disc]  # [M]
+        rho2 = (ox * ox + oy * oy).astype(np.float32)[None, :] / (radius_px[members] ** 2).astype(np.float32)[:, None]
+        rho2[:, (ox == 0) & (oy == 0)] = 0.0  # every sphere covers at least its centre pixel
+        rows, cols = np.nonzero(rho2 <= 1.0)
+        parts.append((members[rows], ox[cols], oy[cols], rho2[rows, cols]))
+    pair_point, pair_dx, pair_dy, pair_rho2 = (np.concatenate(c) for c in zip(*parts))
+    x, y = cx[pair_point] + pair_dx, cy[pair_point] + pair_dy
+    inside = (x >= 0) & (x < big_w) & (y >= 0) & (y < big_h)  # always, by the fit above; kept as a guard
+    if not inside.all():
+        pair_point, pair_dx, pair_dy, pair_rho2, x, y = (a[inside] for a in (pair_point, pair_dx, pair_dy, pair_rho2, x, y))
+    pixel = y * big_w + x
+    pair_bulge = np.sqrt(np.clip(1.0 - pair_rho2, 0.0, 1.0))
+    pair_depth = cam[pair_point, 2] + radius[pair_point] * pair_bulge
 
-    # z-buffer: for each covered pixel the (point, offset) pair nearest the camera;
-    # on equal depth the lowest pair index, so the result never depends on evaluation order.
-    pair = np.flatnonzero(valid.reshape(-1))
-    pixel = (pix_y * big_w + pix_x).reshape(-1)[pair]
-    pair_depth = depth.reshape(-1)[pair]
+    # z-buffer: for each covered pixel the pair nearest the camera; on equal depth the
+    # lowest pair index, so the result never depends on evaluation order.
     zbuffer = np.full(big_w * big_h, -np.inf)
     np.maximum.at(zbuffer, pixel, pair_depth)
     front = pair_depth == zbuffer[pixel]
-    owner = np.full(big_w * big_h, len(pair), dtype=np.int64)
+    owner = np.full(big_w * big_h, len(pixel), dtype=np.int64)
     np.minimum.at(owner, pixel[front], np.flatnonzero(front))
-    pixel = np.flatnonzero(owner < len(pair))
-    point, offset = np.divmod(pair[owner[pixel]], len(dx))
+    pixel = np.flatnonzero(owner < len(pair_point))
+    winner = owner[pixel]
+    point = pair_point[winner]
 
     colour = base[point]
     if shading:
         normals_cam = geometry.normals @ basis.T
         normals_cam *= np.where(normals_cam[:, 2:3] < 0, -1.0, 1.0)  # the visible side faces the camera
         r_px = radius_px[point]
-        sphere = np.stack([dx[offset] / r_px, -dy[offset] / r_px, bulge[point, offset]], axis=1)
+        sphere = np.stack([pair_dx[winner] / r_px, -pair_dy[winner] / r_px, pair_bulge[winner]], axis=1)
         normal = (1 - _SPHERE_BLEND) * normals_cam[point] + _SPHERE_BLEND * sphere
         normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
         lambert = np.clip(normal @ _LIGHT, 0.0, 1.0)
