@@ -31,7 +31,7 @@ _MIN_PIXELS = {OBJECT: 500, SUBJECT: 120}
 _ATTEMPTS = 8
 _TOUCH_PX = 2.0  # subject and object boxes must overlap or come this close
 
-Box = tuple[float, float, float, float]
+BoxXYXY = tuple[float, float, float, float]
 
 
 def _random_colour(rng: np.random.Generator, *, sat=(0.25, 0.85), val=(0.3, 0.9)) -> tuple[float, float, float]:
@@ -206,14 +206,14 @@ def _contact_shadow(camera: Camera, ground: float, points: np.ndarray, floor: np
     return floor * (1 - np.float32(rng.uniform(0.25, 0.45)) * m)
 
 
-def _bbox(layer: np.ndarray, which: int) -> tuple[Box | None, int]:
+def _bbox(layer: np.ndarray, which: int) -> tuple[BoxXYXY | None, int]:
     ys, xs = np.nonzero(layer == which)
     if len(xs) == 0:
         return None, 0
     return (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)), len(xs)
 
 
-def _touching(a: Box, b: Box, tol: float) -> bool:
+def _touching(a: BoxXYXY, b: BoxXYXY, tol: float) -> bool:
     gap_x = max(a[0] - b[2], b[0] - a[2], 0.0)
     gap_y = max(a[1] - b[3], b[1] - a[3], 0.0)
     return gap_x <= tol and gap_y <= tol
@@ -228,7 +228,7 @@ def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
             and n_sub >= _MIN_PIXELS[SUBJECT] * area and _touching(obj_box, sub_box, max(_TOUCH_PX * scale, 1.0)))
 
 
-def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generator) -> tuple[Image.Image, Box, Box]:
+def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generator) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
     Args:

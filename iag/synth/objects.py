@@ -26,8 +26,6 @@ import numpy as np
 from iag.constants import NUM_POINTS, OBJECT_AFFORDANCES, OBJECTS
 from iag.errors import InputError
 from iag.synth.geometry import (
-    Box,
-    Capsule,
     Ellipsoid,
     Primitive,
     Prism,
@@ -36,7 +34,6 @@ from iag.synth.geometry import (
     box,
     capsule,
     disc,
-    frame_with_y,
     rotation_about,
     sample_surface,
     tube,

@@ -16,9 +16,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from iag.synth.geometry import Box, Ellipsoid, Primitive, Revolve, box, capsule, disc, rotation_about, tube
+from iag.synth.geometry import Box, Ellipsoid, Primitive, Revolve, box, capsule, disc, rotation_about
 from iag.synth.objects import Anchor, SynthObject
-from iag.synth.subjects import Subject, figure, grip_hand, pinch_hand, press_hand, push_hand
+from iag.synth.subjects import Subject, figure, grip_hand, pinch_hand, press_hand
 
 __all__ = ["Scene", "SCENES", "build_scene"]
 
@@ -33,8 +33,8 @@ class Scene:
     (materials name their colours); the camera's preferred ``azimuth`` and
     its ``spread`` (degrees, 0 = from +z), ``elevation`` range (degrees);
     ``ground``: height of a floor or table plane drawn behind, or None;
-    ``frame_subject``: whether the whole subject must be in the picture
-    (else only its ``frame`` points); ``screen_on``: screens show content.
+    ``screen_on``: screens show content. Props whose part is ``"setting"``
+    (a desk, a board) are drawn but not framed.
     """
 
     obj: list[Primitive]
@@ -127,7 +127,7 @@ def _falling_items(start, velocity, ground: float, size: float, rng, material: s
     return out
 
 
-def _lowest_on_circle(pose: _Pose, centre_local, radius: float, rotation: np.ndarray, translation) -> np.ndarray:
+def _lowest_on_circle(centre_local, radius: float, rotation: np.ndarray, translation) -> np.ndarray:
     """The lowest point of a horizontal circle of the unposed object after a rigid motion."""
     ang = np.linspace(0, 2 * math.pi, 72, endpoint=False)
     ring = np.asarray(centre_local) + radius * np.stack([np.cos(ang), np.zeros_like(ang), np.sin(ang)], axis=1)
@@ -162,7 +162,7 @@ def _vessel_pour(pose: _Pose, rng, *, height: float, rim_centre, rim_radius: flo
     pivot = np.array([0.0, height * 0.5, 0.0])
     trans = pivot - rot @ pivot + Y * lift
     pose.move(rot, trans)
-    lip = _lowest_on_circle(pose, rim_centre, rim_radius, rot, trans)
+    lip = _lowest_on_circle(rim_centre, rim_radius, rot, trans)
     direction = rot @ np.array([-1.0, 0.3, 0.0])
     if items:
         props = _falling_items(lip, direction * 0.6, 0.0, rim_radius * 0.15, rng)
@@ -214,7 +214,7 @@ def _wrapgrasp(obj, rng, *, spread_around=None, two_hands: bool = False, lift: f
     return Scene(pose.prims, hand, [], view, 0, (20, 45) if two_hands else (5, 35))
 
 
-def _place_into(pose: _Pose, rng, opening: Anchor, item_r: float, material: str = "item") -> tuple[list[Primitive], Subject]:
+def _place_into(rng, opening: Anchor, item_r: float, material: str = "item") -> tuple[list[Primitive], Subject]:
     """A hand from above placing a small item into an opening, the item at the opening's level."""
     item = opening.point + Y * (item_r * 0.3) + _random_side(rng) * opening.radius * rng.uniform(0.0, 0.4)
     if rng.random() < 0.5:
@@ -230,7 +230,7 @@ def _mug_contain(obj, rng):
     o = pose.a("opening")
     fill = o.point[1] * rng.uniform(0.6, 0.8)
     props = [_prop(disc(o.radius * 0.98, fill), "coffee" if rng.random() < 0.6 else "liquid")]
-    extra, hand = _place_into(pose, rng, o, o.radius * rng.uniform(0.25, 0.35))
+    extra, hand = _place_into(rng, o, o.radius * rng.uniform(0.25, 0.35))
     return Scene(pose.prims, hand, props + extra, rng.uniform(-180, 180), 0, (35, 60))
 
 
@@ -297,7 +297,7 @@ def _bowl_contain(obj, rng):
         ang = rng.uniform(0, 2 * math.pi)
         d = inner.radius * rng.uniform(0.0, 0.75)
         props.append(_sphere(inner.point + np.array([math.cos(ang) * d, r_f * 0.6 + k * r_f * 0.15, math.sin(ang) * d]), r_f, material))
-    extra, hand = _place_into(pose, rng, o, r_f, material)
+    extra, hand = _place_into(rng, o, r_f, material)
     return Scene(pose.prims, hand, props + extra, rng.uniform(-180, 180), 0, (35, 60))
 
 
@@ -314,14 +314,12 @@ def _vase_contain(obj, rng):
     o = pose.a("opening")
     h = o.point[1]
     props = []
-    top_pts = []
     for k in range(int(rng.integers(3, 7))):
         side = _random_side(rng)
         base = np.array([0.0, h * 0.7, 0.0]) + side * o.radius * 0.4
         top = np.array([0.0, h + rng.uniform(0.15, 0.3), 0.0]) + side * rng.uniform(0.04, 0.14)
         props.append(capsule(base, top, 0.004, part="prop", material="plant"))
         props.append(_sphere(top, rng.uniform(0.028, 0.045), "flower"))
-        top_pts.append(top)
     grip_y = h + rng.uniform(0.03, 0.06)
     side = _random_side(rng)
     hand = grip_hand((0, grip_y, 0), Y, -side, 0.012, thumb_dir=Y, left=bool(rng.random() < 0.3),
@@ -345,15 +343,13 @@ def _trash_contain(obj, rng):
     for k in range(int(rng.integers(2, 6))):
         ang, d = rng.uniform(0, 2 * math.pi), o.radius * rng.uniform(0, 0.6)
         props.append(_sphere(np.array([math.cos(ang) * d, o.point[1] * rng.uniform(0.6, 0.85), math.sin(ang) * d]), size, "paper"))
-    extra, hand = _place_into(pose, rng, o, size, "paper")
+    extra, hand = _place_into(rng, o, size, "paper")
     return Scene(pose.prims, hand, props + extra, rng.uniform(-70, 70), 0, (35, 60))
 
 
 def _trash_pour(obj, rng):
     pose = _Pose(obj).open("lid", math.radians(110))
     o = obj.anchors["opening"]
-    rot_before = [p for p in pose.prims]
-    del rot_before
     props, _ = _vessel_pour(pose, rng, height=o.point[1], rim_centre=o.point, rim_radius=o.radius, grip="body",
                             stream_radius=0.0, items=True)
     a = pose.a("rim_front")
@@ -445,7 +441,8 @@ def _bust_frame(subject: Subject, head: np.ndarray) -> Subject:
     return Subject(subject.primitives, np.array([head + Y * 0.12, head - Y * 0.3 + X * 0.2, head - Y * 0.3 - X * 0.2, head - Y * 0.35]))
 
 
-def _head_figure(head_centre: np.ndarray, head_half_width: float, rng) -> Subject:
+def _head_figure(head_centre: np.ndarray, head_half_width: float) -> Subject:
+    """A standing figure whose head (of the given half width) is centred at ``head_centre``, framed as a bust."""
     scale = float(np.clip(head_half_width / 0.078, 0.88, 1.2))
     pelvis = head_centre - Y * 0.67 * scale - Z * 0.01 * scale
     person = figure(pelvis, Z, scale=scale)
@@ -456,7 +453,7 @@ def _hat_wear(obj, rng):
     pose = _Pose(obj)
     a = pose.a("head")
     head = a.point - Y * 0.025
-    person = _head_figure(head, a.radius * 0.9, rng)
+    person = _head_figure(head, a.radius * 0.9)
     return Scene(pose.prims, person, [], rng.uniform(-75, 75), 0, (-5, 20), ground=None)
 
 
@@ -471,7 +468,7 @@ def _hat_grasp(obj, rng):
 def _earphone_listen(obj, rng):
     pose = _Pose(obj)
     a = pose.a("head")
-    person = _head_figure(a.point, a.radius, rng)
+    person = _head_figure(a.point, a.radius)
     return Scene(pose.prims, person, [], rng.uniform(-80, 80), 0, (-5, 20), ground=None)
 
 
@@ -847,7 +844,7 @@ def _bag_contain(obj, rng):
         s = rng.uniform(0.05, 0.09)
         props.append(_prop(box((s, s * 1.6, s * 0.6), (rng.uniform(-0.4, 0.4) * o.radius, o.point[1] - s * 0.3, 0)), "item"))
     opening = dataclasses.replace(o, radius=o.radius * 0.4)
-    extra, hand = _place_into(pose, rng, opening, 0.03)
+    extra, hand = _place_into(rng, opening, 0.03)
     return Scene(pose.prims, hand, props + extra, rng.uniform(-60, 60), 0, (30, 55))
 
 
