@@ -306,7 +306,10 @@ def serve(
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="iag-explore",
-        description="Inspect IAG in the browser: pick or upload an image and a point cloud, draw the boxes, see the affordance heatmap.",
+        description=(
+            "Inspect IAG in the browser: pick or upload an image and a point cloud, "
+            "draw the boxes, see the affordance heatmap."
+        ),
     )
     parser.add_argument("--data", type=Path, default=None, help=f"PIAD-format dataset root (default: the bundled {DEFAULT_DATA})")
     parser.add_argument("--setting", choices=SETTINGS, default="Seen", help="partition to browse (default: Seen)")

@@ -109,9 +109,17 @@ class DatasetCatalog:
             clouds.extend(found_clouds)
             skipped += bad
         if not images:
-            raise DatasetError(setting_dir, "no PIAD images found (expected Img_Test.txt / Img_Train.txt lists or Img_<Split>_<Object>_<affordance>_<n>.jpg files)")
+            raise DatasetError(
+                setting_dir,
+                "no PIAD images found (expected Img_Test.txt / Img_Train.txt lists "
+                "or Img_<Split>_<Object>_<affordance>_<n>.jpg files)",
+            )
         if not clouds:
-            raise DatasetError(setting_dir, "no PIAD point files found (expected Point_Test.txt / Point_Train.txt lists or Point_<Split>_<Object>_<n>.txt files)")
+            raise DatasetError(
+                setting_dir,
+                "no PIAD point files found (expected Point_Test.txt / Point_Train.txt lists "
+                "or Point_<Split>_<Object>_<n>.txt files)",
+            )
         if skipped:
             log.warning("%s: %d list line(s) or file(s) left out of the index", setting_dir, skipped)
         log.info("indexed %s: %d images, %d clouds", setting_dir, len(images), len(clouds))

@@ -68,9 +68,15 @@ class SceneView:
             "/prediction", empty, (190, 190, 190), point_size=0.03, point_shape="circle", position=tuple(PREDICTION_CENTRE)
         )
         self.compare = scene.add_point_cloud(
-            "/compare", empty, (190, 190, 190), point_size=0.03, point_shape="circle", position=tuple(COMPARE_CENTRE), visible=False
+            "/compare",
+            empty,
+            (190, 190, 190),
+            point_size=0.03,
+            point_shape="circle",
+            position=tuple(COMPARE_CENTRE),
+            visible=False,
         )
-        self.centres = self._add_centres(np.zeros((1, 3), dtype=np.float32), np.array(SELECTED_COLOR, dtype=np.uint8), visible=False)
+        self.centres = self._add_centres(empty, np.array(SELECTED_COLOR, dtype=np.uint8), visible=False)
         self.centre = scene.add_icosphere("/centre", radius=0.09, color=SELECTED_COLOR, cast_shadow=False, visible=False)
         self.labels = {
             "image": scene.add_label("/labels/image", "interaction image", position=(IMAGE_CENTRE[0], 1.25, 0.0)),
@@ -90,7 +96,9 @@ class SceneView:
             render_width, render_height = _PLANE_MAX_WIDTH, _PLANE_MAX_WIDTH * height / width
         self.render_size = (render_width, render_height)
         scale = min(1.0, _PLANE_TEXTURE_SIZE / max(width, height))
-        texture = image if scale >= 1.0 else image.resize((max(1, round(width * scale)), max(1, round(height * scale))), Image.BILINEAR)
+        texture = image
+        if scale < 1.0:
+            texture = image.resize((max(1, round(width * scale)), max(1, round(height * scale))), Image.BILINEAR)
         self.image.image = np.asarray(texture.convert("RGB"))
         self.image.render_width = render_width
         self.image.render_height = render_height

@@ -34,7 +34,16 @@ from PIL import Image
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
-from iag.io import BoxPair, boxes_to_network, check_boxes, image_to_tensor, load_image, read_cloud_with_labels, read_labelme_boxes, read_piad_points
+from iag.io import (
+    BoxPair,
+    boxes_to_network,
+    check_boxes,
+    image_to_tensor,
+    load_image,
+    read_cloud_with_labels,
+    read_labelme_boxes,
+    read_piad_points,
+)
 from iag.metrics import per_sample_metrics
 
 from explorer.catalog import CloudItem, DatasetCatalog, ImageItem
@@ -157,7 +166,8 @@ def read_image_upload(content: bytes, filename: str) -> ImageData:
     _check_upload_size(content, name)
     suffix = PurePath(name).suffix.lower()
     if suffix not in UPLOAD_IMAGE_SUFFIXES:
-        raise InputError(f"{name}: expected a JPEG, PNG or WebP image ({', '.join(UPLOAD_IMAGE_SUFFIXES)}), got {suffix or 'no suffix'}")
+        accepted = ", ".join(UPLOAD_IMAGE_SUFFIXES)
+        raise InputError(f"{name}: expected a JPEG, PNG or WebP image ({accepted}), got {suffix or 'no suffix'}")
     image = load_image((bytes(content), name), max_bytes=MAX_UPLOAD_BYTES, max_pixels=MAX_UPLOAD_PIXELS, name=name)
     return ImageData(name=name, image=image, tensor=image_to_tensor(image), source="upload")
 
@@ -333,7 +343,8 @@ class ExplorerContext:
         rng = np.random.default_rng(0)
         if image is None:
             picture = Image.fromarray(rng.integers(0, 255, size=(64, 64, 3), dtype=np.uint8))
-            image = ImageData("warm-up", picture, image_to_tensor(picture), "warm-up", boxes=BoxPair(object=(8.0, 8.0, 56.0, 56.0)))
+            boxes = BoxPair(object=(8.0, 8.0, 56.0, 56.0))
+            image = ImageData("warm-up", picture, image_to_tensor(picture), "warm-up", boxes=boxes)
         boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(image.size[0]), float(image.size[1])))
         checked = check_boxes(boxes, image.size)
         sub_box, obj_box = boxes_to_network(checked, image.size)

@@ -87,7 +87,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m explorer.timing", description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--setting", default="Seen")
-    parser.add_argument("--checkpoint", type=Path, default=None, help=f"a model file (default: fresh weights of --config; {DEFAULT_CHECKPOINT} is the app's)")
+    parser.add_argument(
+        "--checkpoint", type=Path, default=None, help=f"a model, e.g. {DEFAULT_CHECKPOINT} (default: fresh weights of --config)"
+    )
     parser.add_argument("--config", choices=tuple(CONFIGS), default="demo")
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--threads", type=int, default=None, help="CPU threads (default: the app's, half the cores)")

@@ -54,14 +54,27 @@ def app(tmp_path_factory):
         explorer.stop()
 
 
-def wait_for(condition: Callable[[], object], timeout: float = 20.0, what: str = "condition"):
+def wait_for(condition: Callable[[], object], timeout: float = 20.0, what: str | Callable[[], str] = "condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = condition()
         if value:
             return value
         time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout} s waiting for {what() if callable(what) else what}")
+
+
+def wait_settled(session: ClientSession, condition: Callable[[], object], what: str) -> None:
+    """Wait until ``condition()`` holds, the grounding is of the current inputs and no update is pending."""
+    wait_for(lambda: condition() and session.state.is_current and session.wait_idle(0.1), what=what)
+
+
+def camera_known(session: ClientSession) -> bool:
+    """True once the browser has reported its camera (viser asserts before that)."""
+    try:
+        return session.client.camera.update_timestamp > 0
+    except AssertionError:
+        return False
 
 
 def open_explorer(app: ExplorerApp, page) -> ClientSession:
@@ -70,7 +83,7 @@ def open_explorer(app: ExplorerApp, page) -> ClientSession:
     page.goto(f"http://127.0.0.1:{app.port}/")
     new = wait_for(lambda: sorted(set(app.sessions) - before), what="the page to connect")  # client ids start at 0
     session = app.session(new[0])
-    wait_for(lambda: session.state.is_current and session.wait_idle(0.1), what="the first grounding")
+    wait_settled(session, lambda: True, "the first grounding")
     return session
 
 
@@ -84,17 +97,30 @@ def shown_colours(session: ClientSession) -> np.ndarray:
     return np.asarray(session.view.prediction.colors).copy()
 
 
+def scene_canvas(page) -> dict:
+    """The bounding box of the 3D view's canvas (the largest canvas on the page)."""
+    boxes = [c.bounding_box() for c in page.locator("canvas").all()]
+    return max((b for b in boxes if b), key=lambda b: b["width"] * b["height"])
+
+
 def screen_position(page, session: ClientSession, world: np.ndarray) -> tuple[float, float]:
-    """Page coordinates of a world point, from the camera the browser reported (OpenCV convention)."""
+    """Page coordinates of a world point, from the camera the browser reported (OpenCV convention).
+
+    Waits until the reported camera has the canvas's current size: the sidebar
+    docks after the first frames, and the browser reports the new size shortly after.
+    """
     camera = session.client.camera
+    wait_for(
+        lambda: camera_known(session) and abs(camera.image_width - scene_canvas(page)["width"]) < 2,
+        what="the camera to report the canvas size",
+    )
+    box = scene_canvas(page)
     rotation = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
     local = rotation.T @ (np.asarray(world, dtype=np.float64) - np.asarray(camera.position))
     width, height = camera.image_width, camera.image_height
     focal = (height / 2.0) / np.tan(camera.fov / 2.0)
     u = focal * local[0] / local[2] + width / 2.0
     v = focal * local[1] / local[2] + height / 2.0
-    canvases = [c.bounding_box() for c in page.locator("canvas").all()]
-    box = max((b for b in canvases if b), key=lambda b: b["width"] * b["height"])
     return box["x"] + u * box["width"] / width, box["y"] + v * box["height"] / height
 
 
@@ -106,7 +132,7 @@ def test_page_connects_and_each_tab_keeps_its_sample(app, page, browser):
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
 
     choose(page, "Image", "Img_Test_Chair_sit_1")
-    wait_for(lambda: state.image.name == "Img_Test_Chair_sit_1" and state.is_current and session.wait_idle(0.1), what="the chosen sample")
+    wait_settled(session, lambda: state.image.name == "Img_Test_Chair_sit_1", "the chosen sample")
     assert state.cloud.name == "Point_Test_Chair_1"  # its test pair came with it
     assert state.boxes["object"] == pytest.approx(state.image.boxes.object)
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
@@ -129,7 +155,7 @@ def test_box_drawn_with_the_mouse(app, page):
     page.get_by_role("tab", name="Boxes").click()
     choose(page, "Draw", "object")
     wait_for(lambda: state.draw_mode == "object", what="draw mode")
-    wait_for(lambda: session.client.camera.update_timestamp > 0, what="the camera state")
+    wait_for(lambda: camera_known(session), what="the camera state")
 
     width, height = state.image.size
     start, end = (0.15 * width, 0.2 * height), (0.7 * width, 0.55 * height)
@@ -167,13 +193,14 @@ def test_image_upload_and_a_bad_upload(app, page):
     state = session.state
     image_input = page.locator("input[type=file]").first
     image_input.set_input_files(files=[{"name": "my photo.png", "mimeType": "image/png", "buffer": _png()}])
-    wait_for(lambda: state.image.source == "upload" and state.is_current and session.wait_idle(0.1), what="the uploaded image grounded")
+    wait_settled(session, lambda: state.image.source == "upload", "the uploaded image grounded")
     assert state.image.name == "my photo.png" and state.image.size == (96, 64)
     assert state.boxes["object"] == (0.0, 0.0, 96.0, 64.0)
     page.get_by_text("Image loaded").first.wait_for(timeout=10_000)
 
     updates = session.updates
-    image_input.set_input_files(files=[{"name": "notes.jpg", "mimeType": "image/jpeg", "buffer": b"plain text, not an image\n" * 40}])
+    text = b"plain text, not an image\n" * 40
+    image_input.set_input_files(files=[{"name": "notes.jpg", "mimeType": "image/jpeg", "buffer": text}])
     page.get_by_text("Image not loaded").first.wait_for(timeout=10_000)
     assert page.get_by_text("notes.jpg").first.is_visible()
     page.screenshot(path=str(SHOTS / "bad_upload.png"))
@@ -181,13 +208,14 @@ def test_image_upload_and_a_bad_upload(app, page):
 
     # Still working: a dataset image grounds as before.
     choose(page, "Image", "Img_Test_Chair_sit_1")
-    wait_for(lambda: state.image.name == "Img_Test_Chair_sit_1" and state.is_current and session.wait_idle(0.1), what="grounding after the bad upload")
+    wait_settled(session, lambda: state.image.name == "Img_Test_Chair_sit_1", "grounding after the bad upload")
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
 
     # A PIAD point file uploaded as a cloud keeps its labels: the comparison has a ground truth.
     cloud_input = page.locator("input[type=file]").nth(1)
-    cloud_input.set_input_files(files=[{"name": "bag.txt", "mimeType": "text/plain", "buffer": (SAMPLES / "Point_Test_Bag_1.txt").read_bytes()}])
-    wait_for(lambda: state.cloud.source == "upload" and state.is_current and session.wait_idle(0.1), what="the uploaded cloud grounded")
+    points = (SAMPLES / "Point_Test_Bag_1.txt").read_bytes()
+    cloud_input.set_input_files(files=[{"name": "bag.txt", "mimeType": "text/plain", "buffer": points}])
+    wait_settled(session, lambda: state.cloud.source == "upload", "the uploaded cloud grounded")
     assert state.cloud.name == "bag.txt" and state.metrics() is not None
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
 
@@ -197,14 +225,15 @@ def test_phi_selection_and_the_binary_mask(app, page):
     state, view = session.state, session.view
 
     # A click on a cell of the object box (drawing off) picks that column of phi.
-    wait_for(lambda: session.client.camera.update_timestamp > 0, what="the camera state")
+    wait_for(lambda: camera_known(session), what="the camera state")
     regions = object_regions(state.boxes["object"], state.image.size)
     x1, y1, x2, y2 = regions[9]  # row 2, column 1 of the 4x4 grid
-    page.mouse.move(*screen_position(page, session, view.pixel_to_world((x1 + x2) / 2, (y1 + y2) / 2)))
+    target = screen_position(page, session, view.pixel_to_world((x1 + x2) / 2, (y1 + y2) / 2))
+    page.mouse.move(*target)
     page.wait_for_timeout(300)  # the scene picks what lies under the pointer from its last move
     page.mouse.down()
     page.mouse.up()
-    wait_for(lambda: state.selected_column == 9 and session.wait_idle(0.1), what="column 9 picked by a click")
+    wait_for(lambda: state.selected_column == 9 and session.wait_idle(0.1), what=lambda: f"column 9 picked by a click at {target} (have {state.selected_column})")
 
     # A row chosen on the phi tab marks its sa3 centre in the cloud.
     page.get_by_role("tab", name="phi").click()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 import shutil
 from pathlib import Path
 
@@ -55,7 +54,8 @@ def build_tiny_tree(root: Path) -> Path:
             img = seen / "Img" / split / obj / aff / f"Img_{split}_{obj}_{aff}_1.jpg"
             box = seen / "Box" / split / obj / aff / f"Img_{split}_{obj}_{aff}_1.json"
             pts = seen / "Point" / split / obj / f"Point_{split}_{obj}_1.txt"
-            for path, source in ((img, f"Img_Test_{obj}_{aff}_1.jpg"), (box, f"Img_Test_{obj}_{aff}_1.json"), (pts, f"Point_Test_{obj}_1.txt")):
+            sources = (f"Img_Test_{obj}_{aff}_1.jpg", f"Img_Test_{obj}_{aff}_1.json", f"Point_Test_{obj}_1.txt")
+            for path, source in zip((img, box, pts), sources):
                 path.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(SAMPLES / source, path)
             if split == "Test":
@@ -127,7 +127,9 @@ def test_catalog_reads_lists_and_names(tree):
     assert sorted(i.name for i in catalog.images) == [
         "Img_Test_Bag_lift_1", "Img_Test_Chair_sit_1", "Img_Train_Bag_lift_1", "Img_Train_Chair_sit_1",
     ]
-    assert sorted(c.name for c in catalog.clouds) == ["Point_Test_Bag_1", "Point_Test_Chair_1", "Point_Train_Bag_1", "Point_Train_Chair_1"]
+    assert sorted(c.name for c in catalog.clouds) == [
+        "Point_Test_Bag_1", "Point_Test_Chair_1", "Point_Train_Bag_1", "Point_Train_Chair_1",
+    ]
     chair = catalog.image("Img_Test_Chair_sit_1")
     assert (chair.object_class, chair.affordance, chair.split) == ("Chair", "sit", "Test")
     assert chair.box_path.name == "Img_Test_Chair_sit_1.json"

@@ -161,5 +161,6 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                 spread = float(row.max() - row.min())
                 weights = (row - row.min()) / spread if spread > 0 else np.zeros_like(row)
         preview.image = preview_image(
-            image.image, subject, obj, max_size=360, regions=regions, region_weights=weights, selected_region=state.selected_column
+            image.image, subject, obj, max_size=360, regions=regions, region_weights=weights,
+            selected_region=state.selected_column,
         )

@@ -49,9 +49,8 @@ def build_summary_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if result is None:
             summary.content = f"Waiting for an image and a cloud.  \n{inputs}"
             return
-        top = " · ".join(
-            (f"**{name} {100 * p:.1f}%**" if k == 0 else f"{name} {100 * p:.1f}%") for k, (name, p) in enumerate(result.grounding.top)
-        )
+        shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
+        top = " · ".join([f"**{shares[0]}**", *shares[1:]])
         summary.content = f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
 
 
@@ -60,7 +59,9 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     with gui.add_folder("Heatmap"):
         model = gui.add_dropdown("Model", context.model_names, initial_value=state.model, visible=len(context.model_names) > 1)
-        colormap = gui.add_dropdown("Colour map", COLORMAPS, initial_value=state.colormap, hint="grey-red: the paper's; viridis: perceptual")
+        colormap = gui.add_dropdown(
+            "Colour map", COLORMAPS, initial_value=state.colormap, hint="grey-red: the paper's; viridis: perceptual"
+        )
         colorbar = gui.add_image(colorbar_image(state.colormap), label="heatmap value")
         show_mask = gui.add_checkbox("Binary mask", state.show_mask, hint="colour points at or above the threshold only")
         threshold = gui.add_slider("Threshold", 0.0, 1.0, 0.01, state.threshold)

@@ -79,7 +79,9 @@ def build_similarity_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             weights = None
             if phi is not None and state.selected_row is not None:
                 weights = _unit(phi[state.selected_row])
-            close_up.image = region_close_up(image.image, obj, size=280, region_weights=weights, selected_region=state.selected_column)
+            close_up.image = region_close_up(
+                image.image, obj, size=280, region_weights=weights, selected_region=state.selected_column
+            )
         points = state.sa3_centres()
         if points is None or phi is None:
             view.show_centres(None, None, None)

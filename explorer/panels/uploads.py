@@ -15,7 +15,14 @@ from iag.errors import IagError
 from iag.io import CLOUD_SUFFIXES
 
 from explorer.session import ClientSession
-from explorer.state import MAX_UPLOAD_BYTES, MAX_UPLOAD_POINTS, UPLOAD_IMAGE_SUFFIXES, read_cloud_upload, read_image_upload, safe_name
+from explorer.state import (
+    MAX_UPLOAD_BYTES,
+    MAX_UPLOAD_POINTS,
+    UPLOAD_IMAGE_SUFFIXES,
+    read_cloud_upload,
+    read_image_upload,
+    safe_name,
+)
 
 __all__ = ["build_uploads_panel"]
 
@@ -48,7 +55,9 @@ def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         state.set_image(image)
         session.changed("image", "boxes")
         width, height = image.size
-        session.notify("Image loaded", f"{image.name} ({width}x{height}). The object box is the whole image: draw the boxes (Boxes).")
+        session.notify(
+            "Image loaded", f"{image.name} ({width}x{height}). The object box is the whole image: draw the boxes (Boxes)."
+        )
 
     @cloud_button.on_upload
     def _(event) -> None:
