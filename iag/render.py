@@ -286,8 +286,9 @@ def render_cloud(
         cmap: ``"paper"`` (grey to red) or ``"viridis"``.
         background: a colour name, ``#rrggbb`` or an RGB triple.
         colours: ``[N, 3]`` uint8 colours to draw instead of ``values``.
-        point_radius: sphere radius in the cloud's units; None picks it from
-            the point spacing so neighbouring spheres overlap.
+        point_radius: sphere radius in the cloud's units; None sizes each
+            sphere from its own neighbourhood (the distance to its 4th nearest
+            point, bounded around the median) so neighbouring spheres overlap.
         shading: Lambert shading from estimated normals, a small highlight and
             a depth cue; False draws flat colours (exactly ``colour_map``).
         up: the cloud's up axis, ``"y"`` (PIAD) or ``"z"``.

@@ -396,6 +396,12 @@ def test_cli_pairs_end_to_end(dataset, checkpoint, tmp_path, capsys):
     code, _, stderr = run_cli(["pairs", "--data", dataset, "--checkpoint", checkpoint, "--indices", "0,999",
                                "--out", tmp_path / "f.png"], capsys)
     assert code == 2 and "999" in stderr and "out of range" in stderr
+    # Images of a PIAD tree find their LabelMe boxes (beside them, or under Box/ for Img/).
+    image = sorted(dataset.rglob("Img_Test_*.jpg"))[0]
+    cloud = sorted(dataset.rglob("Point_Test_*.txt"))[0]
+    code, _, stderr = run_cli(["cloud-images", "--checkpoint", checkpoint, "--cloud", cloud, "--images", image,
+                               "--panel-size", "48", "--out", tmp_path / "tree.png"], capsys)
+    assert code == 0, stderr
 
 
 @needs_samples
@@ -464,6 +470,7 @@ def test_cli_usage_errors_exit_2(capsys):
     assert "--data" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_console_script_runs_in_a_subprocess(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "iag.cli.render", "image-clouds", "--checkpoint", str(tmp_path / "none.pt"),

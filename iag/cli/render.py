@@ -17,7 +17,8 @@
   image above the cloud's prediction for it.
 
 Boxes are LabelMe JSONs or ``x1,y1,x2,y2[;x1,y1,x2,y2]`` (object, then
-subject) in image pixels; by default the JSON beside each image. Samples
+subject) in image pixels; by default the JSON beside each image (or in the
+``Box/`` folder of a PIAD tree, for an image under ``Img/``). Samples
 are laid out ``--cols`` to a band (``--rows`` bands); ``--checkpoint`` may
 repeat to compare models row by row. Output ``.png``, ``.pdf`` or ``.svg``,
 written atomically. Bad input prints ``error: ...`` and exits 2.
@@ -49,7 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--cols", type=int, help="samples per band (default: all in one band, or as --rows needs)")
         sub.add_argument("--rows", type=int, help="bands of samples (with --cols, they must hold every sample)")
         sub.add_argument("--cmap", default="paper", choices=("paper", "viridis"), help="grey-to-red (default) or viridis")
-        sub.add_argument("--view", default="20,-45", help="ELEV,AZIM in degrees, y up (default: 20,-45)")
+        sub.add_argument(
+            "--view", default="20,-45", help="ELEV,AZIM in degrees, y up (default: 20,-45; write --view=-10,30 for a negative elevation)"
+        )
         sub.add_argument("--panel-size", type=int, default=240, help="panel side in pixels (default: 240)")
         sub.add_argument("--dpi", type=int, default=100, help="pixels per inch of the figure (default: 100)")
         sub.add_argument("--no-colorbar", dest="colorbar", action="store_false", help="leave out the colour bar")
@@ -83,12 +86,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _default_boxes(image: Path, flag: str) -> Path:
+    """The LabelMe JSON of an image: beside it, or in a PIAD tree's ``Box/`` folder (``Img/`` -> ``Box/``)."""
     from iag.errors import InputError
 
-    beside = image.with_suffix(".json")
-    if not beside.is_file():
-        raise InputError(f"{flag}: not given and {beside} does not exist (pass a LabelMe JSON or 'x1,y1,x2,y2[;...]')")
-    return beside
+    candidates = [image.with_suffix(".json")]
+    parts = list(image.with_suffix(".json").parts)
+    for i in range(len(parts) - 2, -1, -1):
+        if parts[i] == "Img":
+            candidates.append(Path(*parts[:i], "Box", *parts[i + 1 :]))
+            break
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    shown = " or ".join(str(c) for c in candidates)
+    raise InputError(f"{flag}: not given and {shown} does not exist (pass a LabelMe JSON or 'x1,y1,x2,y2[;...]')")
 
 
 def _read_boxes(text: str | Path):
