@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -36,7 +37,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 import torchvision
 
@@ -109,7 +109,8 @@ def render4x6(root: Path, repeats: int, workdir: Path) -> dict[str, float]:
 
     in_process_s = _median_time(in_process, repeats)
     command = [sys.executable, "-m", "iag.cli.render", *argv]
-    command_s = _median_time(lambda: subprocess.run(command, check=True, capture_output=True), max(1, repeats // 2))
+    env = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))  # the same threads as this process
+    command_s = _median_time(lambda: subprocess.run(command, check=True, capture_output=True, env=env), max(1, repeats // 2))
     from PIL import Image
 
     width, height = Image.open(out).size
@@ -151,5 +152,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=4)
     main()
