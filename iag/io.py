@@ -87,6 +87,8 @@ MAX_MESH_ELEMENTS = 5_000_000
 DEFAULT_CLOUD_BYTES = 500_000_000
 # Raster formats PIL decodes by itself (no Ghostscript or other helper programs).
 IMAGE_FORMATS: tuple[str, ...] = ("JPEG", "PNG", "WEBP", "BMP", "GIF", "TIFF", "PPM", "TGA")
+# Largest imageWidth / imageHeight a LabelMe file may state (20 megapixels are the most an image may have).
+MAX_IMAGE_SIDE = 1_000_000
 # LabelMe lets a corner land a little outside the image; that much is clipped.
 BOX_TOLERANCE_PX = 5.0
 BOX_TOLERANCE_FRACTION = 0.02
@@ -313,7 +315,9 @@ def read_labelme_boxes(source: Source, *, name: str | None = None) -> BoxPair:
 
     Raises:
         FileFormatError: not JSON, no ``shapes`` list, no (or two) ``object``
-            rectangles, a rectangle without exactly 2 finite corner points.
+            rectangles, a rectangle without exactly 2 corner points of finite
+            JSON numbers, an ``imageWidth`` / ``imageHeight`` outside
+            1..1,000,000.
     """
     where = _source_name(source, name)
     data = _read_bytes(source, where, 200_000_000)
@@ -322,6 +326,8 @@ def read_labelme_boxes(source: Source, *, name: str | None = None) -> BoxPair:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         line = getattr(exc, "lineno", None)
         raise FileFormatError(where, f"is not valid JSON ({getattr(exc, 'msg', exc)})", line=line) from None
+    except RecursionError:
+        raise FileFormatError(where, "is not valid JSON (nested too deeply)") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("shapes"), list):
         raise FileFormatError(where, "expected a LabelMe JSON object with a 'shapes' list")
     found: dict[str, Box] = {}
@@ -343,8 +349,10 @@ def read_labelme_boxes(source: Source, *, name: str | None = None) -> BoxPair:
     size = None
     width, height = doc.get("imageWidth"), doc.get("imageHeight")
     if width is not None or height is not None:
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in (width, height)):
-            raise FileFormatError(where, f"imageWidth/imageHeight {width!r}/{height!r}, expected positive numbers")
+        if not all(_is_finite_number(v) and 1 <= v <= MAX_IMAGE_SIDE for v in (width, height)):
+            raise FileFormatError(
+                where, f"imageWidth/imageHeight {width!r}/{height!r}, expected numbers of pixels in 1..{MAX_IMAGE_SIDE:,}"
+            )
         size = (int(width), int(height))
     return BoxPair(object=found["object"], subject=found.get("subject"), image_size=size)
 
@@ -353,15 +361,23 @@ def _corners_to_box(points, where: str, field: str) -> Box:
     if not isinstance(points, list) or len(points) != 2:
         count = len(points) if isinstance(points, list) else type(points).__name__
         raise FileFormatError(where, f"{field}: expected 2 corner points [[x1, y1], [x2, y2]], got {count}")
-    try:
-        corners = np.array(points, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FileFormatError(where, f"{field}: corner points must be pairs of numbers") from None
-    if corners.shape != (2, 2) or not np.isfinite(corners).all():
-        raise FileFormatError(where, f"{field}: corner points must be two pairs of finite numbers")
+    # JSON numbers only: a string or a boolean is not a coordinate, even where numpy would convert it.
+    if not all(isinstance(c, list) and len(c) == 2 and all(_is_finite_number(v) for v in c) for c in points):
+        raise FileFormatError(where, f"{field}: corner points must be pairs of numbers (finite JSON numbers), got {points!r:.80}")
+    corners = np.array(points, dtype=np.float64)
     x1, y1 = corners.min(axis=0)
     x2, y2 = corners.max(axis=0)
     return (float(x1), float(y1), float(x2), float(y2))
+
+
+def _is_finite_number(value) -> bool:
+    """True for a JSON number (int or float, not bool) that is finite as a float."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an int beyond float range
+        return False
 
 
 def parse_box_string(text: str) -> BoxPair:
