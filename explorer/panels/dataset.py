@@ -49,6 +49,10 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             image_list = gui.add_dropdown("Image", ("(none)",))
             listed = gui.add_markdown("")
             cloud_list = gui.add_dropdown("Point cloud", ("(none)",))
+            keep_cloud = gui.add_checkbox(
+                "Keep the cloud", False, hint="when the image changes (otherwise each image brings its pair)"
+            )
+            reload = gui.add_button("Show the chosen image and cloud", icon=viser.Icon.RESTORE, hint="e.g. after an upload")
     preview = gui.add_image(np.full((120, 160, 3), 240, dtype=np.uint8), label="Image and boxes (yellow: subject, red: object)")
 
     if catalog is not None:
@@ -99,11 +103,12 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                 session.notify("Cannot open this image", str(exc), error=True)
                 return
             state.set_image(data)
-            cloud = refill_clouds(item)
             changes = ["image", "boxes"]
-            if cloud is not None and (state.cloud is None or state.cloud.key != ("cloud", cloud.path)):
-                if choose_cloud(cloud):
-                    changes.append("cloud")
+            if not (keep_cloud.value and state.cloud is not None):
+                cloud = refill_clouds(item)
+                if cloud is not None and (state.cloud is None or state.cloud.key != ("cloud", cloud.path)):
+                    if choose_cloud(cloud):
+                        changes.append("cloud")
             session.changed(*changes)
 
         def choose_cloud(cloud: CloudItem) -> bool:
@@ -118,6 +123,13 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         def _(event) -> None:
             if not syncing[0]:
                 refill_images()
+
+        @reload.on_click
+        def _(event) -> None:
+            choose_image(image_list.value)
+            cloud = clouds_shown.get(cloud_list.value)
+            if cloud is not None and choose_cloud(cloud):
+                session.changed("cloud")
 
         @object_class.on_update
         def _(event) -> None:
