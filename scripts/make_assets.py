@@ -1,0 +1,138 @@
+"""Build ``assets/``: a subset of a SynthPIAD dataset and the demo model, so that
+``iag-explore`` with no arguments needs nothing else.
+
+    python scripts/make_assets.py --data data/synth_small --run runs/compare/Seen_iag --out assets
+
+The subset keeps PIAD's layout and lists: for each setting, ``--test-clouds``
+test clouds per class with every test pair that uses them, and for training
+``--train-images`` images per (class, affordance) with ``--train-clouds``
+clouds per class. The model is the run's validation-selected ``best.pt``
+without its optimizer state (the published format, ``'optimizer': {}``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import iag  # noqa: E402
+from iag.atomic import atomic_directory, atomic_write_text  # noqa: E402
+from iag.constants import UNSEEN_TEST_OBJECTS  # noqa: E402
+from iag.data import parse_image_name  # noqa: E402
+
+
+def _lines(path: Path) -> list[str]:
+    return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+
+
+def _cloud_class(path: str) -> str:
+    return Path(path).stem.split("_")[-2]
+
+
+def subset_setting(
+    src: Path, dst: Path, setting: str, test_clouds: int, train_images: int, train_clouds: int,
+    *, test_classes: tuple[str, ...] | None = None, train_from: str | None = None,
+) -> dict:
+    """Copy a subset of ``src/setting`` into ``dst/setting``; lines stay relative to the root.
+
+    ``test_classes`` limits the test pairs to those classes; ``train_from``
+    takes the training lines from another setting already in ``dst``, less
+    the classes this setting holds out of training.
+    """
+    lists = src / setting
+    files: set[str] = set()
+    out: dict[str, list[str]] = {}
+
+    imgs, boxes, pts = (_lines(lists / f"{kind}_Test.txt") for kind in ("Img", "Box", "Point"))
+    kept_clouds: dict[str, list[str]] = defaultdict(list)
+    for cloud in dict.fromkeys(pts):  # first-seen order
+        cls = _cloud_class(cloud)
+        if test_classes is not None and cls not in test_classes:
+            continue
+        if len(kept_clouds[cls]) < test_clouds:
+            kept_clouds[cls].append(cloud)
+    keep = {c for cs in kept_clouds.values() for c in cs}
+    rows = [(i, b, p) for i, b, p in zip(imgs, boxes, pts) if p in keep]
+    out["Img_Test.txt"], out["Box_Test.txt"], out["Point_Test.txt"] = (list(col) for col in zip(*rows))
+
+    if train_from is not None:
+        held_out = set(UNSEEN_TEST_OBJECTS) if setting == "Unseen" else set()
+        for kind in ("Img", "Box", "Point"):
+            lines = _lines(dst / train_from / f"{kind}_Train.txt")
+            keep_line = (lambda l: _cloud_class(l) not in held_out) if kind == "Point" else (
+                lambda l: parse_image_name(l)[0] not in held_out)
+            out[f"{kind}_Train.txt"] = [l for l in lines if keep_line(l)]
+        train_rows = list(zip(out["Img_Train.txt"], out["Box_Train.txt"]))
+    else:
+        imgs, boxes = _lines(lists / "Img_Train.txt"), _lines(lists / "Box_Train.txt")
+        per_group: dict[tuple[str, str], int] = defaultdict(int)
+        train_rows = []
+        for i, b in zip(imgs, boxes):
+            group = parse_image_name(i)
+            if per_group[group] < train_images:
+                per_group[group] += 1
+                train_rows.append((i, b))
+        out["Img_Train.txt"], out["Box_Train.txt"] = (list(col) for col in zip(*train_rows))
+        per_class: dict[str, int] = defaultdict(int)
+        out["Point_Train.txt"] = []
+        for cloud in _lines(lists / "Point_Train.txt"):
+            if per_class[_cloud_class(cloud)] < train_clouds:
+                per_class[_cloud_class(cloud)] += 1
+                out["Point_Train.txt"].append(cloud)
+
+    (dst / setting).mkdir(parents=True, exist_ok=True)
+    for name, lines in out.items():
+        (dst / setting / name).write_text("\n".join(lines) + "\n")
+        files.update(lines)
+    for rel in sorted(files):
+        target = dst / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src / rel, target)
+    return {"test_pairs": len(rows), "test_clouds": len(keep), "train_images": len(train_rows),
+            "train_clouds": len(out["Point_Train.txt"])}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="a generated SynthPIAD root")
+    parser.add_argument("--run", required=True, help="an iag-train run folder (best.pt, train_config.json, log.jsonl, curves.png)")
+    parser.add_argument("--out", default="assets")
+    parser.add_argument("--test-clouds", type=int, default=2)
+    parser.add_argument("--unseen-test-clouds", type=int, default=2)
+    parser.add_argument("--train-images", type=int, default=1)
+    parser.add_argument("--train-clouds", type=int, default=1)
+    args = parser.parse_args(argv)
+    src, out, run = Path(args.data), Path(args.out), Path(args.run)
+
+    counts = {}
+    with atomic_directory(out / "synthpiad", overwrite=True) as tmp:
+        counts["Seen"] = subset_setting(src, tmp, "Seen", args.test_clouds, args.train_images, args.train_clouds)
+        # Unseen: its held-out classes' test pairs; training lines shared with Seen's subset.
+        counts["Unseen"] = subset_setting(src, tmp, "Unseen", args.unseen_test_clouds, 0, 0,
+                                          test_classes=UNSEEN_TEST_OBJECTS, train_from="Seen")
+        synth_config = json.loads((src / "synth_config.json").read_text())
+        synth_config["subset"] = {"of": str(src), "counts": counts, "made_by": "scripts/make_assets.py"}
+        (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
+
+    ckpt = run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
+    model = iag.load_model(ckpt)
+    saved = iag.checkpoint.read_checkpoint(ckpt)
+    iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
+                        metrics=saved.get("metrics", {}), source=str(ckpt))
+    shutil.copy2(run / "train_config.json", out / "demo_model_train_config.json")
+    if (run / "curves.png").exists():
+        shutil.copy2(run / "curves.png", out / "demo_model_curves.png")
+    if (run / "log.jsonl").exists():
+        epochs = [line for line in _lines(run / "log.jsonl") if json.loads(line).get("kind") == "epoch"]
+        atomic_write_text(out / "demo_model_validation.jsonl", "\n".join(epochs) + "\n")
+    print(json.dumps({"subset": counts, "model": str(out / "demo_model.pt"), "from": str(ckpt)}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
