@@ -47,7 +47,7 @@ import torch
 from PIL import Image, UnidentifiedImageError
 
 from iag.constants import AFFORDANCES, IMAGE_SIZE, IMAGENET_MEAN, IMAGENET_STD, NUM_POINTS, OBJECTS
-from iag.errors import FileFormatError, InputError
+from iag.errors import FileFormatError, IagError, InputError
 from iag.ops import farthest_point_sample
 
 __all__ = [
@@ -687,6 +687,8 @@ def _points_from_array(array: np.ndarray, where: str) -> np.ndarray:
 
 def _check_points(points: np.ndarray, where: str, max_points: int) -> np.ndarray:
     points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise FileFormatError(where, f"holds points of shape {list(points.shape)}, expected [N, 3]")
     count = points.shape[0]
     if count < 3:
         raise FileFormatError(where, f"has {count} points, expected at least 3")
@@ -703,7 +705,8 @@ def _mesh_counts(data: bytes, suffix: str) -> tuple[int, int] | None:
     """``(vertices, faces)`` as the file's header states them, or None if it does not say."""
     try:
         if suffix == ".ply":
-            end = data.find(b"end_header", 0, 1 << 16)
+            # The whole header, however long: comments must not push the counts out of sight.
+            end = data.find(b"end_header")
             if end < 0:
                 return None
             vertices = faces = 0
@@ -716,12 +719,15 @@ def _mesh_counts(data: bytes, suffix: str) -> tuple[int, int] | None:
                         faces = int(parts[2])
             return vertices, faces
         if suffix == ".off":
+            # The first two numbers after the keyword, past any number of comment lines.
             tokens: list[str] = []
-            for line in data[:4096].decode("ascii", "replace").splitlines()[:10]:
-                tokens.extend(line.split("#", 1)[0].split())
-            if tokens and tokens[0].upper().endswith("OFF"):  # 'OFF', 'COFF', 'NOFF', ...
-                tokens = tokens[1:]
-            return int(tokens[0]), int(tokens[1])
+            for line in io.BytesIO(data):
+                tokens.extend(line.split(b"#", 1)[0].decode("ascii", "replace").split())
+                if tokens and tokens[0].upper().endswith("OFF"):  # 'OFF', 'COFF', 'NOFF', ...
+                    tokens = tokens[1:]
+                if len(tokens) >= 2:
+                    return int(tokens[0]), int(tokens[1])
+            return None
         if suffix == ".stl":
             if len(data) >= 84:
                 (triangles,) = struct.unpack("<I", data[80:84])
@@ -763,11 +769,26 @@ def _load_mesh(data: bytes, suffix: str, where: str, *, mesh_samples: int, seed:
             )
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=suffix[1:], process=False)
-    except Exception as exc:  # trimesh raises many types for malformed files
+        return _mesh_points(loaded, where, mesh_samples=mesh_samples, seed=seed)
+    except IagError:
+        raise
+    except Exception as exc:  # trimesh raises many types for malformed files, some only when a property is read
         raise FileFormatError(where, f"is not a readable {suffix} file ({exc})") from None
+
+
+def _mesh_points(loaded, where: str, *, mesh_samples: int, seed: int) -> np.ndarray:
+    """Points of what trimesh loaded: a mesh's surface sampled, or a cloud's vertices as they are."""
+    import trimesh  # noqa: PLC0415
+
     parts = loaded.dump() if isinstance(loaded, trimesh.Scene) else [loaded]
     meshes = [g for g in parts if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0]
     if meshes:
+        for part in meshes:
+            # trimesh checks neither until a property is computed from them.
+            if part.faces.min() < 0 or part.faces.max() >= len(part.vertices):
+                raise FileFormatError(where, f"a face refers to a vertex that does not exist (the mesh has {len(part.vertices):,})")
+            if not np.isfinite(part.vertices).all():
+                raise FileFormatError(where, "has a NaN or infinite vertex coordinate")
         mesh = meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
         if not mesh.area > 0:
             raise FileFormatError(where, "mesh has zero surface area, nothing to sample")
@@ -778,6 +799,8 @@ def _load_mesh(data: bytes, suffix: str, where: str, *, mesh_samples: int, seed:
     clouds = [np.asarray(g.vertices, dtype=np.float64) for g in parts if hasattr(g, "vertices")]
     if not clouds:
         raise FileFormatError(where, "holds no vertices")
+    if any(c.ndim != 2 or c.shape[1] != 3 for c in clouds):
+        raise FileFormatError(where, f"holds vertices of shape {[list(c.shape) for c in clouds]}, expected [N, 3]")
     return np.concatenate(clouds, axis=0)
 
 
