@@ -254,10 +254,10 @@ def _parse_piad(text: str, where: str) -> PiadCloud:
     except ValueError:
         number, token = _first_bad_number(rows, numbers, 2, PIAD_TOKENS)
         raise FileFormatError(where, f"{token!r} is not a number (expected x y z and 17 labels)", line=number) from None
-    finite = np.isfinite(values).all(axis=1)
+    finite = _finite_float32(values)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
-        raise FileFormatError(where, "NaN or infinite value, expected finite numbers", line=numbers[i])
+        raise FileFormatError(where, "NaN or infinite value (or one beyond float32 range), expected finite numbers", line=numbers[i])
     shape_id, object_class = rows[0][0], rows[0][1]
     for tokens, number in zip(rows, numbers):
         if tokens[0] != shape_id:
@@ -636,10 +636,10 @@ def _parse_columns(text: str, where: str) -> np.ndarray:
     except ValueError:
         number, token = _first_bad_number(rows, numbers, 0, 3)
         raise FileFormatError(where, f"{token!r} is not a number (expected x y z)", line=number) from None
-    finite = np.isfinite(values).all(axis=1)
+    finite = _finite_float32(values)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
-        raise FileFormatError(where, "NaN or infinite coordinate, expected finite numbers", line=numbers[i])
+        raise FileFormatError(where, "NaN or infinite coordinate (or one beyond float32 range), expected finite numbers", line=numbers[i])
     return values
 
 
@@ -694,11 +694,18 @@ def _check_points(points: np.ndarray, where: str, max_points: int) -> np.ndarray
         raise FileFormatError(where, f"has {count} points, expected at least 3")
     if count > max_points:
         raise FileFormatError(where, f"has {count:,} points, more than the {max_points:,} accepted")
-    finite = np.isfinite(points).all(axis=1)
+    finite = _finite_float32(points)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
-        raise FileFormatError(where, f"point {i} has a NaN or infinite coordinate")
+        raise FileFormatError(where, f"point {i} has a NaN or infinite coordinate (or one beyond float32 range)")
     return np.ascontiguousarray(points, dtype=np.float32)
+
+
+def _finite_float32(values: np.ndarray) -> np.ndarray:
+    """Per row of ``values [N, K]``: all finite, and still finite as float32 (|v| <= 3.4e38)."""
+    if values.dtype.kind != "f":
+        return np.ones(values.shape[0], dtype=bool)  # integers never overflow float32
+    return (np.abs(values) <= np.finfo(np.float32).max).all(axis=1)  # False for NaN and inf too
 
 
 def _mesh_counts(data: bytes, suffix: str) -> tuple[int, int] | None:
