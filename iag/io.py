@@ -509,7 +509,9 @@ def load_image(
             image = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)
     except Image.DecompressionBombError:
         raise FileFormatError(where, f"has more than the {max_pixels:,} pixels accepted") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+    except UnidentifiedImageError:
+        raise FileFormatError(where, "is not an image that can be read (expected JPEG, PNG, WebP, ...)") from None
+    except (OSError, SyntaxError, ValueError) as exc:
         raise FileFormatError(where, f"is not an image that can be read (JPEG, PNG, WebP, ...): {exc}") from None
     width, height = image.size
     if width * height > max_pixels:
@@ -573,7 +575,8 @@ def read_cloud_with_labels(
       spaces or commas, the first three used; blank and ``#`` lines skipped.
     - ``.npy``: an array ``[N, 3]``, ``[3, N]`` or ``[N, >3]`` (first three
       columns); a leading axis of size 1 is dropped.
-    - ``.npz``: the array ``points``, or the only array in the file.
+    - ``.npz``: the array ``points``, or the only array in the file; one
+      that would unpack to more than ``max_bytes`` is refused from its header.
     - ``.ply .obj .off .stl .glb`` through trimesh: a mesh with faces is
       sampled area-weighted to ``mesh_samples`` points with ``seed``; a cloud
       (vertices only) is taken as it is. A GLB scene's parts are placed by
@@ -607,7 +610,7 @@ def read_cloud_with_labels(
     elif suffix == ".npy":
         points = _points_from_array(_load_npy(data, where), where)
     elif suffix == ".npz":
-        points = _points_from_array(_load_npz(data, where), where)
+        points = _points_from_array(_load_npz(data, where, max_bytes), where)
     else:
         points = _load_mesh(data, suffix, where, mesh_samples=mesh_samples, seed=seed, max_points=max_points)
     points = _check_points(points, where, max_points)
@@ -653,19 +656,34 @@ def _load_npy(data: bytes, where: str) -> np.ndarray:
     return array
 
 
-def _load_npz(data: bytes, where: str) -> np.ndarray:
+def _load_npz(data: bytes, where: str, max_bytes: int) -> np.ndarray:
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as archive:
             keys = list(archive.keys())
-            if "points" in keys:
-                return archive["points"]
-            if len(keys) == 1:
-                return archive[keys[0]]
+            key = "points" if "points" in keys else (keys[0] if len(keys) == 1 else None)
+            if key is not None:
+                _check_npz_member(archive, key, where, max_bytes)
+                return archive[key]
     except FileFormatError:
         raise
     except Exception as exc:  # zipfile / numpy errors for a bad archive
         raise FileFormatError(where, f"is not a readable .npz archive ({exc})") from None
     raise FileFormatError(where, f"expected an array named 'points' or a single array, found {keys or 'none'}")
+
+
+def _check_npz_member(archive, key: str, where: str, max_bytes: int) -> None:
+    """Refuse, from its header, an array that would unpack to more than ``max_bytes``.
+
+    The members are compressed: zeros shrink about 1000 times, so a small
+    upload could otherwise unpack to gigabytes.
+    """
+    with archive.zip.open(f"{key}.npy") as member:
+        version = np.lib.format.read_magic(member)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read_header(member)
+    size = math.prod(shape) * dtype.itemsize
+    if size > max_bytes:
+        raise FileFormatError(where, f"array {key!r} would unpack to {size:,} bytes, more than the {max_bytes:,} accepted")
 
 
 def _points_from_array(array: np.ndarray, where: str) -> np.ndarray:
