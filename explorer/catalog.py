@@ -221,6 +221,14 @@ def _cloud_item(path: Path, split: str) -> CloudItem | None:
     return None if name is None else CloudItem(path, split, name)
 
 
+def _is_file(path: Path) -> bool:
+    """``path.is_file()``, but False where the system refuses the name (e.g. longer than it allows)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def _read_lines(list_file: Path) -> list[str]:
     try:
         text = list_file.read_text(encoding="utf-8")
@@ -239,10 +247,10 @@ def _resolver(root: Path, setting: str, setting_dir: Path, list_file: Path):
     def resolve(line: str) -> Path | None:
         line_path = Path(line.replace("\\", "/"))
         if line_path.is_absolute():
-            return line_path if line_path.is_file() else None
+            return line_path if _is_file(line_path) else None
         for base in bases:
             candidate = base / line_path
-            if candidate.is_file():
+            if _is_file(candidate):
                 bases.remove(base)
                 bases.insert(0, base)  # the next lines most likely resolve the same way
                 return candidate
@@ -251,7 +259,7 @@ def _resolver(root: Path, setting: str, setting_dir: Path, list_file: Path):
             # A renamed dataset folder: 'Data/Seen/Img/...' read from the folder above Seen/.
             tail = parts[parts.index(setting) :]
             for candidate in (setting_dir.parent / Path(*tail), setting_dir / Path(*tail[1:]) if len(tail) > 1 else None):
-                if candidate is not None and candidate.is_file():
+                if candidate is not None and _is_file(candidate):
                     return candidate
         return None
 

@@ -104,6 +104,14 @@ def parse_image_name(path: str | Path) -> tuple[str, str]:
     return object_class, affordance
 
 
+def _is_file(path: Path) -> bool:
+    """``path.is_file()``, but False where the system refuses the name (e.g. longer than it allows)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def _cloud_name_class(path: Path) -> str | None:
     """The class a point file's name states (``Point_Train_Bag_7`` -> Bag), if any."""
     fields = path.stem.split("_")
@@ -420,10 +428,10 @@ class PiadDataset(Dataset):
         """The file a list line names, and the candidates tried; the base that worked moves first."""
         line_path = Path(line.replace("\\", "/"))
         if line_path.is_absolute():
-            return (line_path if line_path.is_file() else None), [line_path]
+            return (line_path if _is_file(line_path) else None), [line_path]
         candidates = [base / line_path for base in bases]
         for base, candidate in zip(bases, candidates):
-            if candidate.is_file():
+            if _is_file(candidate):
                 bases.remove(base)
                 bases.insert(0, base)  # the next lines most likely resolve the same way
                 return candidate, [candidate]
@@ -439,7 +447,7 @@ class PiadDataset(Dataset):
             if candidate in tried:
                 continue
             tried.append(candidate)
-            if candidate.is_file():
+            if _is_file(candidate):
                 return candidate, tried
         return None, tried
 
