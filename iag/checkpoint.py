@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import pickle
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -56,8 +55,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             "refused: the file holds pickled Python objects beyond tensors and plain values "
             f"(it could run code when loaded, so it is never unpickled) [{str(exc).splitlines()[0][:200]}]",
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, AttributeError, KeyError) as exc:
-        raise CheckpointError(path, f"not a readable PyTorch checkpoint (truncated or foreign?): {str(exc)[:200]}") from None
+    except Exception as exc:  # a damaged file makes torch raise almost anything (IndexError, KeyError, zip errors, ...)
+        raise CheckpointError(
+            path, f"not a readable PyTorch checkpoint (truncated or foreign?): {type(exc).__name__}: {str(exc)[:200]}"
+        ) from None
     if isinstance(data, Mapping) and "model" in data:
         if not isinstance(data["model"], Mapping):
             raise CheckpointError(path, f"'model' is a {type(data['model']).__name__}, expected a state dict")
@@ -84,13 +85,16 @@ def load_weights(model: IAG, state_dict: Mapping[str, torch.Tensor], source: str
     """Copy ``state_dict`` into ``model``; raise :class:`CheckpointError` listing every mismatch."""
     state = {}
     for key, value in state_dict.items():
+        if not isinstance(key, str):
+            raise CheckpointError(source, f"state dict key {key!r:.60} is a {type(key).__name__}, expected parameter names")
         key = key[len("module."):] if key.startswith("module.") else key  # saved from DDP
         state[key] = value
     expected = model.state_dict()
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected and not k.startswith(_UNUSED_PUBLISHED)]
     misshaped = [
-        f"{k}: file {list(state[k].shape)} vs model {list(expected[k].shape)}"
+        f"{k}: file {list(state[k].shape) if isinstance(state[k], torch.Tensor) else type(state[k]).__name__} "
+        f"vs model {list(expected[k].shape)}"
         for k in expected
         if k in state and (not isinstance(state[k], torch.Tensor) or state[k].shape != expected[k].shape)
     ]
