@@ -57,8 +57,11 @@ class IAGConfig:
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
             raise InputError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {self.image_backbone!r}")
-        if self.dim < 8 or self.dim % self.heads:
-            raise InputError(f"dim: expected a multiple of heads={self.heads}, at least 8, got {self.dim}")
+        # Whole numbers, bounded: a config read from a file must not divide by zero or ask for terabytes.
+        if isinstance(self.heads, bool) or not isinstance(self.heads, int) or not 1 <= self.heads <= 64:
+            raise InputError(f"heads: expected a whole number in 1..64, got {self.heads!r}")
+        if isinstance(self.dim, bool) or not isinstance(self.dim, int) or not 8 <= self.dim <= 8192 or self.dim % self.heads:
+            raise InputError(f"dim: expected a multiple of heads={self.heads}, at least 8 and at most 8192, got {self.dim!r}")
         if not 0.05 <= self.point_width <= 4:
             raise InputError(f"point_width: expected a multiplier in [0.05, 4], got {self.point_width}")
         if not 0.03 <= self.group_scale <= 1:
