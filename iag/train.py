@@ -114,6 +114,7 @@ class TrainConfig:
     save_every: int | None = None  # also write last.pt every this many steps
     num_workers: int = 2
     image_weights: str = "none"  # none | imagenet | a torchvision state-dict file
+    init: str = ""  # a checkpoint whose weights start the run (same architecture), e.g. to train on
     image_backbone: str = "resnet18"
     dim: int = 512
     point_width: float = 1.0
@@ -351,6 +352,15 @@ def build_model(config: TrainConfig) -> IAG:
     """A fresh IAG of ``config``'s architecture with its image weights; the unused classifier frozen."""
     model = IAG(config.model_config())
     load_image_weights(model, config.image_weights)
+    if config.init:
+        # Weights only: the optimizer, schedule and step start afresh (unlike --resume).
+        init = read_checkpoint(config.init)
+        if checkpoint_config(init, config.init) != model.config:
+            raise CheckpointError(
+                config.init, f"init: the checkpoint's model {checkpoint_config(init, config.init)} differs from this run's {model.config}"
+            )
+        load_weights(model, init["model"], config.init)
+        log.info("weights initialised from %s", config.init)
     classifier = _TRUNK_CLASSIFIERS[model.img_encoder.backbone]
     for name, parameter in model.img_encoder.model.named_parameters():
         if name.startswith(classifier):

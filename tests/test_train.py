@@ -429,3 +429,16 @@ def test_ddp_with_two_cpu_processes(tiny, tmp_path):
     assert any(k.startswith("decoder.") for k in changed) and any(k.startswith("img_encoder.model.features.") for k in changed)
     assert not any(k.startswith("img_encoder.model.classifier.") for k in changed)  # frozen, never used
     assert records[-1]["val"]["AUC"] is not None
+
+
+def test_init_starts_from_a_checkpoints_weights_and_refuses_another_architecture(tiny, tmp_path, uninterrupted):
+    from iag.train import build_model
+
+    run_dir, _, _ = uninterrupted
+    saved = torch.load(run_dir / "last.pt", map_location="cpu", weights_only=True)["model"]
+    model = build_model(small_config(tiny, tmp_path / "init", init=str(run_dir / "last.pt")))
+    assert all(torch.equal(v, saved[k]) for k, v in model.state_dict().items())
+    fresh = build_model(small_config(tiny, tmp_path / "fresh"))
+    assert not all(torch.equal(v, saved[k]) for k, v in fresh.state_dict().items())
+    with pytest.raises(iag.CheckpointError, match="differs"):
+        build_model(small_config(tiny, tmp_path / "other", init=str(run_dir / "last.pt"), dim=32))

@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--loss-weights", type=float, nargs=3, default=keep, help="heatmap, CE and KL weights (default: 1 0.3 0.5)")
     add("--num-workers", type=int, default=keep, help="DataLoader worker processes (default: 2)")
     add("--image-weights", default=keep, help="image trunk init: none, imagenet (download) or a torchvision state-dict file")
+    add("--init", default=keep, help="start from this checkpoint's weights (same architecture; fresh optimizer and schedule)")
     add("--image-backbone", default=keep, choices=("resnet18", "mobilenet_v3_small"), help="image trunk (default: resnet18)")
     add("--dim", type=int, default=keep, help="common feature width C (default: 512)")
     add("--point-width", type=float, default=keep, help="multiplier on the point-branch widths (default: 1)")
