@@ -143,7 +143,9 @@ def safe_name(filename: str, limit: int = 60) -> str:
     name = "".join(ch for ch in name if unicodedata.category(ch)[0] not in ("C",))
     name = name.replace("`", "'")
     if len(name) > limit:
-        name = name[: limit - 3] + "..."
+        suffix = PurePath(name).suffix  # kept: it picks the upload's format
+        suffix = suffix if len(suffix) <= 10 else ""
+        name = name[: limit - 3 - len(suffix)] + "..." + suffix
     return name or "upload"
 
 
