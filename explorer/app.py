@@ -52,8 +52,14 @@ from explorer.catalog import DatasetCatalog
 from explorer.panels.boxes import build_boxes_panel
 from explorer.panels.compare import build_compare_panel
 from explorer.panels.dataset import build_dataset_panel
+from explorer.panels.export import build_export_panel
 from explorer.panels.grounding import build_grounding_panel, build_summary_panel
+from explorer.panels.many_clouds import build_many_clouds_panel
+from explorer.panels.many_images import build_many_images_panel
+from explorer.panels.models import build_models_panel
+from explorer.panels.robustness import build_robustness_panel
 from explorer.panels.similarity import build_similarity_panel
+from explorer.panels.studies import build_studies_panel
 from explorer.panels.uploads import build_uploads_panel
 from explorer.session import ClientSession
 from explorer.state import CloudData, ExplorerContext, ImageData
@@ -73,6 +79,12 @@ TABS: tuple[tuple[str, viser.IconName, tuple[PanelBuilder, ...]], ...] = (
     ("Boxes", viser.Icon.PENCIL, (build_boxes_panel,)),
     ("Heatmap", viser.Icon.FLAME, (build_grounding_panel, build_compare_panel)),
     ("phi", viser.Icon.GRID_DOTS, (build_similarity_panel,)),
+    (
+        "Studies",
+        viser.Icon.LAYOUT_GRID,
+        (build_studies_panel, build_many_clouds_panel, build_many_images_panel, build_robustness_panel, build_models_panel),
+    ),
+    ("Export", viser.Icon.DOWNLOAD, (build_export_panel,)),
 )
 
 

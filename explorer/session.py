@@ -44,6 +44,7 @@ class ClientSession:
         self.state = ExplorerState(context)
         self.view = SceneView(client.scene)
         self._redraws: list[Redraw] = []
+        self._computes: list[Redraw] = []
         self._starters: list[Callable[[], None]] = []
         self._lock = threading.Lock()
         self._pending: set[str] = set()
@@ -54,6 +55,8 @@ class ClientSession:
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"explorer-client-{client.client_id}")
         self.updates = 0  # completed update passes (tests wait on it)
         self.last_pass_seconds = 0.0  # server time of the last pass: grounding and every redraw
+        # Objects several panels of this tab share, by name (e.g. the study on show).
+        self.panel_data: dict[str, object] = {}
 
     # -- wiring ------------------------------------------------------------
 
@@ -61,6 +64,15 @@ class ClientSession:
         """Register ``redraw(changes)``, called after every update pass (usable as a decorator)."""
         self._redraws.append(redraw)
         return redraw
+
+    def on_compute(self, compute: Redraw) -> Redraw:
+        """Register ``compute(changes)``, run in every pass after the grounding and before the redraws.
+
+        Slow work of a panel (a study) goes here: it runs outside the atomic
+        block, so the tab's other messages are not held back while it works.
+        """
+        self._computes.append(compute)
+        return compute
 
     def on_start(self, start: Callable[[], None]) -> Callable[[], None]:
         """Register ``start()``, called once when every panel is built (e.g. to pick a first sample)."""
@@ -131,6 +143,12 @@ class ClientSession:
         if changes & INPUT_CHANGES:
             self.state.ground()
             changes = changes | {"grounding"}
+        for compute in self._computes:
+            try:
+                compute(changes)
+            except Exception as exc:  # as for redraws: the tab stays up
+                log.exception("compute failed")
+                self.notify("Error", f"{type(exc).__name__}: {exc}", error=True)
         try:
             with self.client.atomic():
                 for redraw in self._redraws:

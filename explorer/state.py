@@ -15,6 +15,7 @@ tensor is made once per image.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
@@ -22,7 +23,7 @@ import threading
 import time
 import unicodedata
 from collections import OrderedDict
-from collections.abc import Callable, Hashable, Mapping
+from collections.abc import Callable, Hashable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import PurePath
 from typing import Any
@@ -326,6 +327,12 @@ class ExplorerContext:
             return prepared
 
         return self._encodings.get((model, cloud.key), encode)
+
+    @contextlib.contextmanager
+    def networks(self) -> Iterator[None]:
+        """Hold the networks for a batch of groundings (a study): other clients queue as for one grounding."""
+        with self._model_lock:
+            yield
 
     def ground(self, image: PreparedImage, cloud: PreparedCloud, model: str) -> tuple[Grounding, float]:
         """Ground one image on one prepared cloud; also the seconds it took (lock wait excluded)."""
