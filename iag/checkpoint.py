@@ -148,5 +148,15 @@ def save_checkpoint(
         "config": module.config.to_dict(),
     }
     payload.update(extra)
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        try:
+            torch.save(payload, handle)
+        except RuntimeError as exc:
+            # torch's zip writer reports a failed write (a full disk) as a RuntimeError;
+            # through a Python file the OSError behind it is kept, for atomic_path to report.
+            cause = exc.__context__
+            while cause is not None and not isinstance(cause, OSError):
+                cause = cause.__context__
+            if cause is None:
+                raise
+            raise cause from None
