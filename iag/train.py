@@ -610,8 +610,11 @@ class _RunFiles:
         if not self.enabled or self._handle is None:
             return
         self.records.append(record)
-        self._handle.write(json.dumps(record, allow_nan=False) + "\n")
-        self._handle.flush()
+        try:
+            self._handle.write(json.dumps(record, allow_nan=False) + "\n")
+            self._handle.flush()
+        except OSError as exc:  # a full disk: say which file, as a checkpoint write would
+            raise OutputError(f"{self.log_path}: write failed ({exc.strerror or exc})") from None
 
     def plot(self) -> None:
         if self.enabled:
@@ -619,8 +622,11 @@ class _RunFiles:
 
     def close(self) -> None:
         if self._handle is not None:
-            self._handle.close()
-            self._handle = None
+            handle, self._handle = self._handle, None
+            try:
+                handle.close()
+            except OSError:  # every record was flushed; a failed one was reported by write()
+                log.debug("closing %s failed", self.log_path, exc_info=True)
 
 
 def _finite_or_none(value: float | int) -> float | int | None:
