@@ -29,6 +29,8 @@ from iag.synth.dataset import format_point_file
 from explorer.catalog import DatasetCatalog
 from explorer.colors import heat_colors, mask_colors
 from explorer.panels.export import (
+    BROWSER_FOOT_PX,
+    BROWSER_HEAD_PX,
     browser_png,
     export_name,
     figure_png,
@@ -162,9 +164,11 @@ def test_grid_layout_rows_columns_and_spacing():
     lead = grid_layout(5, lead=True)
     assert lead.lead[0] + 1.2 < lead.positions[:, 0].min() - 1.0
     thumbs = grid_layout(4, thumbnails=True)
-    right_edge_of_thumb = thumbs.thumb_offset[0] + 1.35 / 2
+    right_edge_of_thumb = thumbs.thumb_offset[0] + thumbs.thumb_size[0] / 2
     assert right_edge_of_thumb <= -1.0  # left of the cloud's unit sphere
-    assert np.diff(np.sort(thumbs.positions[:, 0])).min() >= 2.5 + 1.35 - 1e-9
+    left_edge_of_thumb = thumbs.thumb_offset[0] - thumbs.thumb_size[0] / 2
+    gaps = np.diff(np.sort(thumbs.positions[:, 0]))
+    assert gaps.min() + left_edge_of_thumb >= 1.0 + 0.2  # clear of the cloud on its left
 
     for bad in (0, MAX_CELLS + 1):
         with pytest.raises(InputError, match="copies"):
@@ -396,12 +400,20 @@ def test_paper_figure_png(context):
 
 
 def test_browser_png_on_white():
-    render = np.zeros((80, 120, 4), dtype=np.uint8)
-    render[20:40, 30:60] = (255, 0, 0, 255)
-    decoded = np.asarray(Image.open(io.BytesIO(browser_png(render, "a title"))).convert("RGB"))
-    assert decoded.shape == (80 + 34 + 58, 120, 3)
-    np.testing.assert_array_equal(decoded[34 + 5, 5], [255, 255, 255])  # transparent: white
-    np.testing.assert_array_equal(decoded[34 + 30, 45], [255, 0, 0])
+    render = np.zeros((200, 520, 4), dtype=np.uint8)
+    render[60:100, 230:290] = (255, 0, 0, 255)
+    head, foot = BROWSER_HEAD_PX, BROWSER_FOOT_PX
+    decoded = np.asarray(Image.open(io.BytesIO(browser_png(render, "a title", crop=False))).convert("RGB"))
+    assert decoded.shape == (200 + head + foot, 520, 3)
+    np.testing.assert_array_equal(decoded[head + 5, 5], [255, 255, 255])  # transparent: white
+    np.testing.assert_array_equal(decoded[head + 80, 260], [255, 0, 0])
+    # Cut to the content with a 24-pixel margin (the red square 40 x 60 in 88 x 108), then widened
+    # to 480 pixels for the title and the colour bar.
+    cropped = np.asarray(Image.open(io.BytesIO(browser_png(render, "a title"))).convert("RGB"))
+    assert cropped.shape == (40 + 48 + head + foot, 480, 3)
+    red = np.flatnonzero((cropped[head + 24 + 20] == [255, 0, 0]).all(axis=1))
+    assert (red.min(), red.max()) == ((480 - 108) // 2 + 24, (480 - 108) // 2 + 24 + 59)
+    np.testing.assert_array_equal(cropped[head + 10, 240], [255, 255, 255])
     with pytest.raises(InputError, match="render"):
         browser_png(np.zeros((4, 4), dtype=np.uint8), "x")
 

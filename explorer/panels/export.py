@@ -71,6 +71,8 @@ VIEWS: dict[str, tuple[float, float] | None] = {
     "front (5, 0)": (5.0, 0.0),
 }
 _RENDER_TIMEOUT_S = 20.0
+BROWSER_HEAD_PX, BROWSER_FOOT_PX = 34, 76  # title above and colour bar below a browser view
+BROWSER_MIN_WIDTH_PX = 480
 
 
 # --------------------------------------------------------------------- what is shown
@@ -208,8 +210,20 @@ def figure_png(figure) -> bytes:
     return buffer.getvalue()
 
 
-def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red") -> bytes:
-    """The browser's render ``[H, W, 3 or 4]`` uint8 (transparent: white) with ``title`` above and the colour bar below."""
+def _crop_to_content(pixels: np.ndarray, margin: int = 24) -> np.ndarray:
+    """``pixels [H, W, 3]`` cut to what is not white, ``margin`` pixels around it (all of it when blank)."""
+    ink = (pixels < 250).any(axis=2)
+    rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    if rows.size == 0:
+        return pixels
+    top, bottom = max(0, rows[0] - margin), min(pixels.shape[0], rows[-1] + 1 + margin)
+    left, right = max(0, cols[0] - margin), min(pixels.shape[1], cols[-1] + 1 + margin)
+    return pixels[top:bottom, left:right]
+
+
+def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red", *, crop: bool = True) -> bytes:
+    """The browser's render ``[H, W, 3 or 4]`` uint8 (transparent: white), cut to its content
+    (``crop``), with ``title`` above and the colour bar below."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
@@ -221,9 +235,14 @@ def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red") -> b
     if pixels.shape[2] == 4:
         alpha = pixels[:, :, 3:4].astype(np.float64) / 255.0
         pixels = np.rint(pixels[:, :, :3] * alpha + 255.0 * (1.0 - alpha)).astype(np.uint8)
+    if crop:
+        pixels = _crop_to_content(pixels)
+    if pixels.shape[1] < BROWSER_MIN_WIDTH_PX:  # room for the title and the colour bar
+        pad = BROWSER_MIN_WIDTH_PX - pixels.shape[1]
+        pixels = np.pad(pixels, ((0, 0), (pad // 2, pad - pad // 2), (0, 0)), constant_values=255)
     height, width = pixels.shape[:2]
     dpi = 100
-    head, foot = 34, 58
+    head, foot = BROWSER_HEAD_PX, BROWSER_FOOT_PX
     total = height + head + foot
     figure = Figure(figsize=(width / dpi, total / dpi), dpi=dpi, facecolor="white")
     FigureCanvasAgg(figure)
@@ -231,8 +250,8 @@ def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red") -> b
     axes.imshow(pixels, interpolation="nearest", aspect="auto")
     axes.set_axis_off()
     figure.text(0.5, 1.0 - head / 2 / total, title, ha="center", va="center", fontsize=11)
-    bar_w = min(0.5, 360.0 / width)
-    cax = figure.add_axes(((1.0 - bar_w) / 2, 30.0 / total, bar_w, 12.0 / total))
+    bar_w = min(0.6, 360.0 / width)
+    cax = figure.add_axes(((1.0 - bar_w) / 2, 40.0 / total, bar_w, 12.0 / total))
     ramp = ListedColormap(heat_colors(np.linspace(0.0, 1.0, 256), colormap) / 255.0)
     bar = figure.colorbar(ScalarMappable(norm=Normalize(0.0, 1.0), cmap=ramp), cax=cax, orientation="horizontal")
     bar.set_label("heatmap", fontsize=9)
@@ -360,7 +379,7 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         except Exception:  # the browser has not reported its camera yet
             return (20.0, -45.0)
 
-    def figure_bytes() -> tuple[bytes, str]:
+    def figure_bytes() -> tuple[bytes, str, str]:
         study, _, _ = shown(session)
         if style.value == "paper style":
             studies = study_state(session)
@@ -369,14 +388,14 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                 study, colormap=state.colormap, view=chosen_view(), image_beside=bool(beside.value),
                 truth_row=bool(truth.value), columns=columns, panel_size=int(size.value),
             )
-            return figure_png(figure), "paper style"
+            return figure_png(figure), "paper style", study.kind
         camera = client.camera
         width, height = int(camera.image_width), int(camera.image_height)
         if width < 16 or height < 16:
             raise InputError("browser view: this tab has not reported the size of its 3D view yet")
         render = client.get_render(height, width, transport_format="png", timeout=_RENDER_TIMEOUT_S)
         title = study.title + (f" · model {study.model}" if study.model else "")
-        return browser_png(render, title, state.colormap), "browser view"
+        return browser_png(render, title, state.colormap), "browser view", study.kind
 
     def export(what: str, make) -> None:
         # GUI callbacks run in a worker thread, so waiting for the browser's render here is fine.
@@ -386,9 +405,8 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         started = time.perf_counter()
         try:
             info.content = f"Exporting the {what} ..."
-            content, suffix, note = make()
-            kind = study_state(session).study.kind if study_state(session).study is not None else "main view"
-            name = export_name(kind, suffix)
+            content, suffix, note, kind = make()
+            name = export_name("main view" if kind == "pair" else kind, suffix)
             client.send_file_download(name, content, save_immediately=True)
             info.content = f"`{name}`: {note}, {len(content) / 1024:.0f} KB in {format_seconds(time.perf_counter() - started)}"
         except IagError as exc:
@@ -400,19 +418,21 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         finally:
             busy.release()
 
-    def make_figure() -> tuple[bytes, str, str]:
-        content, note = figure_bytes()
+    # Each returns (bytes, suffix, a note for the panel, the kind of view exported).
+    def make_figure() -> tuple[bytes, str, str, str]:
+        content, note, kind = figure_bytes()
         with Image.open(io.BytesIO(content)) as decoded:
             note = f"{note}, {decoded.width}x{decoded.height} px"
-        return content, ".png", note
+        return content, ".png", note, kind
 
-    def make_ply() -> tuple[bytes, str, str]:
+    def make_ply() -> tuple[bytes, str, str, str]:
         study, positions, colours = shown(session)
-        return ply_bytes(study, positions, colours), ".ply", f"{sum(c.points.shape[0] for c in study.cells):,} points"
+        points = sum(c.points.shape[0] for c in study.cells)
+        return ply_bytes(study, positions, colours), ".ply", f"{points:,} points", study.kind
 
-    def make_npz() -> tuple[bytes, str, str]:
+    def make_npz() -> tuple[bytes, str, str, str]:
         study, positions, _ = shown(session)
-        return npz_bytes(study, positions), ".npz", f"{len(study.cells)} heatmaps"
+        return npz_bytes(study, positions), ".npz", f"{len(study.cells)} heatmaps", study.kind
 
     @figure_button.on_click
     def _(event) -> None:

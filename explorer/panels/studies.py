@@ -84,8 +84,8 @@ IMAGE_SETS: tuple[str, ...] = ("test images of the class", "all images of the cl
 # Grid geometry in world units: a normalised cloud fits a sphere of radius 1.
 _CELL_WIDTH = 2.5
 _CELL_HEIGHT = 2.9  # room for a label above and below
-_THUMB_WIDTH = 1.35  # extra width of a cell that shows its image beside the cloud
-_THUMB_HEIGHT = 1.1
+_THUMB_WIDTH = 1.6  # extra width of a cell that shows its image beside the cloud
+_THUMB_HEIGHT = 1.8
 _LEAD_HEIGHT = 2.0
 _LEAD_MAX_WIDTH = 2.4
 _PLANE_WXYZ = (0.0, 1.0, 0.0, 0.0)  # as the main view's image plane: faces a camera on +z, upright
@@ -176,6 +176,7 @@ class GridLayout:
     positions: np.ndarray  # [C, 3] the copies' centres
     lead: np.ndarray | None  # [3] the centre of the lead image, left of the first column
     thumb_offset: np.ndarray  # [3] a thumbnail's centre relative to its copy
+    thumb_size: tuple[float, float]  # its largest width and height
     size: tuple[float, float]  # width and height of everything, world units
     columns: int
 
@@ -215,8 +216,9 @@ def grid_layout(count: int, *, columns: int | None = None, thumbnails: bool = Fa
     y0 = -(rows - 1) * _CELL_HEIGHT / 2.0
     positions = np.stack([x - x0, y - y0, np.zeros(count)], axis=1)
     lead_position = np.array([left - lead_width / 2.0 - x0, 0.0, 0.0]) if lead else None
-    thumb = np.array([-(_CELL_WIDTH + _THUMB_WIDTH) / 2.0 + 0.05, 0.25, 0.0])
-    return GridLayout(positions, lead_position, thumb, (total_w + lead_width, total_h), columns)
+    thumb = np.array([-(_CELL_WIDTH + _THUMB_WIDTH) / 2.0 + 0.1, 0.0, 0.0])
+    return GridLayout(positions, lead_position, thumb, (_THUMB_WIDTH - 0.15, _THUMB_HEIGHT),
+                      (total_w + lead_width, total_h), columns)
 
 
 # --------------------------------------------------------------------- choosing sets
@@ -351,6 +353,8 @@ def _many_clouds(context: ExplorerContext, state: ExplorerState, request: ManyCl
             names=[c.name for c in clouds],
         )
         ground_seconds = time.perf_counter() - ground_started
+    # A prepared cloud does not know its class; the file did.
+    cells = [cell._replace(object_class=cloud.object_class) for cloud, cell in zip(clouds, cells)]
     shown = tuple(
         ShownCell(
             cloud.name, f"{cloud.object_class or 'class unknown'} · {cloud.name}", _caption(cell),
@@ -570,7 +574,7 @@ class StudyScene:
                 )
                 self.cells.append(nodes)
             if cell.image is not None:
-                width, height = _plane_size(cell.image, _THUMB_HEIGHT, _THUMB_WIDTH - 0.1)
+                width, height = _plane_size(cell.image, layout.thumb_size[1], layout.thumb_size[0])
                 at = tuple(centre + layout.thumb_offset)
                 if nodes.thumb is None:
                     nodes.thumb = self.scene.add_image(
