@@ -157,7 +157,8 @@ def test_grid_layout_rows_columns_and_spacing():
     np.testing.assert_allclose(layout.positions[:, 2], 0.0)
 
     assert grid_layout(3).columns == 3 and len(np.unique(grid_layout(3).positions[:, 1])) == 1  # one row up to 4
-    assert grid_layout(12, columns=2).columns == 2 and len(np.unique(np.round(grid_layout(12, columns=2).positions[:, 1], 6))) == 6
+    narrow = grid_layout(12, columns=2)
+    assert narrow.columns == 2 and len(np.unique(np.round(narrow.positions[:, 1], 6))) == 6
     assert grid_layout(2, columns=8).columns == 2
 
     # The lead image sits left of every copy, the thumbnail left of its own cloud.

@@ -359,7 +359,9 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     with gui.add_folder("Export"):
         gui.add_markdown("Downloads what the scene shows: the study, or else the main view.")
-        style = gui.add_dropdown("Figure", FIGURE_STYLES, hint="paper style: drawn on the server; browser view: this tab's 3D view")
+        style = gui.add_dropdown(
+            "Figure", FIGURE_STYLES, hint="paper style: drawn on the server; browser view: this tab's 3D view"
+        )
         view = gui.add_dropdown("View", tuple(VIEWS), hint="paper style: the direction the clouds are seen from")
         beside = gui.add_checkbox("Image beside each cloud", False, hint="paper style: the image with its boxes above each cloud")
         truth = gui.add_checkbox("Ground-truth row", False, hint="paper style: the truth under each prediction that has one")

@@ -32,10 +32,10 @@ def _table(study) -> str:
     for shown in study.cells:
         cell = shown.cell
         sim = "n/a" if cell.sim is None else f"{cell.sim:.3f}"
-        rows.append(
-            f"| {escape_markdown(shown.name)} | {cell.object_class or '?'} | {cell.affordance} {100 * cell.probability:.0f}% | {sim} |"
-        )
-    head = f"{len(study.cells)} clouds in **{format_seconds(study.seconds)}** (server; grounding {format_seconds(study.ground_seconds)})"
+        top = f"{cell.affordance} {100 * cell.probability:.0f}%"
+        rows.append(f"| {escape_markdown(shown.name)} | {cell.object_class or '?'} | {top} | {sim} |")
+    head = (f"{len(study.cells)} clouds in **{format_seconds(study.seconds)}** "
+            f"(server; grounding {format_seconds(study.ground_seconds)})")
     return head + "\n\n| cloud | class | top-1 | SIM |\n|---|---|---|---|\n" + "\n".join(rows)
 
 

@@ -37,7 +37,8 @@ def _table(study) -> str:
         sim = "n/a" if cell.sim is None else f"{cell.sim:.3f}"
         known = shown.image.affordance or "?"
         rows.append(f"| {escape_markdown(shown.name)} | {known} | {cell.affordance} {100 * cell.probability:.0f}% | {sim} |")
-    head = f"{len(study.cells)} images in **{format_seconds(study.seconds)}** (server; grounding {format_seconds(study.ground_seconds)})"
+    head = (f"{len(study.cells)} images in **{format_seconds(study.seconds)}** "
+            f"(server; grounding {format_seconds(study.ground_seconds)})")
     return head + "\n\n| image | its affordance | top-1 | SIM |\n|---|---|---|---|\n" + "\n".join(rows)
 
 

@@ -69,6 +69,7 @@ __all__ = [
     "run_study",
     "cell_colours",
     "StudyScene",
+    "camera_pose",
     "StudyState",
     "study_state",
     "build_studies_panel",
@@ -260,7 +261,8 @@ def choose_clouds(
                 if queue and len(chosen) < count:
                     chosen.append(queue.pop(0))
     if not chosen:
-        raise InputError(f"clouds: the dataset has no cloud of {'class ' + object_class if how == 'same class' else 'another class'}")
+        wanted = f"class {object_class}" if how == "same class" else "another class"
+        raise InputError(f"clouds: the dataset has no cloud of {wanted}")
     return chosen
 
 
@@ -460,7 +462,8 @@ def _models(context: ExplorerContext, state: ExplorerState, request: AllModels) 
     if truth:
         first = next(iter(prepared.values()))
         values = cloud.labels[:, AFFORDANCE_INDEX[affordance]].astype(np.float32)
-        shown.append(ShownCell("ground truth", f"ground truth: {affordance}", "", first.normalised, values, "ground truth", None))
+        shown.append(ShownCell("ground truth", f"ground truth: {affordance}", "", first.normalised, values,
+                               "ground truth", None))
     title = f"{image.name} on {cloud.name}: {len(prepared)} models"
     return Study("models", title, "", tuple(shown), image, prepared_image.boxes,
                  time.perf_counter() - started, ground_seconds, request)
