@@ -50,9 +50,11 @@ from explorer.panels.studies import (
     cell_colours,
     choose_clouds,
     choose_images,
+    fit_titles,
     grid_layout,
     prepare_image,
     run_study,
+    short_title,
 )
 from explorer.state import ExplorerContext, ExplorerState, ImageData
 
@@ -366,8 +368,10 @@ def test_scene_nodes_of_a_grid(context):
         for nodes, cell, colour, centre in zip(scene.cells, study.cells, colours, layout.positions):
             np.testing.assert_allclose(nodes.cloud.position, centre)
             np.testing.assert_array_equal(nodes.cloud.colors, colour)
-            assert nodes.title.text == cell.title and nodes.caption.text == cell.caption
+            assert nodes.caption.text == cell.caption
             assert nodes.thumb is None
+        # "Chair · Point_Train_Chair_1" is too long for a label: every title is cut to its class.
+        assert [n.title.text for n in scene.cells] == [c.object_class for c in context.catalog.clouds[:6]]
         first = scene.cells[0].cloud
         # Same shapes: updated in place (no new nodes); other columns move the copies.
         layout2 = scene.show(study, colours, 0.02, columns=2)
@@ -461,6 +465,16 @@ def test_main_view_export(context):
     assert study.cells[0].caption.endswith(f"SIM {state.metrics()['SIM']:.2f}")
     image = Image.open(io.BytesIO(figure_png(paper_figure(study, panel_size=100))))
     assert image.width > image.height  # image, prediction, truth in a row
+
+
+def test_short_titles():
+    assert short_title("Bag · Point_Test_Bag_1", 22) == "Bag · Point_Test_Bag_1"
+    assert short_title("Display · Point_Test_Display_5", 20) == "Display"
+    assert short_title("Img_Test_StorageFurniture_pull_12", 20) == "Img_Test_S…e_pull_12"
+    assert len(short_title("Img_Test_StorageFurniture_pull_12", 20)) == 20
+    fitting = ["Bag · Point_Test_Bag_1", "Mug · Point_Train_Mug_1"]
+    assert fit_titles(fitting, 24) == fitting
+    assert fit_titles(fitting + ["Chair · Point_Train_Chair_1", "upload.ply"], 24) == ["Bag", "Mug", "Chair", "upload.ply"]
 
 
 def test_export_names_and_camera_views():

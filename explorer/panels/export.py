@@ -42,7 +42,16 @@ from iag.studies import StudyCell
 from explorer.colors import heat_colors
 from explorer.panels.compare import compare_values
 from explorer.panels.grounding import prediction_colors
-from explorer.panels.studies import ShownCell, Study, cell_colours, format_seconds, grid_layout, study_state
+from explorer.panels.studies import (
+    ShownCell,
+    Study,
+    cell_colours,
+    format_seconds,
+    grid_layout,
+    fit_titles,
+    lead_title,
+    study_state,
+)
 from explorer.scene import COMPARE_CENTRE, PREDICTION_CENTRE
 from explorer.session import ClientSession
 from explorer.state import ExplorerState
@@ -153,7 +162,8 @@ def paper_figure(
 ):
     """A figure of ``study`` in the paper's style (a matplotlib Figure, see :func:`iag.render.render_columns`).
 
-    One column per copy, titled with its label and captioned with its
+    One column per copy, titled with its label (shortened to fit, see
+    :func:`~explorer.panels.studies.fit_titles`) and captioned with its
     prediction. Copies with their own image (one cloud, many images) have it
     above them; the study's one image stands left of the first band, or above
     every cloud with ``image_beside``. ``truth_row`` adds the ground truth
@@ -189,13 +199,14 @@ def paper_figure(
     if depth > 1:
         row_titles = (["image"] if image_row else []) + ["prediction"] + (["ground truth"] if truth else [])
     width = columns or grid_layout(len(cells), thumbnails=image_row, lead=lead is not None).columns
+    limit = max(8, panel_size // 12)  # characters of a bold column title that fit over a panel
     return render_columns(
         samples,
         row_titles=row_titles,
-        column_titles=[c.title for c in cells],
+        column_titles=fit_titles([c.title for c in cells], limit),
         cols=width,
         lead=lead,
-        lead_title=study.lead.name if lead is not None else "",
+        lead_title=lead_title(study.lead, limit) if lead is not None else "",
         cmap=_render_cmap(colormap),
         view=view,
         panel_size=panel_size,

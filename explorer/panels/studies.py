@@ -74,6 +74,9 @@ __all__ = [
     "study_state",
     "build_studies_panel",
     "format_seconds",
+    "short_title",
+    "fit_titles",
+    "lead_title",
 ]
 
 log = logging.getLogger(__name__)
@@ -91,6 +94,8 @@ _LEAD_HEIGHT = 2.0
 _LEAD_MAX_WIDTH = 2.4
 _PLANE_WXYZ = (0.0, 1.0, 0.0, 0.0)  # as the main view's image plane: faces a camera on +z, upright
 _STUDY_ROOT = "/study"
+# Characters of a label above a copy that stay clear of its neighbours (wider cells with a thumbnail).
+_TITLE_CHARS, _TITLE_CHARS_WIDE = 24, 34
 
 
 # --------------------------------------------------------------------- what is shown
@@ -165,6 +170,34 @@ StudyRequest = Union[ManyClouds, ManyImages, Corruptions, AllModels]
 
 def format_seconds(seconds: float) -> str:
     return f"{1000 * seconds:.0f} ms" if seconds < 1.0 else f"{seconds:.2f} s"
+
+
+def short_title(title: str, limit: int) -> str:
+    """``title`` in at most ``limit`` characters: the part before " · " (a class), else cut in the middle."""
+    title = str(title)
+    if len(title) <= limit:
+        return title
+    head = title.split(" · ")[0]
+    if " · " in title and len(head) <= limit:
+        return head
+    keep = max(1, limit - 1)
+    return head[: (keep + 1) // 2] + "…" + head[len(head) - keep // 2 :] if keep > 1 else head[:limit]
+
+
+def fit_titles(titles: Sequence[str], limit: int) -> list[str]:
+    """Titles of one grid, each in at most ``limit`` characters, alike: when one is too long,
+    every ``"Class · name"`` title is cut to its class (the others through :func:`short_title`)."""
+    titles = [str(t) for t in titles]
+    if all(len(t) <= limit for t in titles):
+        return titles
+    return [short_title(t.split(" · ")[0] if " · " in t else t, limit) for t in titles]
+
+
+def lead_title(lead: ImageData, limit: int) -> str:
+    """An image's name in at most ``limit`` characters; a long dataset name becomes ``Class · affordance``."""
+    if len(lead.name) > limit and lead.object_class and lead.affordance:
+        return short_title(f"{lead.object_class} · {lead.affordance}", limit)
+    return short_title(lead.name, limit)
 
 
 # --------------------------------------------------------------------- layout
@@ -555,7 +588,8 @@ class StudyScene:
         if not same_shape:
             self.clear()
             new_images = True
-        for i, (cell, colour) in enumerate(zip(study.cells, colours)):
+        titles = fit_titles([c.title for c in study.cells], _TITLE_CHARS_WIDE if study.thumbnails else _TITLE_CHARS)
+        for i, (cell, colour, title) in enumerate(zip(study.cells, colours, titles)):
             centre = layout.positions[i]
             title_at = tuple(centre + (0.0, 1.12, 0.0))
             caption_at = tuple(centre + (0.0, -1.08, 0.0))
@@ -565,14 +599,14 @@ class StudyScene:
                 nodes.cloud.colors = colour
                 nodes.cloud.point_size = point_size
                 nodes.cloud.position = tuple(centre)
-                nodes.title.text, nodes.title.position = cell.title, title_at
+                nodes.title.text, nodes.title.position = title, title_at
                 nodes.caption.text, nodes.caption.position = cell.caption, caption_at
             else:
                 base = f"{_STUDY_ROOT}/cell_{i:02d}"
                 nodes = _CellNodes(
                     self.scene.add_point_cloud(f"{base}/cloud", cell.points, colour, point_size=point_size,
                                                point_shape="circle", position=tuple(centre)),
-                    self.scene.add_label(f"{base}/title", cell.title, position=title_at, anchor="bottom-center"),
+                    self.scene.add_label(f"{base}/title", title, position=title_at, anchor="bottom-center"),
                     self.scene.add_label(f"{base}/caption", cell.caption, position=caption_at, anchor="top-center"),
                 )
                 self.cells.append(nodes)
@@ -589,6 +623,7 @@ class StudyScene:
                         nodes.thumb.image = _texture(cell.image, cell.boxes, 200)
                     nodes.thumb.render_width, nodes.thumb.render_height, nodes.thumb.position = width, height, at
         if study.lead is not None:
+            name = lead_title(study.lead, _TITLE_CHARS)
             width, height = _plane_size(study.lead, _LEAD_HEIGHT, _LEAD_MAX_WIDTH)
             at = tuple(layout.lead)
             label_at = tuple(layout.lead + (0.0, height / 2.0 + 0.12, 0.0))
@@ -597,13 +632,13 @@ class StudyScene:
                     f"{_STUDY_ROOT}/lead", _texture(study.lead, study.lead_boxes, 512), width, height,
                     wxyz=_PLANE_WXYZ, position=at, cast_shadow=False, receive_shadow=False,
                 )
-                self.lead_label = self.scene.add_label(f"{_STUDY_ROOT}/lead_label", study.lead.name, position=label_at,
+                self.lead_label = self.scene.add_label(f"{_STUDY_ROOT}/lead_label", name, position=label_at,
                                                        anchor="bottom-center")
             else:
                 if new_images:
                     self.lead.image = _texture(study.lead, study.lead_boxes, 512)
                 self.lead.render_width, self.lead.render_height, self.lead.position = width, height, at
-                self.lead_label.text, self.lead_label.position = study.lead.name, label_at
+                self.lead_label.text, self.lead_label.position = name, label_at
         self.layout = layout
         return layout
 
