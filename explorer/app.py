@@ -17,6 +17,11 @@ on the points, without writing code. Features:
   aIOU, SIM and MAE;
 - the cross-similarity phi with its rows (sa3 centres) and columns (object
   regions) shown in the cloud and on the image;
+- studies: one image against many clouds, one cloud through many images,
+  robustness to rotation / partialness / jitter / dropout, several models
+  side by side (repeat ``--checkpoint``);
+- export: a paper-style PNG (or the browser's view), ``.ply`` with colours
+  and ``.npz`` heatmaps of what is shown, sent as downloads;
 - every browser tab has its own state, GUI and scene.
 
 ``iag-explore`` with no arguments opens the bundled SynthPIAD and its model
