@@ -26,7 +26,6 @@ import io
 import json
 import math
 import os
-import pickle
 import signal
 import string
 import struct
@@ -47,10 +46,10 @@ from PIL import Image, ImageFile
 
 import iag
 import iag.io as iag_io
-from iag.checkpoint import load_weights, read_checkpoint
+from iag.checkpoint import read_checkpoint
 from iag.constants import AFFORDANCES, OBJECTS
 from iag.data import PiadDataset
-from iag.errors import CheckpointError, DatasetError, FileFormatError, IagError, InputError
+from iag.errors import DatasetError, FileFormatError, IagError, InputError
 from iag.io import (
     BoxPair,
     check_box,
@@ -514,7 +513,7 @@ BAD_LINES = [
     "x" * 300,  # longer than a file name may be
     "a\x00b",
     "Seen/Img/Test/Bag",  # a folder
-    "Data/Seen/Point/Test/Bag/Point_Test_Bag_1.txt",  # a real file of another kind
+    "Data/Seen/Point/Test/Bag/Point_Test_Bag_1.txt",  # a real file, of another kind but in the Point list
 ]
 
 
@@ -524,23 +523,28 @@ def split_lists(draw, files):
 
     ``texts[kind]`` is the list file's bytes (None: no such list); ``order``
     is the pairs (indices into the tree's files) that the lists name, line by
-    line, when all three are readable and agree; None when they must be refused.
+    line, when all three are readable and agree (or when there is no list at
+    all, the pairs found by name); None when they must be refused.
     """
     root = files[0]
     texts: dict[str, bytes | None] = {}
     orders = []
     for kind in ("Img", "Box", "Point"):
-        lines, order = [], list(range(len(files[1][kind])))
-        for path in files[1][kind]:
-            lines.extend([draw(st.sampled_from(["", "   "]))] * draw(st.integers(0, 1)))
+        lines, pair_of_line, order = [], [], list(range(len(files[1][kind])))
+        for pair, path in enumerate(files[1][kind]):
+            for _ in range(draw(st.integers(0, 1))):
+                lines.append(draw(st.sampled_from(["", "   "])))
+                pair_of_line.append(None)
             lines.append(draw(st.sampled_from(sorted(line_variants(root, path).values()))))
+            pair_of_line.append(pair)
         damage = draw(st.sampled_from(["none", "none", "none", "bad line", "extra line", "swap", "drop", "random", "non-utf8", "missing"]))
         if damage == "bad line":
             at = draw(st.integers(0, len(lines) - 1))
             lines[at] = draw(st.sampled_from(BAD_LINES) | st.text(st.characters(blacklist_categories=("Cs",)), min_size=1, max_size=40))
-            named = {v.strip() for p in files[1][kind] for v in line_variants(root, p).values()}
-            # Random text may happen to be blank (skipped) or to name a file after all.
-            if lines[at].strip() and lines[at].strip() not in named:
+            pair = pair_of_line[at]
+            # Random text may be blank (skipped), or happen to name the file it replaced; anything else breaks the pairs.
+            same = {v.strip() for v in line_variants(root, files[1][kind][pair]).values()} if pair is not None else {""}
+            if lines[at].strip() not in same:
                 order = None
         elif damage == "extra line":
             lines.insert(draw(st.integers(0, len(lines))), draw(st.sampled_from(BAD_LINES)))
@@ -559,6 +563,8 @@ def split_lists(draw, files):
             data, order = None, None
         texts[kind] = data
         orders.append(order)
+    if all(data is None for data in texts.values()):
+        return texts, list(range(len(files[1]["Img"])))  # no lists at all: the pairs come from the file names, in order
     agreed = orders[0] if all(o is not None and o == orders[0] for o in orders) and orders[0] else None
     return texts, agreed
 
