@@ -793,7 +793,9 @@ def _load_mesh(data: bytes, suffix: str, where: str, *, mesh_samples: int, seed:
                 f"has {vertices:,} vertices and {faces:,} faces, more than the {MAX_MESH_ELEMENTS:,} accepted",
             )
     try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=suffix[1:], process=False)
+        # trimesh computes normals while loading; NaN vertices are reported below, not as numpy warnings.
+        with np.errstate(all="ignore"):
+            loaded = trimesh.load(io.BytesIO(data), file_type=suffix[1:], process=False)
         return _mesh_points(loaded, where, mesh_samples=mesh_samples, seed=seed)
     except IagError:
         raise
