@@ -865,13 +865,20 @@ def test_point_clouds_every_format(points, suffix, variant, damage, data):
 
 
 @fuzz(400)
-@given(meshes(), st.sampled_from(MESH_FORMATS), st.sampled_from(["none", "truncate", "flip", "random"]), st.integers(3, 500), st.data())
+@given(meshes(), st.sampled_from(MESH_FORMATS), st.sampled_from(["none", "truncate", "flip", "random", "nan"]), st.integers(3, 500), st.data())
 def test_meshes_every_format(mesh, suffix, damage, samples, data):
     name = f"fuzzed_mesh{suffix}"
-    blob = mesh.export(file_type=suffix[1:])
+    if damage == "nan":  # on a vertex of a face, so that every format keeps it
+        mesh = mesh.copy()
+        mesh.vertices[mesh.faces[0][0], data.draw(st.integers(0, 2))] = data.draw(st.sampled_from([np.nan, np.inf, -np.inf]))
+    with np.errstate(all="ignore"):  # trimesh computes normals on export
+        blob = mesh.export(file_type=suffix[1:])
     blob = blob.encode() if isinstance(blob, str) else blob
     blob = damaged(blob, damage, data.draw)
     with attempt("mesh"):
+        if damage == "nan":
+            refused(lambda: read_cloud((blob, name), mesh_samples=samples), name, "NaN or infinite")
+            return
         result = refused_or(lambda: read_cloud((blob, name), mesh_samples=samples), name)
         if damage == "none":
             assert result is not None, f"{name}: a valid mesh was refused"
