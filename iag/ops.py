@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -72,6 +73,15 @@ def farthest_point_sample(xyz: Tensor, n: int) -> Tensor:
     batch, num, _ = xyz.shape
     if not isinstance(n, int) or n < 1 or n > num:
         raise ValueError(f"n: expected an int in [1, {num}], got {n!r}")
+    if xyz.device.type == "cpu" and xyz.dtype in (torch.float32, torch.float64):
+        # The loop is ~10 small ops per centre: numpy's per-op cost is a fraction of torch's.
+        return torch.from_numpy(_farthest_point_sample_numpy(xyz.detach().numpy(), n))
+    return _farthest_point_sample_torch(xyz, n)
+
+
+def _farthest_point_sample_torch(xyz: Tensor, n: int) -> Tensor:
+    """:func:`farthest_point_sample` in torch ops (CUDA and other dtypes)."""
+    batch, num, _ = xyz.shape
     out = torch.zeros(batch, n, dtype=torch.long, device=xyz.device)
     rows = torch.arange(batch, device=xyz.device)
     x, y, z = xyz.unbind(-1)
@@ -93,6 +103,31 @@ def farthest_point_sample(xyz: Tensor, n: int) -> Tensor:
         torch.minimum(dist, d, out=dist)
         # argmax returns the first maximal index: ties resolve to the lowest index.
         current = torch.argmax(dist, dim=1)
+    return out
+
+
+def _farthest_point_sample_numpy(xyz: np.ndarray, n: int) -> np.ndarray:
+    """:func:`farthest_point_sample` on a numpy ``[B, N, 3]`` array, same arithmetic."""
+    batch, num, _ = xyz.shape
+    out = np.zeros((batch, n), dtype=np.int64)
+    rows = np.arange(batch)
+    x, y, z = (np.ascontiguousarray(xyz[..., i]) for i in range(3))
+    dist = np.full((batch, num), np.inf, dtype=xyz.dtype)
+    d = np.empty_like(dist)
+    t = np.empty_like(dist)
+    current = np.zeros(batch, dtype=np.int64)
+    for i in range(n):
+        out[:, i] = current
+        if i == n - 1:
+            break
+        np.subtract(x, x[rows, current][:, None], out=t)
+        np.multiply(t, t, out=d)
+        np.subtract(y, y[rows, current][:, None], out=t)
+        d += t * t
+        np.subtract(z, z[rows, current][:, None], out=t)
+        d += t * t
+        np.minimum(dist, d, out=dist)
+        current = np.argmax(dist, axis=1)  # first maximal index on ties
     return out
 
 

@@ -339,3 +339,16 @@ GOOD[:, :, 0] = torch.arange(10.0)
 def test_bad_input_raises_value_error_naming_the_argument(call, name):
     with pytest.raises(ValueError, match=rf"\b{name}\b"):
         call()
+
+
+def test_fps_numpy_and_torch_loops_agree_including_ties():
+    from iag.ops import _farthest_point_sample_numpy, _farthest_point_sample_torch
+
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
+    clouds = [rng.normal(size=(2, 777, 3)).astype(np.float32), np.repeat(grid[None], 2, 0), np.concatenate([grid, grid])[None]]
+    for cloud in clouds:
+        n = min(100, cloud.shape[1])
+        np.testing.assert_array_equal(
+            _farthest_point_sample_numpy(cloud, n), _farthest_point_sample_torch(torch.from_numpy(cloud), n).numpy()
+        )
