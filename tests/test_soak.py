@@ -11,9 +11,11 @@ server always has up to 5 requests in hand. Then:
   an error notification or a page error, and none disconnected;
 - every tab ends idle on a current grounding whose colours are what its
   browser was sent (nothing lost or stale);
-- the server's resident memory grew by less than :data:`MAX_RSS_GROWTH_MB`
-  over the soak; that growth is the LRU caches filling, and
-  :func:`test_memory_is_bounded_by_the_caches` shows it levels off;
+- the server's memory in use (resident after a garbage collection and
+  ``malloc_trim``) grew by less than :data:`MAX_LIVE_GROWTH_MB`, its resident
+  memory by less than :data:`MAX_RSS_GROWTH_MB` (glibc keeps freed heap for
+  reuse); :func:`test_memory_is_bounded_by_the_caches` shows, without a
+  browser, that memory levels off once the LRU caches are full;
 - the server's own time of every grounding (``ExplorerContext.ground``: the
   forward pass and the spread to all points; also with the wait for the
   network lock) gives p50 / p95, printed with the other figures
@@ -23,6 +25,8 @@ server always has up to 5 requests in hand. Then:
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
 import gc
 import io
 import json
@@ -46,13 +50,21 @@ from test_explorer_state import build_small_checkpoint, build_tiny_tree
 
 SOAK_SECONDS = float(os.environ.get("IAG_SOAK_SECONDS", "60") or 60)
 CLIENTS = 5
-MAX_RSS_GROWTH_MB = 300.0  # the caches filling (48 files, 48 encodings) and the allocator's first growth
+MAX_LIVE_GROWTH_MB = 150.0  # memory in use (after gc and malloc_trim): the LRU caches filling, nothing else
+MAX_RSS_GROWTH_MB = 600.0  # resident memory as the OS sees it: also freed heap that glibc keeps for reuse
 IMAGES = ("Img_Test_Bag_lift_1", "Img_Test_Chair_sit_1")
 
 
-def rss_mb() -> float:
-    """This process's resident memory (the explorer server runs in it), in MB, after a garbage collection."""
+def rss_mb(*, trim: bool = False) -> float:
+    """This process's resident memory (the explorer server runs in it), in MB, after a garbage collection.
+
+    With ``trim``, glibc first returns the free heap it keeps to the system
+    (``malloc_trim``), so that what remains is memory in use.
+    """
     gc.collect()
+    if trim:
+        with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to trim
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024.0
@@ -176,6 +188,7 @@ def run_clients(app, seconds: float, timings: list) -> dict:
                     pages.append(page)
                     sessions.append(session)
                 record["sessions"] = sessions
+                record["live_start"] = rss_mb(trim=True)
                 record["rss"].append((0.0, rss_mb()))
                 record["groundings_before"] = len(timings)
                 started = time.monotonic()
@@ -190,6 +203,8 @@ def run_clients(app, seconds: float, timings: list) -> dict:
                 record["seconds"] = time.monotonic() - started
                 record["shown"] = [np.asarray(s.view.prediction.colors).copy() for s in sessions]
                 record["connected"] = len(app.sessions)
+                record["rss_end"] = rss_mb()
+                record["live_end"] = rss_mb(trim=True)
             finally:
                 await browser.close()
 
@@ -253,13 +268,13 @@ def test_five_clients_grounding_and_uploading(soak_app, capsys, request, monkeyp
             assert state.is_current and state.problem is None, state.problem
             np.testing.assert_array_equal(shown, heat_colors(state.result.grounding.heatmap))
         assert record["connected"] == CLIENTS  # nobody was dropped
-        rss_end = rss_mb()
     finally:
         logging.getLogger().removeHandler(server_log)
         logging.captureWarnings(False)
     printed = capsys.readouterr()
 
-    rss_start = record["rss"][0][1]
+    rss_start, rss_end = record["rss"][0][1], record["rss_end"]
+    live_start, live_end = record["live_start"], record["live_end"]
     groundings = timings[record["groundings_before"]:]
     forward = [t for t, _ in groundings]
     with_lock = [w for _, w in groundings]
@@ -276,6 +291,7 @@ def test_five_clients_grounding_and_uploading(soak_app, capsys, request, monkeyp
         "action_to_grounded_ms": {"p50": round(1000 * statistics.median(trips), 1), "p95": round(1000 * percentile(trips, 0.95), 1)},
         "rss_mb": {"start": round(rss_start, 1), "end": round(rss_end, 1), "max": round(max(r for _, r in record["rss"]), 1),
                    "growth": round(rss_end - rss_start, 1)},
+        "live_mb": {"start": round(live_start, 1), "end": round(live_end, 1), "growth": round(live_end - live_start, 1)},
         "torch_threads": torch.get_num_threads(),
     }
     line = (
@@ -284,7 +300,8 @@ def test_five_clients_grounding_and_uploading(soak_app, capsys, request, monkeyp
         f"(with the lock wait p50 {report['grounding_with_lock_wait_ms']['p50']} ms, "
         f"p95 {report['grounding_with_lock_wait_ms']['p95']} ms; action to grounded p50 "
         f"{report['action_to_grounded_ms']['p50']} ms, p95 {report['action_to_grounded_ms']['p95']} ms); "
-        f"RSS {report['rss_mb']['start']} -> {report['rss_mb']['end']} MB (max {report['rss_mb']['max']})"
+        f"RSS {report['rss_mb']['start']} -> {report['rss_mb']['end']} MB (max {report['rss_mb']['max']}), "
+        f"in use {report['live_mb']['start']} -> {report['live_mb']['end']} MB"
     )
     capture = request.config.pluginmanager.get_plugin("capturemanager")
     reporter = request.config.pluginmanager.get_plugin("terminalreporter")
@@ -301,6 +318,7 @@ def test_five_clients_grounding_and_uploading(soak_app, capsys, request, monkeyp
     # The load really held: every kind of action ran (in a run of some length), each one grounded.
     assert SOAK_SECONDS < 20 or all(count > 0 for count in record["actions"].values()), record["actions"]
     assert len(groundings) >= len(trips) > 0
+    assert live_end - live_start < MAX_LIVE_GROWTH_MB, line
     assert rss_end - rss_start < MAX_RSS_GROWTH_MB, line
 
 
@@ -324,7 +342,7 @@ def test_memory_is_bounded_by_the_caches(tmp_path):
             state.set_cloud(read_cloud_upload(cloud_upload(k), f"scan_{k}.npy", context.upload_key(f"scan_{k}.npy")))
             assert state.ground() is not None
             if k % 20 == 19:
-                trace.append(rss_mb())
+                trace.append(rss_mb(trim=True))
     finally:
         torch.set_num_threads(threads)
     # 40 uploads fill the 8-entry caches many times over; the next 80 leave memory where it was.
