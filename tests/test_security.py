@@ -50,7 +50,7 @@ import iag
 import iag.io as iag_io
 import iag.train
 from iag.checkpoint import read_checkpoint
-from iag.errors import CheckpointError, FileFormatError, IagError, InputError, OutputError
+from iag.errors import CheckpointError, FileFormatError, InputError
 from iag.inference import Grounder
 from iag.io import read_cloud
 from iag.model import IAG
@@ -371,6 +371,36 @@ def test_explorer_writes_nothing(context, file_activity, tmp_path, monkeypatch):
     assert [n[0] for n in session.notes if n[2]] == ["Point cloud not loaded"]
     assert seen.written == []
     assert list(tmp_path.iterdir()) == []
+
+
+def test_exports_are_downloads_and_write_nothing(context, file_activity, tmp_path, monkeypatch):
+    """The explorer's exports (figure, PLY, NPZ) of uploads with hostile names: bytes for the browser, no file on the server."""
+    from explorer.panels.export import export_name, figure_png, main_view, npz_bytes, paper_figure, ply_bytes
+
+    monkeypatch.chdir(tmp_path)
+    session = FakeSession(context)
+    gui = FakeGui()
+    build_uploads_panel(gui, session)
+    image_button, cloud_button = gui.buttons
+    points = np.random.default_rng(4).normal(size=(200, 3)).astype(np.float32)
+    image_button.upload(png((64, 48)), "../../etc/passwd\nend_header.png")
+    cloud_button.upload(cloud_bytes(points), "..\\..\\x\ncomment injected.ply")
+    state = session.state
+    state.ground()
+    figure_png(paper_figure(main_view(state), panel_size=60))  # matplotlib's first use may fill its font cache
+    with file_activity.watch() as seen:
+        study = main_view(state)
+        png_data = figure_png(paper_figure(study, panel_size=80))
+        ply = ply_bytes(study, np.zeros((1, 3)), [np.full((200, 3), 128, np.uint8)])
+        npz = npz_bytes(study, np.zeros((1, 3)))
+        names = [export_name(study.kind, suffix) for suffix in (".png", ".ply", ".npz")]
+    assert seen.written == [] and list(tmp_path.iterdir()) == []
+    assert png_data.startswith(b"\x89PNG") and npz.startswith(b"PK")
+    header = ply[: ply.index(b"end_header\n")].decode("ascii", "replace").splitlines()
+    # The upload's name cannot add a line to the PLY header (its control characters are gone).
+    assert all(line.split(" ", 1)[0] in ("ply", "format", "comment", "element", "property") for line in header), header
+    assert sum(line.startswith("element") for line in header) == 1
+    assert all(name.startswith("iag_pair_") and "/" not in name and "passwd" not in name for name in names)
 
 
 def test_command_lines_write_only_their_outputs(checkpoint, tmp_path, file_activity, monkeypatch, capsys):
