@@ -56,7 +56,7 @@ from torch.utils.data import Dataset
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.corrupt import corrupt, corruption_rng, parse_corruption
-from iag.errors import DatasetError, FileFormatError, IagError, InputError
+from iag.errors import DatasetError, FileFormatError, InputError
 from iag.io import (
     BoxPair,
     boxes_to_network,

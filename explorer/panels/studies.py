@@ -30,7 +30,7 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Union
 
 import numpy as np
@@ -39,7 +39,7 @@ import viser
 from iag.constants import AFFORDANCE_INDEX, OBJECTS
 from iag.corrupt import CORRUPTIONS
 from iag.errors import IagError, InputError
-from iag.inference import PreparedCloud, PreparedImage
+from iag.inference import PreparedImage
 from iag.io import BoxPair, boxes_to_network, check_boxes
 from iag.studies import StudyCell, model_name, one_cloud_many_images, one_image_many_clouds, robustness
 
@@ -733,7 +733,7 @@ class StudyState:
                 self.runs += 1
 
     def redraw(self, changes: frozenset[str]) -> None:
-        session, state = self.session, self.session.state
+        state = self.session.state
         with self.lock:
             study, version, columns = self.study, self.version, self.columns
         if study is None:

@@ -27,11 +27,12 @@ written atomically. Bad input prints ``error: ...`` and exits 2.
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from iag.cli import run_command
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -327,20 +328,7 @@ def run(args: argparse.Namespace) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``iag-render``; returns the exit status (2 on bad input)."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    from iag.errors import IagError
-
-    try:
-        lines = run(args)
-    except IagError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted (no figure written)", file=sys.stderr)
-        return 130
-    for line in lines:
-        print(line)
-    return 0
+    return run_command(lambda: run(args), verbose=args.verbose, interrupted="interrupted (no figure written)")
 
 
 if __name__ == "__main__":
