@@ -17,7 +17,7 @@ from iag.errors import IagError
 
 from explorer.catalog import ALL, CloudItem
 from explorer.panels import escape_markdown, user_event
-from explorer.panels.studies import CLOUD_SETS, MAX_CELLS, ManyClouds, choose_clouds, format_seconds, study_state
+from explorer.panels.studies import CLOUD_SETS, MAX_CELLS, ManyClouds, choose_clouds, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 from explorer.state import CloudData
 
@@ -142,13 +142,7 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if user_event(event):
             count.disabled = how.value == "chosen by hand"
 
-    shown_version = [-1]
+    def show(study) -> None:
+        result.content = _table(study)
 
-    @session.on_redraw
-    def _(changes: frozenset[str]) -> None:
-        study, version = studies.study, studies.version
-        if version == shown_version[0]:
-            return
-        shown_version[0] = version
-        if study is not None and study.kind == "one image, many clouds":
-            result.content = _table(study)
+    follow_study_table(session, "one image, many clouds", show)

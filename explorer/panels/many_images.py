@@ -19,7 +19,7 @@ from iag.errors import IagError
 from iag.io import BoxPair
 
 from explorer.panels import escape_markdown, user_event
-from explorer.panels.studies import IMAGE_SETS, MAX_CELLS, ManyImages, choose_images, format_seconds, study_state
+from explorer.panels.studies import IMAGE_SETS, MAX_CELLS, ManyImages, choose_images, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 from explorer.state import ImageData, read_image_upload, safe_name
 
@@ -124,13 +124,7 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if user_event(event):
             count.disabled = how.value == "chosen by hand"
 
-    shown_version = [-1]
+    def show(study) -> None:
+        result.content = _table(study)
 
-    @session.on_redraw
-    def _(changes: frozenset[str]) -> None:
-        study, version = studies.study, studies.version
-        if version == shown_version[0]:
-            return
-        shown_version[0] = version
-        if study is not None and study.kind == "one cloud, many images":
-            result.content = _table(study)
+    follow_study_table(session, "one cloud, many images", show)

@@ -14,7 +14,7 @@ import math
 import viser
 
 from explorer.panels import escape_markdown
-from explorer.panels.studies import AllModels, format_seconds, study_state
+from explorer.panels.studies import AllModels, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
 __all__ = ["build_models_panel"]
@@ -51,13 +51,7 @@ def build_models_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     def _(event) -> None:
         studies.ask(AllModels())
 
-    shown_version = [-1]
+    def show(study) -> None:
+        table.content = _table(study)
 
-    @session.on_redraw
-    def _(changes: frozenset[str]) -> None:
-        study, version = studies.study, studies.version
-        if version == shown_version[0]:
-            return
-        shown_version[0] = version
-        if study is not None and study.kind == "models":
-            table.content = _table(study)
+    follow_study_table(session, "models", show)

@@ -18,7 +18,7 @@ import viser
 from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS
 
 from explorer.panels import user_event
-from explorer.panels.studies import Corruptions, format_seconds, study_state
+from explorer.panels.studies import Corruptions, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
 __all__ = ["build_robustness_panel", "LEVEL_RANGES", "metrics_table"]
@@ -119,13 +119,7 @@ def build_robustness_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     def _(event) -> None:
         studies.ask(Corruptions(CORRUPTIONS, None, int(seed.value)))
 
-    shown_version = [-1]
+    def show(study) -> None:
+        table.content = metrics_table(study)
 
-    @session.on_redraw
-    def _(changes: frozenset[str]) -> None:
-        study, version = studies.study, studies.version
-        if version == shown_version[0]:
-            return
-        shown_version[0] = version
-        if study is not None and study.kind == "robustness":
-            table.content = metrics_table(study)
+    follow_study_table(session, "robustness", show)

@@ -29,7 +29,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Union
 
@@ -51,6 +51,7 @@ from explorer.session import INPUT_CHANGES, ClientSession
 from explorer.state import IMAGE_AFFORDANCE, CloudData, ExplorerContext, ExplorerState, ImageData
 
 __all__ = [
+    "follow_study_table",
     "MAX_CELLS",
     "CLOUD_SETS",
     "IMAGE_SETS",
@@ -815,6 +816,21 @@ def study_state(session: ClientSession) -> StudyState:
 
 
 # --------------------------------------------------------------------- the tab's head
+
+
+def follow_study_table(session: ClientSession, kind: str, show: Callable[[Study], None]) -> None:
+    """Call ``show(study)`` on each redraw that brings a new study of ``kind``."""
+    studies = study_state(session)
+    shown_version = [-1]
+
+    @session.on_redraw
+    def _(changes: frozenset[str]) -> None:
+        study, version = studies.study, studies.version
+        if version == shown_version[0]:
+            return
+        shown_version[0] = version
+        if study is not None and study.kind == kind:
+            show(study)
 
 
 def _status(studies: StudyState) -> str:
