@@ -13,10 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -26,6 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
 from iag.model import IAG, IAGConfig  # noqa: E402
+
+from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
 
 CONFIGS = {
     "published": IAGConfig(),
@@ -43,16 +43,6 @@ def _inputs(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
     return img, pts, sub, obj
 
 
-def _median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def measure(task: str, config: str, repeats: int) -> dict[str, float]:
     """Time one task for IAG and for resnet18, in this process."""
     model = IAG(CONFIGS[config]).eval()
@@ -64,13 +54,13 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
 
     if task.startswith("forward"):
         with torch.inference_mode():
-            t_model = _median_time(lambda: model(img, pts, sub, obj), repeats)
-            t_ref = _median_time(lambda: ref(img), repeats)
+            t_model = median_time(lambda: model(img, pts, sub, obj), repeats)
+            t_ref = median_time(lambda: ref(img), repeats)
     elif task == "reground1":
         with torch.inference_mode():
             enc = model.encode_points(pts)
-            t_model = _median_time(lambda: model(img, enc, sub, obj), repeats)
-            t_ref = _median_time(lambda: ref(img), repeats)
+            t_model = median_time(lambda: model(img, enc, sub, obj), repeats)
+            t_ref = median_time(lambda: ref(img), repeats)
     elif task == "train16":
         from iag.losses import iag_loss
 
@@ -90,8 +80,8 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
             torch.nn.functional.cross_entropy(ref(img), label).backward()
             opt_ref.step()
 
-        t_model = _median_time(step, max(2, repeats // 2))
-        t_ref = _median_time(step_ref, max(2, repeats // 2))
+        t_model = median_time(step, max(2, repeats // 2))
+        t_ref = median_time(step_ref, max(2, repeats // 2))
     else:
         raise SystemExit(f"unknown task {task}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -30,11 +30,9 @@ import io
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -50,18 +48,10 @@ from iag.io import load_image, read_labelme_boxes, read_piad_points  # noqa: E40
 from iag.model import IAG, IAGConfig  # noqa: E402
 from iag.studies import one_image_many_clouds  # noqa: E402
 
+from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
+
 DEMO = dict(image_backbone="mobilenet_v3_small", dim=128, point_width=0.25, group_scale=0.25)
 CONFIGS = {"demo": IAGConfig(**DEMO), "published": IAGConfig()}
-
-
-def _median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _test_pairs(root: Path) -> tuple[list[Path], Path, Path]:
@@ -83,8 +73,8 @@ def study12(root: Path, repeats: int) -> dict[str, dict[str, float]]:
         grounder = Grounder(IAG(config).eval())
         prepared = [grounder.prepare_cloud(p) for p in points]
         ready_image = grounder.prepare_image(image, boxes)
-        cold = _median_time(lambda: one_image_many_clouds(grounder, image, boxes, points), repeats)
-        warm = _median_time(lambda: one_image_many_clouds(grounder, ready_image, None, prepared), repeats)
+        cold = median_time(lambda: one_image_many_clouds(grounder, image, boxes, points), repeats)
+        warm = median_time(lambda: one_image_many_clouds(grounder, ready_image, None, prepared), repeats)
         result[name] = {"cold_s": cold, "warm_s": warm, "clouds": len(points)}
     return result
 
@@ -107,10 +97,10 @@ def render4x6(root: Path, repeats: int, workdir: Path) -> dict[str, float]:
         if code != 0:
             raise SystemExit("iag-render failed")
 
-    in_process_s = _median_time(in_process, repeats)
+    in_process_s = median_time(in_process, repeats)
     command = [sys.executable, "-m", "iag.cli.render", *argv]
     env = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))  # the same threads as this process
-    command_s = _median_time(lambda: subprocess.run(command, check=True, capture_output=True, env=env), max(1, repeats // 2))
+    command_s = median_time(lambda: subprocess.run(command, check=True, capture_output=True, env=env), max(1, repeats // 2))
     from PIL import Image
 
     width, height = Image.open(out).size
@@ -135,7 +125,7 @@ def main(argv: list[str] | None = None) -> None:
         ref = torchvision.models.resnet18(weights=None).eval()
         img = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(0))
         with torch.inference_mode():
-            resnet = _median_time(lambda: ref(img), max(5, args.repeats))
+            resnet = median_time(lambda: ref(img), max(5, args.repeats))
         result = {
             "torch": torch.__version__,
             "threads": torch.get_num_threads(),

@@ -1,6 +1,6 @@
-"""Shared browser fixtures: headless Chromium through Playwright's sync API.
+"""Shared fixtures: torch thread counts, and headless Chromium through Playwright's sync API.
 
-Tests that use them are marked ``browser``; they skip (with the reason) where
+Browser tests are marked ``browser``; they skip (with the reason) where
 Debian's Chromium (``/usr/bin/chromium``, see scripts/setup.sh) or Playwright
 is missing.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 
 CHROMIUM = Path("/usr/bin/chromium")
 # Software WebGL (SwiftShader) lets viser's three.js scene render without a GPU.
@@ -22,6 +23,26 @@ CHROMIUM_ARGS = [
     "--disable-sync",
     "--enable-unsafe-swiftshader",
 ]
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for a module: two threads on a shared 2-core machine are slower than one."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def app_threads():
+    """Torch threads as the app sets them (explorer.app.default_threads) for a module, restored afterwards."""
+    from explorer.app import default_threads
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(default_threads())
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="session")

@@ -27,16 +27,7 @@ PAIRS = {"Bag": ("Img_Test_Bag_lift_1", "Point_Test_Bag_1", "lift"), "Chair": ("
 SMALL = iag.IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
 METRICS = ("AUC", "aIOU", "SIM", "MAE")
 
-pytestmark = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"real PIAD samples not found at {SAMPLES}")
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    # Two threads on a shared 2-core machine are slower than one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = [pytest.mark.usefixtures("one_thread"), pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"real PIAD samples not found at {SAMPLES}")]
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 import viser.transforms as vtf
 from PIL import Image
 
@@ -26,19 +25,8 @@ from explorer.session import ClientSession
 
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
 SHOTS = Path("/tmp/explorer_shots")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def app_threads():
-    """Torch threads as the app sets them (explorer.app.default_threads), restored afterwards."""
-    from explorer.app import default_threads
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(default_threads())
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

@@ -36,6 +36,9 @@ SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 SMALL_CONFIG = IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125)
 
 
+pytestmark = pytest.mark.usefixtures("app_threads")
+
+
 # ------------------------------------------------------------------ builders (also used by the browser tests)
 
 
@@ -82,17 +85,6 @@ def build_small_checkpoint(path: Path, seed: int = 0) -> Path:
                 torch.nn.init.kaiming_normal_(parameter)
     iag.save_checkpoint(path, model)
     return path
-
-
-@pytest.fixture(scope="module", autouse=True)
-def app_threads():
-    """Torch threads as the app sets them (explorer.app.default_threads), restored afterwards."""
-    from explorer.app import default_threads
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(default_threads())
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 import trimesh
 from PIL import Image
 
@@ -63,6 +62,9 @@ from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 # ------------------------------------------------------------------ builders (also used by the browser tests)
 
 
+pytestmark = pytest.mark.usefixtures("app_threads")
+
+
 def _shifted_boxes(source: Path, target: Path, dx: float, scale: float) -> None:
     """A copy of a LabelMe file with the object box moved by ``dx`` pixels and scaled about its centre."""
     doc = json.loads(source.read_text())
@@ -93,16 +95,6 @@ def build_study_tree(root: Path) -> Path:
         boxes = seen / "Box" / "Train" / "Bag" / "lift"
         _shifted_boxes(SAMPLES / "Img_Test_Bag_lift_1.json", boxes / f"Img_Train_Bag_lift_{n}.json", dx, scale)
     return root
-
-
-@pytest.fixture(scope="module", autouse=True)
-def app_threads():
-    from explorer.app import default_threads
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(default_threads())
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -486,3 +478,31 @@ def test_export_names_and_camera_views():
     elevation, azimuth = view_of_camera((-1, 1, 1), (0, 0, 0))
     assert elevation == pytest.approx(np.degrees(np.arcsin(1 / np.sqrt(3)))) and azimuth == pytest.approx(-45.0)
     assert view_of_camera((0, 9, 0), (0, 0, 0))[0] == 85.0  # clipped short of the pole
+
+
+def test_hand_picked_list_dedupes_caps_and_clears():
+    from types import SimpleNamespace
+
+    from explorer.panels.studies import HandPicked
+
+    notes = []
+    session = SimpleNamespace(notify=lambda title, body, error=False: notes.append((title, body)))
+    listed = SimpleNamespace(content="")
+    picked = HandPicked(session, listed, "cloud", name=lambda item: item[0], key=lambda item: item[1])
+    assert listed.content == "No cloud chosen yet."
+    picked.add(("a", 1))
+    picked.add(("a again", 1))  # same key: not added twice
+    picked.add(("b", 2))
+    assert picked.items == [("a", 1), ("b", 2)]
+    assert listed.content == "2 chosen: `a`, `b`"
+    for n in range(3, MAX_CELLS + 5):
+        picked.add((f"c{n}", n))
+    assert len(picked.items) == MAX_CELLS
+    assert notes and notes[-1] == ("List full", f"at most {MAX_CELLS} clouds in a study")
+    picked.clear()
+    assert picked.items == [] and listed.content == "No cloud chosen yet."
+    # Without a key every addition counts (the same image with other boxes is another entry).
+    images = HandPicked(session, listed, "image", name=lambda item: item)
+    images.add("x")
+    images.add("x")
+    assert images.items == ["x", "x"] and listed.content == "2 chosen: `x`, `x`"

@@ -21,11 +21,11 @@ from explorer.app import create_app
 from explorer.colors import GREY, heat_colors
 from explorer.panels.studies import StudyState, choose_clouds, grid_layout
 
-from test_explorer_browser import SHOTS, app_threads, open_explorer, wait_for  # noqa: F401 (fixture)
+from test_explorer_browser import SHOTS, open_explorer, wait_for
 from test_explorer_state import build_small_checkpoint
 from test_explorer_studies import build_study_tree
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
 
 
 @pytest.fixture(scope="module")

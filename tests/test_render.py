@@ -22,13 +22,7 @@ needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples n
 GREY, RED, WHITE = (190, 190, 190), (255, 0, 0), (255, 255, 255)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine, two threads per process stall each other."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def sphere(n: int = 2048) -> np.ndarray:

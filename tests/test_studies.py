@@ -25,13 +25,7 @@ SMALL = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, gro
 BOXES = BoxPair(object=(40.0, 60.0, 200.0, 220.0), subject=(10.0, 5.0, 150.0, 230.0))
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine, two threads per process stall each other."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

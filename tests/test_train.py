@@ -37,6 +37,9 @@ CLASSES = {"Bag": ("grasp", "lift"), "Chair": ("sit", "move")}
 # ------------------------------------------------------------------ tiny PIAD trees
 
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
 def write_cloud(path: Path, object_class: str, rng: np.random.Generator) -> None:
     """A PIAD point file: 2048 random points, soft labels decaying from an anchor per affordance."""
     points = rng.normal(size=(2048, 3)) * np.array([1.0, 0.6, 0.4])
@@ -89,15 +92,6 @@ def make_tiny_piad(root: Path, *, images_per_class: int = 3, clouds_per_class: i
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
     return make_tiny_piad(tmp_path_factory.mktemp("piad") / "Data")
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    # Two threads on a shared 2-core machine are slower than one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def small_config(data: Path, out: Path, **changes) -> TrainConfig:

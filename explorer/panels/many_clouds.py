@@ -16,10 +16,9 @@ import viser
 from iag.errors import IagError
 
 from explorer.catalog import ALL, CloudItem
-from explorer.panels import escape_markdown, user_event
-from explorer.panels.studies import CLOUD_SETS, MAX_CELLS, ManyClouds, choose_clouds, follow_study_table, format_seconds, study_state
+from explorer.panels import escape_markdown
+from explorer.panels.studies import CLOUD_SETS, MAX_CELLS, HandPicked, ManyClouds, choose_clouds, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
-from explorer.state import CloudData
 
 __all__ = ["build_many_clouds_panel", "DEFAULT_COUNT"]
 
@@ -42,7 +41,6 @@ def _table(study) -> str:
 def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     studies, state, context = study_state(session), session.state, session.context
     catalog = context.catalog
-    chosen: list[CloudItem | CloudData] = []
 
     with gui.add_folder("One image, many clouds"):
         gui.add_markdown("The current image and boxes on a set of clouds, each coloured by its own prediction.")
@@ -60,19 +58,10 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         run = gui.add_button("Ground on these clouds", icon=viser.Icon.LAYOUT_GRID)
         result = gui.add_markdown("")
 
-    def show_list() -> None:
-        names = ", ".join(f"`{c.name}`" for c in chosen)  # names never hold a backtick (safe_name)
-        listed.content = f"{len(chosen)} chosen: {names}" if chosen else "No cloud chosen yet."
-
-    def add_to_list(cloud: CloudItem | CloudData) -> None:
-        key = cloud.path if isinstance(cloud, CloudItem) else cloud.key
-        if any((c.path if isinstance(c, CloudItem) else c.key) == key for c in chosen):
-            return
-        if len(chosen) >= MAX_CELLS:
-            session.notify("List full", f"at most {MAX_CELLS} clouds in a study")
-            return
-        chosen.append(cloud)
-        show_list()
+    picked = HandPicked(session, listed, "cloud", name=lambda c: c.name,
+                        key=lambda c: c.path if isinstance(c, CloudItem) else c.key)
+    picked.wire(how, count, clear)
+    add_to_list = picked.add
 
     if catalog is not None:
         shown_clouds: dict[str, CloudItem] = {}
@@ -109,18 +98,13 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                 pass
         add_to_list(cloud)
 
-    @clear.on_click
-    def _(event) -> None:
-        chosen.clear()
-        show_list()
-
     @run.on_click
     def _(event) -> None:
         if how.value == "chosen by hand":
-            if not chosen:
+            if not picked.items:
                 session.notify("No clouds", "add clouds to the list first (Chosen by hand)", error=True)
                 return
-            studies.ask(ManyClouds(tuple(chosen), "chosen by hand"))
+            studies.ask(ManyClouds(tuple(picked.items), "chosen by hand"))
             return
         image, cloud = state.image, state.cloud
         object_class = (image.object_class if image is not None else None) or (cloud.object_class if cloud else None)
@@ -136,11 +120,6 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             session.notify("No clouds", str(exc), error=True)
             return
         studies.ask(ManyClouds(tuple(clouds), how.value))
-
-    @how.on_update
-    def _(event) -> None:
-        if user_event(event):
-            count.disabled = how.value == "chosen by hand"
 
     def show(study) -> None:
         result.content = _table(study)

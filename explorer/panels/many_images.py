@@ -11,21 +11,17 @@ affordance, SIM.
 
 from __future__ import annotations
 
-import logging
-
 import viser
 
 from iag.errors import IagError
 from iag.io import BoxPair
 
-from explorer.panels import escape_markdown, user_event
-from explorer.panels.studies import IMAGE_SETS, MAX_CELLS, ManyImages, choose_images, follow_study_table, format_seconds, study_state
+from explorer.panels import escape_markdown
+from explorer.panels.studies import IMAGE_SETS, MAX_CELLS, HandPicked, ManyImages, choose_images, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
-from explorer.state import ImageData, read_image_upload, safe_name
+from explorer.panels.uploads import image_from_upload
 
 __all__ = ["build_many_images_panel", "DEFAULT_COUNT"]
-
-log = logging.getLogger(__name__)
 
 DEFAULT_COUNT = 12
 
@@ -45,7 +41,6 @@ def _table(study) -> str:
 def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     studies, state, context = study_state(session), session.state, session.context
     catalog = context.catalog
-    chosen: list[tuple[ImageData, BoxPair | None]] = []
 
     with gui.add_folder("One cloud, many images", expand_by_default=False):
         gui.add_markdown("The current cloud through several images, one copy per image with the image beside it.")
@@ -62,16 +57,8 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         run = gui.add_button("Ground through these images", icon=viser.Icon.LAYOUT_GRID)
         result = gui.add_markdown("")
 
-    def show_list() -> None:
-        names = ", ".join(f"`{image.name}`" for image, _ in chosen)
-        listed.content = f"{len(chosen)} chosen: {names}" if chosen else "No image chosen yet."
-
-    def add_to_list(image: ImageData, boxes: BoxPair | None) -> None:
-        if len(chosen) >= MAX_CELLS:
-            session.notify("List full", f"at most {MAX_CELLS} images in a study")
-            return
-        chosen.append((image, boxes))
-        show_list()
+    picked = HandPicked(session, listed, "image", name=lambda chosen: chosen[0].name)
+    picked.wire(how, count, clear)
 
     @add_current.on_click
     def _(event) -> None:
@@ -80,34 +67,21 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if image is None or obj is None:
             session.notify("No image", "choose or upload an image with an object box first", error=True)
             return
-        add_to_list(image, BoxPair(object=obj, subject=subject))
+        picked.add((image, BoxPair(object=obj, subject=subject)))
 
     @upload.on_upload
     def _(event) -> None:
-        content = upload.value
-        try:
-            image = read_image_upload(content.content, content.name)
-        except IagError as exc:
-            session.notify("Image not added", str(exc), error=True)
-            return
-        except Exception as exc:  # a decoder failure we did not foresee must not end the session
-            log.exception("reading an uploaded image failed")
-            session.notify("Image not added", f"{safe_name(content.name)}: could not be read ({type(exc).__name__})", error=True)
-            return
-        add_to_list(image, None)
-
-    @clear.on_click
-    def _(event) -> None:
-        chosen.clear()
-        show_list()
+        image = image_from_upload(session, upload.value, "Image not added")
+        if image is not None:
+            picked.add((image, None))
 
     @run.on_click
     def _(event) -> None:
         if how.value == "chosen by hand":
-            if not chosen:
+            if not picked.items:
                 session.notify("No images", "add images to the list first (Chosen by hand)", error=True)
                 return
-            studies.ask(ManyImages(tuple(chosen), "chosen by hand"))
+            studies.ask(ManyImages(tuple(picked.items), "chosen by hand"))
             return
         image, cloud = state.image, state.cloud
         object_class = (cloud.object_class if cloud is not None else None) or (image.object_class if image else None)
@@ -118,11 +92,6 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             session.notify("No images", str(exc), error=True)
             return
         studies.ask(ManyImages(images, how.value))
-
-    @how.on_update
-    def _(event) -> None:
-        if user_event(event):
-            count.disabled = how.value == "chosen by hand"
 
     def show(study) -> None:
         result.content = _table(study)

@@ -46,12 +46,13 @@ from iag.studies import StudyCell, model_name, one_cloud_many_images, one_image_
 from explorer.catalog import ALL, CloudItem, DatasetCatalog, ImageItem
 from explorer.colors import heat_colors, mask_colors
 from explorer.figures import preview_image
-from explorer.panels import escape_markdown
+from explorer.panels import escape_markdown, user_event
 from explorer.session import INPUT_CHANGES, ClientSession
 from explorer.state import IMAGE_AFFORDANCE, CloudData, ExplorerContext, ExplorerState, ImageData
 
 __all__ = [
     "follow_study_table",
+    "HandPicked",
     "MAX_CELLS",
     "CLOUD_SETS",
     "IMAGE_SETS",
@@ -831,6 +832,47 @@ def follow_study_table(session: ClientSession, kind: str, show: Callable[[Study]
         shown_version[0] = version
         if study is not None and study.kind == kind:
             show(study)
+
+
+class HandPicked:
+    """The "chosen by hand" list of a study panel: items added one by one, shown in a markdown line.
+
+    ``key(item)`` tells items apart (``None``: every addition counts) and
+    ``name(item)`` labels one; names never hold a backtick (``safe_name``).
+    """
+
+    def __init__(self, session: ClientSession, listed: viser.GuiMarkdownHandle, noun: str,
+                 name: Callable[[object], str], key: Callable[[object], object] | None = None) -> None:
+        self.items: list = []
+        self._session, self._listed, self._noun = session, listed, noun
+        self._name, self._key = name, key
+        self.show()
+
+    def show(self) -> None:
+        names = ", ".join(f"`{self._name(item)}`" for item in self.items)
+        self._listed.content = f"{len(self.items)} chosen: {names}" if self.items else f"No {self._noun} chosen yet."
+
+    def add(self, item) -> None:
+        if self._key is not None and any(self._key(old) == self._key(item) for old in self.items):
+            return
+        if len(self.items) >= MAX_CELLS:
+            self._session.notify("List full", f"at most {MAX_CELLS} {self._noun}s in a study")
+            return
+        self.items.append(item)
+        self.show()
+
+    def clear(self) -> None:
+        self.items.clear()
+        self.show()
+
+    def wire(self, how: viser.GuiDropdownHandle, count: viser.GuiSliderHandle, clear: viser.GuiButtonHandle) -> None:
+        """Clear on the clear button; the count slider is off while the set is chosen by hand."""
+        clear.on_click(lambda event: self.clear())
+
+        @how.on_update
+        def _(event) -> None:
+            if user_event(event):
+                count.disabled = how.value == "chosen by hand"
 
 
 def _status(studies: StudyState) -> str:

@@ -19,14 +19,27 @@ from explorer.state import (
     MAX_UPLOAD_BYTES,
     MAX_UPLOAD_POINTS,
     UPLOAD_IMAGE_SUFFIXES,
+    ImageData,
     read_cloud_upload,
     read_image_upload,
     safe_name,
 )
 
-__all__ = ["build_uploads_panel"]
+__all__ = ["build_uploads_panel", "image_from_upload"]
 
 log = logging.getLogger(__name__)
+
+
+def image_from_upload(session: ClientSession, upload, failure_title: str) -> ImageData | None:
+    """Decode an uploaded image; on failure notify the client with ``failure_title`` and return None."""
+    try:
+        return read_image_upload(upload.content, upload.name)
+    except IagError as exc:
+        session.notify(failure_title, str(exc), error=True)
+    except Exception as exc:  # a decoder failure we did not foresee must not end the session
+        log.exception("reading an uploaded image failed")
+        session.notify(failure_title, f"{safe_name(upload.name)}: could not be read ({type(exc).__name__})", error=True)
+    return None
 
 
 def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
@@ -42,15 +55,8 @@ def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     @image_button.on_upload
     def _(event) -> None:
-        upload = image_button.value
-        try:
-            image = read_image_upload(upload.content, upload.name)
-        except IagError as exc:
-            session.notify("Image not loaded", str(exc), error=True)
-            return
-        except Exception as exc:  # a decoder failure we did not foresee must not end the session
-            log.exception("reading an uploaded image failed")
-            session.notify("Image not loaded", f"{safe_name(upload.name)}: could not be read ({type(exc).__name__})", error=True)
+        image = image_from_upload(session, image_button.value, "Image not loaded")
+        if image is None:
             return
         state.set_image(image)
         session.changed("image", "boxes")

@@ -15,10 +15,11 @@ settings) and beside it ``*_overall.csv``, ``*_per_affordance.csv``,
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+from iag.cli import run_command
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,32 +41,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``iag-eval``; returns the exit status (2 on bad input)."""
+    """Entry point of ``iag-eval``; returns the exit status (2 on bad input, 130 when interrupted)."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    from iag.errors import IagError
-    from iag.evaluate import run_evaluation
 
-    try:
+    def run():
+        from iag.evaluate import run_evaluation
+
         run = run_evaluation(
             args.data, args.setting, args.checkpoint, args.out, save_predictions=args.save_predictions,
             corruption=args.corrupt, batch_size=args.batch_size, device=args.device, skip_bad=args.skip_bad,
             seed=args.seed, num_workers=args.num_workers, progress=args.progress,
         )
-    except IagError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted (no results written)", file=sys.stderr)
-        return 130
-    name = args.setting if args.corrupt is None else f"{args.setting} ({args.corrupt})"
-    print(run.result.tables(name))
-    if run.skipped:
-        print(f"\nskipped {run.skipped} bad sample(s)")
-    print()
-    for path in run.files.values():
-        print(f"wrote {path}")
-    return 0
+        name = args.setting if args.corrupt is None else f"{args.setting} ({args.corrupt})"
+        yield run.result.tables(name)
+        if run.skipped:
+            yield f"\nskipped {run.skipped} bad sample(s)"
+        yield ""
+        for path in run.files.values():
+            yield f"wrote {path}"
+
+    return run_command(run, verbose=args.verbose, interrupted="interrupted (no results written)")
 
 
 if __name__ == "__main__":

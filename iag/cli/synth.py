@@ -14,13 +14,12 @@ and exits 2.
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from iag.errors import IagError
+from iag.cli import run_command
 from iag.synth.dataset import SCALES, generate_dataset
 
 
@@ -36,21 +35,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``iag-synth``; returns the exit status (2 on bad input)."""
+    """Entry point of ``iag-synth``; returns the exit status (2 on bad input, 130 when interrupted)."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    started = time.monotonic()
-    try:
+
+    def run():
+        started = time.monotonic()
         out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite,
                                progress=not args.quiet, workers=args.workers)
-    except IagError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted (no dataset was written)", file=sys.stderr)
-        return 130
-    print(f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s")
-    return 0
+        yield f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s"
+
+    return run_command(run, interrupted="interrupted (no dataset was written)")
 
 
 if __name__ == "__main__":

@@ -14,11 +14,12 @@ Ctrl-C stops, keeps the last complete checkpoint and exits 130.
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+from iag.cli import run_command
 
 # Flags that are not TrainConfig fields.
 _NOT_CONFIG = ("config", "resume", "progress", "quiet")
@@ -71,27 +72,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``iag-train``; returns the exit status (2 on bad input, 130 when interrupted)."""
     args = build_parser().parse_args(argv)
     rank = os.environ.get("RANK", "0")
-    level = logging.WARNING if args.quiet or rank != "0" else logging.INFO
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     overrides = {k: v for k, v in vars(args).items() if k not in _NOT_CONFIG}
+    out = overrides.get("out", "the run folder")
 
-    from iag.errors import IagError
-    from iag.train import build_config, train
+    def run():
+        from iag.train import build_config, train
 
-    try:
         config = build_config(overrides, config_file=args.config, resume=args.resume)
         result = train(config, resume=args.resume, progress=args.progress)
-    except IagError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        out = overrides.get("out", "the run folder")
-        print(f"interrupted: the last complete checkpoint is kept in {Path(out) / 'last.pt'}", file=sys.stderr)
-        return 130
-    if rank == "0":
-        best = f"; best {result.select_metric} {result.best_value:.4g} in {result.best_checkpoint}" if result.best_checkpoint else ""
-        print(f"{result.step} steps, {result.epochs_completed} epochs ({result.stopped_by}); {result.last_checkpoint}{best}")
-    return 0
+        if rank == "0":
+            best = f"; best {result.select_metric} {result.best_value:.4g} in {result.best_checkpoint}" if result.best_checkpoint else ""
+            yield f"{result.step} steps, {result.epochs_completed} epochs ({result.stopped_by}); {result.last_checkpoint}{best}"
+
+    return run_command(run, verbose=not args.quiet and rank == "0",
+                       interrupted=f"interrupted; the last complete checkpoint is kept in {Path(out) / 'last.pt'}")
 
 
 if __name__ == "__main__":

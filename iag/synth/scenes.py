@@ -225,6 +225,28 @@ def _place_into(rng, opening: Anchor, item_r: float, material: str = "item") -> 
     return [prop], hand
 
 
+def _pour_recipe(rim: str, *, grip: str, stream_radius: float, tip: str | None = None,
+                 drop: str | None = None) -> Callable:
+    """A vessel tipped over its ``rim`` anchor, held by ``grip``; ``tip`` (default: the rim) sets how high
+    it is lifted, and part ``drop`` (a cap) is removed first."""
+
+    def recipe(obj, rng):
+        pose = _Pose(obj)
+        o, top = obj.anchors[rim], obj.anchors[tip or rim]
+        if drop is not None:
+            pose.drop_part(drop)
+        props, hand = _vessel_pour(pose, rng, height=top.point[1], rim_centre=o.point, rim_radius=o.radius, grip=grip,
+                                   stream_radius=stream_radius)
+        return Scene(pose.prims, hand, props, rng.uniform(-40, 40), 0, (0, 25))
+
+    return recipe
+
+
+_mug_pour = _pour_recipe("opening", grip="handle", stream_radius=0.005)
+_bottle_pour = _pour_recipe("mouth", tip="cap", drop="cap", grip="body", stream_radius=0.005)
+_bowl_pour = _pour_recipe("opening", grip="body", stream_radius=0.006)
+
+
 def _mug_contain(obj, rng):
     pose = _Pose(obj)
     o = pose.a("opening")
@@ -232,14 +254,6 @@ def _mug_contain(obj, rng):
     props = [_prop(disc(o.radius * 0.98, fill), "coffee" if rng.random() < 0.6 else "liquid")]
     extra, hand = _place_into(rng, o, o.radius * rng.uniform(0.25, 0.35))
     return Scene(pose.prims, hand, props + extra, rng.uniform(-180, 180), 0, (35, 60))
-
-
-def _mug_pour(obj, rng):
-    pose = _Pose(obj)
-    o = obj.anchors["opening"]
-    props, hand = _vessel_pour(pose, rng, height=o.point[1], rim_centre=o.point, rim_radius=o.radius, grip="handle",
-                               stream_radius=0.005)
-    return Scene(pose.prims, hand, props, rng.uniform(-40, 40), 0, (0, 25))
 
 
 def _bottle_contain(obj, rng):
@@ -277,16 +291,6 @@ def _bottle_open(obj, rng):
     return Scene(pose.prims, hand, [], _az(side) + rng.uniform(-50, 50), 0, (5, 35))
 
 
-def _bottle_pour(obj, rng):
-    pose = _Pose(obj)
-    m = obj.anchors["mouth"]
-    cap = obj.anchors["cap"]
-    pose.drop_part("cap")
-    props, hand = _vessel_pour(pose, rng, height=cap.point[1], rim_centre=m.point, rim_radius=m.radius, grip="body",
-                               stream_radius=0.005)
-    return Scene(pose.prims, hand, props, rng.uniform(-40, 40), 0, (0, 25))
-
-
 def _bowl_contain(obj, rng):
     pose = _Pose(obj)
     o, inner = pose.a("opening"), pose.a("interior")
@@ -299,14 +303,6 @@ def _bowl_contain(obj, rng):
         props.append(_sphere(inner.point + np.array([math.cos(ang) * d, r_f * 0.6 + k * r_f * 0.15, math.sin(ang) * d]), r_f, material))
     extra, hand = _place_into(rng, o, r_f, material)
     return Scene(pose.prims, hand, props + extra, rng.uniform(-180, 180), 0, (35, 60))
-
-
-def _bowl_pour(obj, rng):
-    pose = _Pose(obj)
-    o = obj.anchors["opening"]
-    props, hand = _vessel_pour(pose, rng, height=o.point[1], rim_centre=o.point, rim_radius=o.radius, grip="body",
-                               stream_radius=0.006)
-    return Scene(pose.prims, hand, props, rng.uniform(-40, 40), 0, (0, 25))
 
 
 def _vase_contain(obj, rng):
