@@ -67,7 +67,8 @@ from explorer.panels.similarity import build_similarity_panel
 from explorer.panels.studies import build_studies_panel
 from explorer.panels.uploads import build_uploads_panel
 from explorer.session import ClientSession
-from explorer.state import CloudData, ExplorerContext, ImageData
+from explorer.state import MAX_UPLOAD_BYTES, CloudData, ExplorerContext, ImageData, safe_name
+from explorer.upload_guard import UploadGuard
 
 __all__ = ["ExplorerApp", "TABS", "open_context", "create_app", "serve", "main", "DEFAULT_DATA", "DEFAULT_CHECKPOINT"]
 
@@ -117,6 +118,8 @@ class ExplorerApp:
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
+        # Oversized uploads are refused as they start, before viser buffers them.
+        self.upload_guard = UploadGuard(self.server, MAX_UPLOAD_BYTES, self._upload_refused)
 
     @property
     def port(self) -> int:
@@ -141,6 +144,12 @@ class ExplorerApp:
         with self._lock:
             self.sessions[client.client_id] = session
         session.start()
+
+    def _upload_refused(self, client_id: int, filename: str, why: str) -> None:
+        with self._lock:
+            session = self.sessions.get(client_id)
+        if session is not None:
+            session.notify("Upload refused", f"{safe_name(filename)}: {why}", error=True)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:

@@ -22,6 +22,7 @@ from explorer.colors import heat_colors, mask_colors
 from explorer.figures import object_regions
 from explorer.scene import PREDICTION_CENTRE
 from explorer.session import ClientSession
+from explorer.state import MAX_UPLOAD_BYTES
 
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 
@@ -193,6 +194,13 @@ def test_image_upload_and_a_bad_upload(app, page):
     assert page.get_by_text("notes.jpg").first.is_visible()
     page.screenshot(path=str(SHOTS / "bad_upload.png"))
     assert state.image.name == "my photo.png" and session.updates == updates
+
+    # Over 20 MB: refused as it starts, before the server buffers it; the app carries on.
+    huge = _png() + b"\0" * MAX_UPLOAD_BYTES
+    image_input.set_input_files(files=[{"name": "huge.png", "mimeType": "image/png", "buffer": huge}])
+    page.get_by_text("Upload refused").first.wait_for(timeout=20_000)
+    assert page.get_by_text(f"huge.png: {len(huge):,} bytes, more than the 20 MB accepted").first.is_visible()
+    assert app.upload_guard.in_flight() == 0 and state.image.name == "my photo.png"
 
     # Still working: a dataset image grounds as before.
     choose(page, "Image", "Img_Test_Chair_sit_1")

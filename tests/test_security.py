@@ -3,7 +3,8 @@
 - Uploads: a file name from the browser only labels the upload (never
   opened, never written); bytes, pixels (decompression bombs), unpacked
   array bytes and mesh element counts are refused before the data is
-  decoded or loaded whole.
+  decoded or loaded whole; an upload declaring more than 20 MB, or sending
+  more than it declared, is refused before viser buffers it.
 - Files: the explorer writes nothing; the command lines write their outputs
   (atomically) and nothing else. Every file operation is observed through
   Python's audit events (``open``, ``os.rename``, ``os.mkdir``, ...).
@@ -21,6 +22,7 @@
 from __future__ import annotations
 
 import ast
+import asyncio
 import contextlib
 import errno
 import hashlib
@@ -252,6 +254,100 @@ def test_oversized_upload_is_refused_before_decoding(monkeypatch):
             read_image_upload(big, "upload.png")
         with pytest.raises(InputError, match="more than the 20 MB accepted"):
             read_cloud_upload(big, "upload.ply", ("upload", 1, "upload.ply"))
+
+
+class _Wire:
+    """A viser server with one upload button and the explorer's guard; messages go through viser's dispatch."""
+
+    def __init__(self, max_bytes: int) -> None:
+        import viser
+
+        from explorer.upload_guard import UploadGuard
+
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.button = self.server.gui.add_upload_button("upload")
+        self.refusals: list[tuple[int, str, str]] = []
+        self.guard = UploadGuard(self.server, max_bytes, lambda *refusal: self.refusals.append(refusal))
+        self._count = 0
+
+    def send(self, client: int, message) -> None:
+        """Dispatch as a message from ``client``, on the server's own event loop (as the websocket does)."""
+        handling = self.server._websock_server._handle_incoming_message(client, message)
+        asyncio.run_coroutine_threadsafe(handling, self.server.gui._event_loop).result(timeout=10)
+
+    def start(self, client: int, size: int, parts: int, name: str = "scan.ply") -> str:
+        from viser import _messages
+
+        self._count += 1
+        transfer = f"transfer-{self._count}"
+        self.send(client, _messages.FileTransferStartUpload(
+            source_component_uuid=self.button._impl.uuid, transfer_uuid=transfer, filename=name,
+            mime_type="application/octet-stream", part_count=parts, size_bytes=size))
+        return transfer
+
+    def part(self, client: int, transfer: str, index: int, content: bytes) -> None:
+        from viser import _messages
+
+        self.send(client, _messages.FileTransferPart(
+            source_component_uuid=self.button._impl.uuid, transfer_uuid=transfer, part_index=index, content=content))
+
+    def buffered(self) -> int:
+        return sum(len(c) for state in self.server.gui._current_file_upload_states.values() for c in state["parts"].values())
+
+
+@pytest.fixture
+def wire():
+    w = _Wire(max_bytes=1_000)
+    try:
+        yield w
+    finally:
+        w.server.stop()
+
+
+def test_upload_guard_passes_an_upload_within_the_cap(wire):
+    transfer = wire.start(1, size=10, parts=2, name="ok.ply")
+    wire.part(1, transfer, 0, b"01234")
+    assert wire.buffered() == 5 and wire.guard.in_flight(1) == 1
+    wire.part(1, transfer, 1, b"56789")
+    assert wire.button.value.name == "ok.ply" and wire.button.value.content == b"0123456789"
+    assert wire.refusals == [] and wire.guard.in_flight() == 0
+
+
+def test_upload_guard_refuses_a_declared_oversize_before_buffering(wire):
+    transfer = wire.start(1, size=1_001, parts=2, name="big.ply")
+    assert wire.guard.in_flight() == 0
+    assert wire.refusals == [(1, "big.ply", "1,001 bytes, more than the 1,000 bytes accepted")]
+    for index in range(2):  # the browser goes on sending: every part is ignored, nothing kept
+        wire.part(1, transfer, index, b"x" * 600)
+    assert wire.buffered() == 0 and wire.button.value.content == b""
+
+
+def test_upload_guard_drops_a_transfer_that_sends_more_than_it_declared(wire):
+    transfer = wire.start(1, size=10, parts=2, name="liar.ply")
+    wire.part(1, transfer, 0, b"0123")
+    wire.part(1, transfer, 1, b"y" * 900)  # 904 bytes for a declared 10
+    assert wire.buffered() == 0 and wire.guard.in_flight() == 0
+    assert wire.refusals == [(1, "liar.ply", "the upload sent more bytes than it declared")]
+    assert wire.button.value.content == b""
+
+
+def test_upload_guard_limits_transfers_in_flight_per_client(wire):
+    from explorer.upload_guard import MAX_TRANSFERS_PER_CLIENT
+
+    first = [wire.start(1, size=10, parts=1) for _ in range(MAX_TRANSFERS_PER_CLIENT)]
+    wire.start(1, size=10, parts=1, name="one.too.many")
+    assert wire.guard.in_flight(1) == MAX_TRANSFERS_PER_CLIENT
+    assert wire.refusals[-1][1] == "one.too.many" and "at most" in wire.refusals[-1][2]
+    wire.start(2, size=10, parts=1)  # another client is not held back
+    assert wire.guard.in_flight(2) == 1
+    wire.part(2, first[0], 0, b"0123456789")  # nor can it feed client 1's transfer
+    assert wire.guard.in_flight(1) == MAX_TRANSFERS_PER_CLIENT and wire.buffered() == 0
+    wire.part(1, first[0], 0, b"0123456789")
+    assert wire.guard.in_flight(1) == MAX_TRANSFERS_PER_CLIENT - 1
+    # Nonsense counts are refused too.
+    wire.start(3, size=5, parts=50, name="odd")
+    wire.start(3, size=-1, parts=0, name="odder")
+    assert [r[1] for r in wire.refusals[-2:]] == ["odd", "odder"] and wire.guard.in_flight(3) == 0
 
 
 def png_bomb(width: int, height: int) -> bytes:
