@@ -223,12 +223,15 @@ def test_cli_mesh_and_box_string(tmp_path, capsys):
         ("--image", "{bag_points}", "not an image"),
         ("--points", "{tmp}/cloud.txt", "line 1: 'Chair' is not a number"),
         ("--out", "{tmp}/result.csv", "expected a .npz or .ply"),
+        ("--out", "{tmp}/folder.npz", "is a folder"),
+        ("--out", "{tmp}/cloud.txt/o.npz", "cannot write output here"),
         ("--checkpoint", "{tmp}/missing.pt", "no such checkpoint"),
         ("--checkpoint", "{bag_points}", f"{BAG_POINTS}: "),  # a foreign file
     ],
 )
 def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys, key, value, words):
     (tmp_path / "cloud.txt").write_text("Chair 1 2 3\n")
+    (tmp_path / "folder.npz").mkdir()
     args = {"--image": str(BAG_IMAGE), "--boxes": str(BAG_BOXES), "--points": str(BAG_POINTS), "--out": str(tmp_path / "o.npz")}
     args[key] = value.format(tmp=tmp_path, bag_points=BAG_POINTS)
     argv = [] if key == "--checkpoint" else ["--random-weights"]
@@ -239,6 +242,20 @@ def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys, key, value, w
     assert code == 2
     assert err.startswith("error: ") and words in err and "Traceback" not in err
     assert not (tmp_path / "o.npz").exists()
+
+
+def test_cli_checks_the_output_folder_before_any_work(tmp_path, capsys, monkeypatch):
+    import iag
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the model was loaded before the output folder was checked")
+
+    monkeypatch.setattr(iag, "load_model", must_not_run)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    code = main(["--random-weights", "--image", str(BAG_IMAGE), "--boxes", str(BAG_BOXES), "--points", str(BAG_POINTS),
+                 "--out", str(blocker / "result.npz")])
+    assert code == 2 and "cannot write output here" in capsys.readouterr().err
 
 
 def test_cli_requires_a_checkpoint_or_random_weights(capsys):

@@ -101,12 +101,16 @@ def run(args: argparse.Namespace) -> list[str]:
     import iag
     from iag.atomic import atomic_path, atomic_write_bytes
     from iag.errors import InputError
+    from iag.evaluate import check_writable_folder
     from iag.inference import Grounder
     from iag.io import load_image, read_cloud
 
     for out in args.out:
         if out.suffix.lower() not in OUT_SUFFIXES:
             raise InputError(f"--out {out}: expected a .npz or .ply file, got {out.suffix or 'no suffix'!r}")
+        if out.is_dir():
+            raise InputError(f"--out {out}: is a folder; give a file name ending in .npz or .ply")
+        check_writable_folder(out.parent)  # before the work, not after it
     if args.device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: no CUDA device is available here (use --device cpu)")
     if args.mesh_samples < 3:
