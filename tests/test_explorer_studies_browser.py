@@ -21,7 +21,7 @@ from explorer.app import create_app
 from explorer.colors import GREY, heat_colors
 from explorer.panels.studies import StudyState, choose_clouds, grid_layout
 
-from test_explorer_browser import SHOTS, open_explorer, wait_for
+from test_explorer_browser import SHOTS, choose, open_explorer, screen_position, wait_for
 from test_explorer_state import build_small_checkpoint
 from test_explorer_studies import build_study_tree
 
@@ -152,3 +152,46 @@ def test_robustness_live_level_models_and_back(app, page):
     wait_for(lambda: studies.study is None and session.wait_idle(0.1), what="the main view")
     assert studies.scene.cells == [] and view.prediction.visible and view.image.visible
     np.testing.assert_array_equal(np.asarray(view.prediction.colors), heat_colors(state.result.grounding.heatmap))
+
+
+def test_boxes_drawn_on_a_studys_lead_image(app, page):
+    """While a grid replaces the main view, a drag on its lead image draws the box, and the study follows."""
+    session = open_explorer(app, page)
+    studies, state = session.panel_data["studies"], session.state
+    page.get_by_role("tab", name="Studies").click()
+    run_and_wait(page, session, studies, "Ground on these clouds")
+    lead = studies.scene.lead
+    assert lead is not None and not session.view.image.visible
+    framed = np.asarray(session.client.camera.position)
+    runs = studies.runs
+
+    page.get_by_role("tab", name="Boxes").click()
+    choose(page, "Draw", "object")
+    wait_for(lambda: state.draw_mode == "object", what="draw mode")
+    # The browser has taken the study's framing before we project onto the screen.
+    wait_for(lambda: np.allclose(session.client.camera.position, framed, atol=1e-3), what="the framed camera")
+
+    width, height = state.image.size
+    centre, (w, h) = np.asarray(lead.position, dtype=np.float64), (lead.render_width, lead.render_height)
+
+    def world(px: float, py: float) -> np.ndarray:
+        return centre + np.array([(px / width - 0.5) * w, -(py / height - 0.5) * h, 0.0])
+
+    start, end = (0.1 * width, 0.15 * height), (0.6 * width, 0.7 * height)
+    x0, y0 = screen_position(page, session, world(*start))
+    x1, y1 = screen_position(page, session, world(*end))
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for t in np.linspace(0.0, 1.0, 10)[1:]:
+        page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+        page.wait_for_timeout(40)
+    page.mouse.up()
+
+    expected = (*start, *end)
+    # The lead image is smaller on screen than the main view's: within 4% of the image.
+    tolerance = 0.04 * max(width, height)
+    wait_for(lambda: np.allclose(state.boxes["object"], expected, atol=tolerance), what=f"object box {expected}")
+    wait_for(lambda: studies.runs > runs and session.wait_idle(0.1)
+             and np.allclose(studies.study.lead_boxes.object, state.boxes["object"]), what="the study to follow the box")
+    assert studies.scene.lead is not None and not session.view.image.visible  # still the grid
+    page.screenshot(path=str(SHOTS / "study_box_drawn.png"))

@@ -2,7 +2,8 @@
 
 The image stands in the 3D scene as a plane. With ``Draw`` set to
 ``subject`` or ``object``, a left-drag on the plane draws that box from the
-press point to the pointer (the camera does not orbit while it does); with
+press point to the pointer (the camera does not orbit while it does; a
+study's lead image takes drags the same way, see :mod:`explorer.drawing`); with
 ``Draw`` off, the plane is an ordinary scene object and a click on one of the
 4x4 object regions picks that column of phi. The four numbers of each box
 (image pixels) can be edited by hand; every box is clamped into the image.
@@ -17,8 +18,10 @@ import viser
 
 from iag.errors import IagError
 
+from explorer.drawing import box_drawing
 from explorer.figures import object_regions, region_of_pixel
 from explorer.panels import user_event
+from explorer.scene import IMAGE_CENTRE
 from explorer.session import ClientSession
 from explorer.state import BOX_NAMES, DRAW_MODES
 
@@ -47,40 +50,8 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     # -- drawing with the mouse --------------------------------------------
 
-    def pointer_pixel(event) -> tuple[float, float]:
-        """The pixel under the pointer: the ray from the camera through the drag point, met with the plane."""
-        end = np.asarray(event.end_position, dtype=np.float64)
-        try:
-            camera = np.asarray(event.client.camera.position, dtype=np.float64)
-            hit = view.ray_to_pixel(camera, end - camera)
-        except Exception:  # no camera state yet: project the drag point straight onto the plane
-            hit = None
-        return hit if hit is not None else view.world_to_pixel(end)
-
-    async def on_drag(event) -> None:
-        # Async: drag phases then arrive in order on the event loop; the work here is small.
-        which = state.draw_mode
-        if which not in BOX_NAMES or state.image is None:
-            return
-        x0, y0 = view.world_to_pixel(np.asarray(event.start_position, dtype=np.float64))
-        x1, y1 = pointer_pixel(event)
-        try:
-            state.set_box(which, (x0, y0, x1, y1))
-        except IagError as exc:
-            session.notify("Box not set", str(exc), error=True)
-            return
-        session.changed("boxes")
-
-    dragging = [False]
-
-    def set_draw_mode(value: str) -> None:
-        state.set_draw_mode(value)
-        if value != "off" and not dragging[0]:
-            view.image.on_drag(on_drag)
-            dragging[0] = True
-        elif value == "off" and dragging[0]:
-            view.image.remove_drag_callback("all")
-            dragging[0] = False
+    drawing = box_drawing(session)
+    drawing.attach(view.image, view.world_to_pixel, depth=float(IMAGE_CENTRE[2]))
 
     @view.image.on_click
     def _(event) -> None:
@@ -96,7 +67,7 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     @mode.on_update
     def _(event) -> None:
-        set_draw_mode(mode.value)
+        drawing.set_mode(mode.value)
 
     # -- typing the numbers ------------------------------------------------
 

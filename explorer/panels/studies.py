@@ -45,6 +45,7 @@ from iag.studies import StudyCell, model_name, one_cloud_many_images, one_image_
 
 from explorer.catalog import ALL, CloudItem, DatasetCatalog, ImageItem
 from explorer.colors import heat_colors, mask_colors
+from explorer.drawing import BoxDrawing, box_drawing, plane_pixel_mapping
 from explorer.figures import preview_image
 from explorer.panels import escape_markdown, user_event
 from explorer.session import INPUT_CHANGES, ClientSession
@@ -560,8 +561,9 @@ class _CellNodes:
 class StudyScene:
     """The scene nodes of a study's grid, under ``/study``: a cloud, two labels and an optional thumbnail per copy."""
 
-    def __init__(self, scene: viser.SceneApi):
+    def __init__(self, scene: viser.SceneApi, drawing: BoxDrawing | None = None):
         self.scene = scene
+        self.drawing = drawing  # boxes can be drawn on the lead image, as on the main view's
         self.cells: list[_CellNodes] = []
         self.lead: viser.ImageHandle | None = None
         self.lead_label: viser.LabelHandle | None = None
@@ -572,6 +574,8 @@ class StudyScene:
             for handle in (nodes.cloud, nodes.title, nodes.caption, nodes.thumb):
                 if handle is not None:
                     handle.remove()
+        if self.lead is not None and self.drawing is not None:
+            self.drawing.detach(self.lead)
         for handle in (self.lead, self.lead_label):
             if handle is not None:
                 handle.remove()
@@ -641,6 +645,8 @@ class StudyScene:
                     self.lead.image = _texture(study.lead, study.lead_boxes, 512)
                 self.lead.render_width, self.lead.render_height, self.lead.position = width, height, at
                 self.lead_label.text, self.lead_label.position = name, label_at
+            if self.drawing is not None:
+                self.drawing.attach(self.lead, plane_pixel_mapping(at, (width, height), study.lead.size), depth=at[2])
         self.layout = layout
         return layout
 
@@ -672,7 +678,7 @@ class StudyState:
 
     def __init__(self, session: ClientSession):
         self.session = session
-        self.scene = StudyScene(session.client.scene)
+        self.scene = StudyScene(session.client.scene, box_drawing(session))
         self.lock = threading.Lock()
         self.request: StudyRequest | None = None
         self.study: Study | None = None
