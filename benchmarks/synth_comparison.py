@@ -101,6 +101,8 @@ def run_one(args: argparse.Namespace, setting: str, variant: str) -> list[dict]:
                 "--config", args.config, "--epochs", str(epochs), "--lr", str(lr),
                 "--no-progress", "-q", *VARIANTS[variant][1],
             ]
+            if args.seed is not None:
+                cmd += ["--seed", str(args.seed)]
             if previous is not None:
                 cmd += ["--init", str(previous)]
             if (run_dir / "last.pt").exists():
@@ -171,6 +173,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--parallel", type=int, default=1, help="runs at once")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="training seed (initialisation, validation split, pairing, crops) for every run; "
+                             "default: the config's. Use another --out per seed")
     parser.add_argument("--stages", nargs="+", type=parse_stage, default=[(5, 1e-3), (8, 5e-4)],
                         metavar="EPOCHS:LR",
                         help="training stages, each a fresh cosine schedule from the previous stage's "
@@ -188,9 +193,11 @@ def main(argv: list[str] | None = None) -> None:
     final = [r for r in every if r["stage"] == len(args.stages)]
     budgets = sorted({r["epochs"] for r in every})
     text = "\n\n".join(
-        f"After {epochs} epochs:\n\n" + table([r for r in every if r["epochs"] == epochs]) for epochs in budgets
+        f"After {epochs} epoch{'' if epochs == 1 else 's'}:\n\n" + table([r for r in every if r["epochs"] == epochs]) for epochs in budgets
     )
-    summary = {"config": args.config, "stages": [list(s) for s in args.stages], "rows": final, "all_stages": every}
+    config = Path(args.config).resolve()
+    shown_config = str(config.relative_to(ROOT)) if config.is_relative_to(ROOT) else str(config)
+    summary = {"config": shown_config, "seed": args.seed, "stages": [list(s) for s in args.stages], "rows": final, "all_stages": every}
     (Path(args.out) / "comparison.json").write_text(json.dumps(summary, indent=2))
     (Path(args.out) / "comparison.md").write_text(text + "\n")
     plot_budget(every, Path(args.out) / "comparison.png")

@@ -439,3 +439,40 @@ def test_the_same_seed_gives_identical_files_in_one_process_or_two(tiny, tmp_pat
         return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in root.rglob("*") if p.is_file()}
 
     assert digest(again) == digest(tiny)
+
+
+@pytest.mark.slow
+def test_comparison_script_trains_in_stages_and_tabulates(tiny, tmp_path):
+    """benchmarks/synth_comparison.py end to end on tiny: two stages per method, the second from the
+    first's best.pt, every stage evaluated, the tables and the plot written, finished runs reused."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "synth_comparison.py"
+    out = tmp_path / "compare"
+    cmd = [sys.executable, str(script), "--data", str(tiny), "--out", str(out), "--settings", "Seen",
+           "--variants", "iag", "baseline", "--stages", "1:1e-3", "1:5e-4", "--seed", "3"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "comparison.json").read_text())
+    assert summary["stages"] == [[1, 0.001], [1, 0.0005]] and summary["seed"] == 3
+    assert [(r["variant"], r["stage"], r["epochs"]) for r in summary["all_stages"]] == [
+        ("iag", 1, 1), ("baseline", 1, 1), ("iag", 2, 2), ("baseline", 2, 2)]
+    assert [(r["variant"], r["epochs"]) for r in summary["rows"]] == [("iag", 2), ("baseline", 2)]
+    for variant, flags in (("iag", (True, True)), ("baseline", (False, False))):
+        second = json.loads((out / f"Seen_{variant}_stage2" / "train_config.json").read_text())
+        assert second["init"] == str(out / f"Seen_{variant}" / "best.pt") and second["lr"] == 5e-4
+        assert (second["use_jra"], second["use_arm"]) == flags and second["seed"] == 3
+        # Each row is the stage's own test evaluation.
+        for stage, folder in ((1, f"Seen_{variant}"), (2, f"Seen_{variant}_stage2")):
+            overall = json.loads((out / folder / "test_results.json").read_text())["overall"]
+            row = next(r for r in summary["all_stages"] if r["variant"] == variant and r["stage"] == stage)
+            assert row["AUC"] == overall["AUC"] and row["aIOU"] == overall["aIOU"]
+    text = (out / "comparison.md").read_text()
+    assert "After 1 epoch:" in text and "After 2 epochs:" in text and "| Seen | Baseline |" in text
+    assert Image.open(out / "comparison.png").size[0] > 400
+    # A second call reuses every finished run: no training, the same table.
+    stamp = (out / "Seen_iag_stage2" / "best.pt").stat().st_mtime_ns
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and (out / "Seen_iag_stage2" / "best.pt").stat().st_mtime_ns == stamp
+    assert (out / "comparison.md").read_text() == text
