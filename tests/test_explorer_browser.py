@@ -113,6 +113,17 @@ def screen_position(page, session: ClientSession, world: np.ndarray) -> tuple[fl
     return box["x"] + u * box["width"] / width, box["y"] + v * box["height"] / height
 
 
+def drag(page, start: tuple[float, float], end: tuple[float, float], moves: int = 11) -> None:
+    """A left-drag from ``start`` to ``end`` (page coordinates) in ``moves`` pointer moves."""
+    (x0, y0), (x1, y1) = start, end
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for t in np.linspace(0.0, 1.0, moves + 1)[1:]:
+        page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+        page.wait_for_timeout(40)
+    page.mouse.up()
+
+
 def test_page_connects_and_each_tab_keeps_its_sample(app, page, browser):
     session = open_explorer(app, page)
     state = session.state
@@ -148,14 +159,8 @@ def test_box_drawn_with_the_mouse(app, page):
 
     width, height = state.image.size
     start, end = (0.15 * width, 0.2 * height), (0.7 * width, 0.55 * height)
-    x0, y0 = screen_position(page, session, view.pixel_to_world(*start))
-    x1, y1 = screen_position(page, session, view.pixel_to_world(*end))
-    page.mouse.move(x0, y0)
-    page.mouse.down()
-    for t in np.linspace(0.0, 1.0, 12)[1:]:
-        page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
-        page.wait_for_timeout(40)
-    page.mouse.up()
+    drag(page, screen_position(page, session, view.pixel_to_world(*start)),
+         screen_position(page, session, view.pixel_to_world(*end)))
 
     expected = (*start, *end)
     # Within 2% of the image: a screen pixel here is about 0.4% of its height.

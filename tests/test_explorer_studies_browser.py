@@ -21,7 +21,7 @@ from explorer.app import create_app
 from explorer.colors import GREY, heat_colors
 from explorer.panels.studies import StudyState, choose_clouds, grid_layout
 
-from test_explorer_browser import SHOTS, choose, open_explorer, screen_position, wait_for
+from test_explorer_browser import SHOTS, choose, drag, open_explorer, screen_position, wait_for
 from test_explorer_state import build_small_checkpoint
 from test_explorer_studies import build_study_tree
 
@@ -178,14 +178,7 @@ def test_boxes_drawn_on_a_studys_lead_image(app, page):
         return centre + np.array([(px / width - 0.5) * w, -(py / height - 0.5) * h, 0.0])
 
     start, end = (0.1 * width, 0.15 * height), (0.6 * width, 0.7 * height)
-    x0, y0 = screen_position(page, session, world(*start))
-    x1, y1 = screen_position(page, session, world(*end))
-    page.mouse.move(x0, y0)
-    page.mouse.down()
-    for t in np.linspace(0.0, 1.0, 10)[1:]:
-        page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
-        page.wait_for_timeout(40)
-    page.mouse.up()
+    drag(page, screen_position(page, session, world(*start)), screen_position(page, session, world(*end)))
 
     expected = (*start, *end)
     # The lead image is smaller on screen than the main view's: within 4% of the image.
