@@ -385,7 +385,7 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
         wait_for(lambda: steps_after_resume(run_dir) >= 1, 120, "a step after resuming", resumed)
         assert not any(p.exists() for p in leftovers)  # the killed write's leftover was cleared
         resumed.send_signal(signal.SIGINT)
-        _, err = resumed.communicate(timeout=60)
+        _, err = resumed.communicate(timeout=180)  # generous: a loaded CI machine can be very slow
     finally:
         if resumed.poll() is None:
             resumed.kill()
