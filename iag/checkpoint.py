@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from iag.atomic import atomic_path
+from iag.atomic import atomic_path, deferred_interrupt
 from iag.errors import CheckpointError, InputError
 from iag.model import IAG, IAGConfig
 
@@ -148,7 +148,8 @@ def save_checkpoint(
         "config": module.config.to_dict(),
     }
     payload.update(extra)
-    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+    # Ctrl-C waits for the write to finish: the checkpoint is then complete, never a torch error.
+    with deferred_interrupt(), atomic_path(path) as tmp, open(tmp, "wb") as handle:
         try:
             torch.save(payload, handle)
         except RuntimeError as exc:

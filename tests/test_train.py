@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -379,13 +380,15 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
     assert killed_step >= 1
 
     # Resume, then Ctrl-C: exit 130, a clear message, no traceback, a loadable last.pt.
+    # SIGINT back to its default in the child: a shell starts background jobs with it ignored, and that is inherited.
     resumed = subprocess.Popen([PYTHON, "-m", "iag.train", "--out", str(run_dir), "--resume", "--no-progress", "-q"],
-                               env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         wait_for(lambda: steps_after_resume(run_dir) >= 1, 120, "a step after resuming", resumed)
         assert not any(p.exists() for p in leftovers)  # the killed write's leftover was cleared
         resumed.send_signal(signal.SIGINT)
-        _, err = resumed.communicate(timeout=180)  # generous: a loaded CI machine can be very slow
+        _, err = resumed.communicate(timeout=60)
     finally:
         if resumed.poll() is None:
             resumed.kill()
@@ -395,6 +398,25 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
     assert after["step"] >= killed_step
     steps = [r["step"] for r in read_log(run_dir) if r["kind"] == "step"]
     assert steps == list(range(1, len(steps) + 1))  # the log holds each step once, in order
+
+
+def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write(tmp_path):
+    """SIGINT inside save_checkpoint: the file is written whole, then KeyboardInterrupt (torch's zip
+    writer raised its own RuntimeError when interrupted inside torch.save)."""
+    model = iag.IAG(iag.IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25))
+    real_save = torch.save
+
+    def interrupted_save(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the tensors are being written
+        time.sleep(0.05)
+        return real_save(*args, **kwargs)
+
+    path = tmp_path / "last.pt"
+    with mock.patch.object(torch, "save", interrupted_save), pytest.raises(KeyboardInterrupt):
+        iag.save_checkpoint(path, model)
+    assert set(iag.checkpoint.read_checkpoint(path)["model"]) == set(model.state_dict())
+    assert not list(tmp_path.glob(".*.tmp"))
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
 
 @pytest.mark.slow
