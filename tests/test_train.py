@@ -412,11 +412,16 @@ def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write(tmp_path):
         return real_save(*args, **kwargs)
 
     path = tmp_path / "last.pt"
-    with mock.patch.object(torch, "save", interrupted_save), pytest.raises(KeyboardInterrupt):
-        iag.save_checkpoint(path, model)
+    # Python's own Ctrl-C handler for the test, whatever the suite was started with (a background job ignores SIGINT).
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with mock.patch.object(torch, "save", interrupted_save), pytest.raises(KeyboardInterrupt):
+            iag.save_checkpoint(path, model)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after the write
+    finally:
+        signal.signal(signal.SIGINT, outer)
     assert set(iag.checkpoint.read_checkpoint(path)["model"]) == set(model.state_dict())
     assert not list(tmp_path.glob(".*.tmp"))
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
 
 @pytest.mark.slow
