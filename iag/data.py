@@ -54,6 +54,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from iag.augment import photometric_jitter
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.corrupt import corrupt, corruption_rng, parse_corruption
 from iag.errors import DatasetError, FileFormatError, InputError
@@ -171,6 +172,9 @@ class PiadDataset(Dataset):
         split: ``"train"``, ``"val"`` (held out of the training lists) or ``"test"``.
         pairs_per_image: clouds per image in ``"train"`` (P); 1 otherwise.
         augment: random crop keeping both boxes (``"train"`` only).
+        photometric: strength of the photo-like colour, blur, noise and JPEG
+            augmentation of :func:`iag.augment.photometric_jitter` (``"train"``
+            only; 0, the published recipe, is off).
         val_fraction: share of the training images held out for ``"val"``.
         seed: seeds the validation split, its pairing and the per-epoch
             pairing and crops of ``"train"``.
@@ -203,6 +207,7 @@ class PiadDataset(Dataset):
         *,
         pairs_per_image: int = 2,
         augment: bool = True,
+        photometric: float = 0.0,
         val_fraction: float = 0.1,
         seed: int = 0,
         skip_bad: bool = False,
@@ -232,6 +237,9 @@ class PiadDataset(Dataset):
         self.split = split
         self.pairs_per_image = pairs_per_image if split == "train" else 1
         self.augment = bool(augment) and split == "train"
+        if not (isinstance(photometric, (int, float)) and 0.0 <= photometric <= 2.0):
+            raise InputError(f"photometric: {photometric!r}, expected a strength in [0, 2]")
+        self.photometric = float(photometric) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
         self.skip_bad = bool(skip_bad)
@@ -320,6 +328,8 @@ class PiadDataset(Dataset):
         boxes = image_info.boxes
         if self.augment:
             image, boxes = random_crop_keeping_boxes(image, boxes, rng)
+        if self.photometric > 0:
+            image = photometric_jitter(image, rng, self.photometric)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]

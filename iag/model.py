@@ -35,7 +35,8 @@ class IAGConfig:
     """Architecture of an IAG model. The defaults are the published network.
 
     Attributes:
-        image_backbone: ``"resnet18"`` (published) or ``"mobilenet_v3_small"``.
+        image_backbone: ``"resnet18"`` (published), ``"mobilenet_v3_small"`` or
+            ``"efficientnet_lite0"`` (see :mod:`iag.backbones`).
         dim: C, the common feature width (512 published).
         point_width: multiplier on the point branch's MLP widths (1.0 published).
         group_scale: multiplier on the neighbours grouped per ball (1.0 published:

@@ -22,6 +22,7 @@ import torchvision
 from torch import Tensor, nn
 from torchvision.ops import roi_align
 
+from iag.backbones import EfficientNetLite0
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance
 
 # ---------------------------------------------------------------------------
@@ -258,7 +259,7 @@ class FeaturePropagation(nn.Module):
 # Image branch
 
 
-IMAGE_BACKBONES = ("resnet18", "mobilenet_v3_small")
+IMAGE_BACKBONES = ("resnet18", "mobilenet_v3_small", "efficientnet_lite0")
 
 
 class ImageEncoder(nn.Module):
@@ -277,21 +278,48 @@ class ImageEncoder(nn.Module):
         elif backbone == "mobilenet_v3_small":
             self.model = torchvision.models.mobilenet_v3_small(weights=None)
             channels = 576
+        elif backbone == "efficientnet_lite0":
+            self.model = EfficientNetLite0()
+            channels = EfficientNetLite0.FEATURE_CHANNELS
         else:
             raise ValueError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {backbone!r}")
         self.backbone = backbone
+        self.trunk_frozen = False
         self.proj = None
         if channels != dim:
             self.proj = nn.Sequential(nn.Conv2d(channels, dim, 1, bias=False), nn.BatchNorm2d(dim), nn.ReLU(inplace=True))
 
+    def freeze_trunk(self, frozen: bool = True) -> None:
+        """Freeze (or release) the trunk: no gradients, and its batch norms keep their statistics.
+
+        Used to train the rest of the network on top of pretrained features
+        before fine-tuning them; ``proj`` always trains.
+        """
+        self.trunk_frozen = bool(frozen)
+        for parameter in self.model.parameters():
+            parameter.requires_grad_(not frozen)
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> ImageEncoder:
+        super().train(mode)
+        if self.trunk_frozen:
+            self.model.eval()
+        return self
+
     def forward(self, img: Tensor) -> Tensor:
+        if self.trunk_frozen:
+            with torch.no_grad():  # nothing to store for a backward pass
+                x = self._trunk(img)
+        else:
+            x = self._trunk(img)
+        return x if self.proj is None else self.proj(x)
+
+    def _trunk(self, img: Tensor) -> Tensor:
         m = self.model
         if self.backbone == "resnet18":
             x = m.maxpool(m.relu(m.bn1(m.conv1(img))))
-            x = m.layer4(m.layer3(m.layer2(m.layer1(x))))
-        else:
-            x = m.features(img)
-        return x if self.proj is None else self.proj(x)
+            return m.layer4(m.layer3(m.layer2(m.layer1(x))))
+        return m.features(img)
 
 
 def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -64,6 +64,7 @@ from iag.errors import CheckpointError, DatasetError, InputError, OutputError
 from iag.evaluate import EvalResult, check_writable_folder, evaluate, pick_device
 from iag.losses import iag_loss
 from iag.metrics import METRIC_NAMES
+from iag.backbones import PRETRAINED_PACKAGES, pretrained_trunk_file
 from iag.model import IAG, IAGConfig
 
 __all__ = [
@@ -84,7 +85,7 @@ SELECT_METRICS = METRIC_NAMES  # MAE is minimised, the others maximised
 # Fields a resumed run may change; any other change would break "continues exactly".
 RESUMABLE_FIELDS = ("data", "out", "max_steps", "save_every", "num_workers", "device")
 # The classifier heads of the image trunks, which IAG never uses.
-_TRUNK_CLASSIFIERS = {"resnet18": "fc.", "mobilenet_v3_small": "classifier."}
+_TRUNK_CLASSIFIERS = {"resnet18": "fc.", "mobilenet_v3_small": "classifier.", "efficientnet_lite0": "_fc."}
 
 
 # --------------------------------------------------------------------- configuration
@@ -114,6 +115,7 @@ class TrainConfig:
     save_every: int | None = None  # also write last.pt every this many steps
     num_workers: int = 2
     image_weights: str = "none"  # none | imagenet | a torchvision state-dict file
+    freeze_trunk_epochs: int = 0  # the image trunk stays frozen (BN statistics too) for this many epochs
     init: str = ""  # a checkpoint whose weights start the run (same architecture), e.g. to train on
     image_backbone: str = "resnet18"
     dim: int = 512
@@ -124,6 +126,7 @@ class TrainConfig:
     val_fraction: float = 0.1  # share of the training images held out for model selection
     select_metric: str = "aIOU"  # validation figure that picks best.pt (MAE: lowest)
     augment: bool = True
+    photometric: float = 0.0  # strength of the photo-like augmentation (iag.augment); 0 = off
     skip_bad: bool = False
     device: str = "auto"  # auto (CUDA when available) | cpu | cuda | cuda:K
 
@@ -176,6 +179,8 @@ class TrainConfig:
         need(self.save_every is None or self.save_every >= 1, "save_every", "at least 1, or null")
         need(self.num_workers >= 0, "num_workers", "at least 0")
         need(0 <= self.val_fraction < 1, "val_fraction", "a number in [0, 1)")
+        need(0 <= self.photometric <= 2, "photometric", "a strength in [0, 2]")
+        need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.select_metric in SELECT_METRICS, "select_metric", " or ".join(SELECT_METRICS))
         self.model_config()  # checks the architecture fields
 
@@ -298,6 +303,8 @@ def load_image_weights(model: IAG, spec: str) -> None:
     encoder = model.img_encoder
     backbone = encoder.backbone
     classifier = _TRUNK_CLASSIFIERS[backbone]
+    if spec == "imagenet" and backbone in PRETRAINED_PACKAGES:
+        spec = str(pretrained_trunk_file(backbone))
     if spec == "imagenet":
         weights = {
             "resnet18": torchvision.models.ResNet18_Weights.IMAGENET1K_V1,
@@ -355,18 +362,40 @@ def build_model(config: TrainConfig) -> IAG:
     if config.init:
         # Weights only: the optimizer, schedule and step start afresh (unlike --resume).
         init = read_checkpoint(config.init)
-        if checkpoint_config(init, config.init) != model.config:
+        init_config = checkpoint_config(init, config.init)
+        if init_config == model.config:
+            load_weights(model, init["model"], config.init)
+            log.info("weights initialised from %s", config.init)
+        elif dataclasses.replace(init_config, image_backbone=model.config.image_backbone) == model.config:
+            # Another image trunk: everything after it starts from the checkpoint, the trunk
+            # (and its projection) from image_weights.
+            state = {k: v for k, v in init["model"].items() if not k.startswith("img_encoder.")}
+            own = {k: v for k, v in model.state_dict().items() if k.startswith("img_encoder.")}
+            load_weights(model, {**state, **own}, config.init)
+            log.info("weights after the image trunk initialised from %s (its trunk was %s)", config.init, init_config.image_backbone)
+        else:
             raise CheckpointError(
-                config.init, f"init: the checkpoint's model {checkpoint_config(init, config.init)} differs from this run's {model.config}"
+                config.init, f"init: the checkpoint's model {init_config} differs from this run's {model.config}"
             )
-        load_weights(model, init["model"], config.init)
-        log.info("weights initialised from %s", config.init)
     classifier = _TRUNK_CLASSIFIERS[model.img_encoder.backbone]
     for name, parameter in model.img_encoder.model.named_parameters():
         if name.startswith(classifier):
             # Never used by IAG: frozen so that DDP does not wait for its gradients.
             parameter.requires_grad_(False)
     return model
+
+
+def set_trunk_frozen(model: IAG, frozen: bool) -> None:
+    """Freeze or release the image trunk for training; its unused classifier stays frozen."""
+    encoder = model.img_encoder
+    if encoder.trunk_frozen == frozen:
+        return
+    encoder.freeze_trunk(frozen)
+    classifier = _TRUNK_CLASSIFIERS[encoder.backbone]
+    for name, parameter in encoder.model.named_parameters():
+        if name.startswith(classifier):
+            parameter.requires_grad_(False)
+    log.info("image trunk %s", "frozen" if frozen else "released for fine-tuning")
 
 
 def train_step(
@@ -690,7 +719,9 @@ class _Trainer:
     def _datasets(self) -> tuple[PiadDataset, PiadDataset | None]:
         c = self.config
         common = dict(val_fraction=c.val_fraction, seed=c.seed, skip_bad=c.skip_bad)
-        train_set = PiadDataset(c.data, c.setting, "train", pairs_per_image=c.pairs_per_image, augment=c.augment, **common)
+        train_set = PiadDataset(
+            c.data, c.setting, "train", pairs_per_image=c.pairs_per_image, augment=c.augment, photometric=c.photometric, **common
+        )
         if len(train_set) == 0:
             raise DatasetError(c.data, f"no training images in {c.setting}")
         val_set = PiadDataset(c.data, c.setting, "val", augment=False, **common) if c.val_fraction > 0 else None
@@ -711,8 +742,14 @@ class _Trainer:
         self.files.start(c, state["step"] if resume else None, state["completed"])
         self.files.write({"kind": "resume" if resume else "start", "step": state["step"], "world_size": self.world.world_size,
                           "device": str(self.device), "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
+        set_trunk_frozen(model, state["completed"] < c.freeze_trunk_epochs)  # before DDP sees the parameters
         net: nn.Module = model
         if self.world.active:
+            if 0 < c.freeze_trunk_epochs < c.epochs:
+                raise InputError(
+                    "freeze_trunk_epochs: releasing the trunk part-way is not supported under torchrun; "
+                    "train the frozen and the fine-tuning stages as two runs (--init)"
+                )
             ids = [self.device.index] if self.device.type == "cuda" else None
             net = nn.parallel.DistributedDataParallel(model, device_ids=ids)
         sampler = DistributedSampler(
@@ -741,6 +778,7 @@ class _Trainer:
                     # Its own generator: creating the iterator must not draw from the global RNG.
                     generator=torch.Generator().manual_seed(c.seed * 100_003 + epoch),
                 )
+                set_trunk_frozen(model, epoch < c.freeze_trunk_epochs)
                 net.train()
                 bar = tqdm(total=batches, initial=state["epoch_step"], desc=f"epoch {epoch + 1}/{c.epochs}",
                            unit="step", disable=not self.progress, dynamic_ncols=True)
