@@ -184,6 +184,42 @@ def test_render_is_deterministic_with_touching_boxes_inside_the_image(name, affo
     assert gap(sub_a, obj_a) <= 2.0
 
 
+@pytest.mark.parametrize("name, affordance", [("Chair", "sit"), ("Mug", "grasp")])
+def test_photo_like_render_keeps_geometry_and_boxes_and_changes_only_the_look(name, affordance):
+    from iag.synth.images import _dress, _photo_wall
+    from iag.synth.raster import SUBJECT
+
+    plain = render_interaction(make_object(name, np.random.default_rng(5)), affordance, np.random.default_rng(5))
+    photo = [render_interaction(make_object(name, np.random.default_rng(5)), affordance, np.random.default_rng(5), photo_like=True)
+             for _ in range(2)]
+    assert np.array_equal(np.asarray(photo[0][0]), np.asarray(photo[1][0])) and photo[0][1:] == photo[1][1:]  # seeded
+    assert not np.array_equal(np.asarray(plain[0]), np.asarray(photo[0][0]))
+    w, h = photo[0][0].size
+    for box in photo[0][1:]:
+        assert 0 <= box[0] < box[2] <= w and 0 <= box[1] < box[3] <= h
+    assert gap(photo[0][1], photo[0][2]) <= 2.0
+    # Dressed: skin within the tone range, clothes not forced to skin.
+    from iag.synth.images import SKIN_TONES
+
+    tones = np.array(SKIN_TONES)
+    for seed in range(20):
+        dress = _dress(np.random.default_rng(seed))
+        assert np.all(np.array(dress["skin"]) >= tones.min(axis=0) - 1e-9) and np.all(np.array(dress["skin"]) <= tones.max(axis=0) + 1e-9)
+        assert set(dress) == {"skin", "top", "sleeve", "bottoms", "shoes"}
+    wall = _photo_wall(300, 200, np.random.default_rng(0))
+    assert wall.size == (300, 200) and np.asarray(wall).std() > 5  # a photograph, not a flat colour
+
+
+def test_the_background_photos_are_bundled_with_their_licences():
+    from iag.synth.images import _BACKGROUND_DIR, _background_photos
+
+    photos = sorted(p.name for p in _BACKGROUND_DIR.glob("*.jpg"))
+    licences = (_BACKGROUND_DIR / "LICENSES.md").read_text()
+    assert len(photos) >= 8 and len(_background_photos()) == len(photos)
+    for name in photos:
+        assert f"| {name} |" in licences, name
+
+
 def test_render_refuses_an_affordance_the_class_lacks():
     obj = make_object("Mug", np.random.default_rng(0))
     with pytest.raises(InputError, match="Mug does not afford 'sit'"):
@@ -290,7 +326,7 @@ def _stub_make(fail_after: int | None = None):
     calls = []
 
     def make(task):
-        root, _, item = task
+        root, _, item, _photo_like = task
         calls.append(item)
         if fail_after is not None and len(calls) > fail_after:
             raise OSError(errno.ENOSPC, "No space left on device")
@@ -439,6 +475,23 @@ def test_the_same_seed_gives_identical_files_in_one_process_or_two(tiny, tmp_pat
         return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in root.rglob("*") if p.is_file()}
 
     assert digest(again) == digest(tiny)
+
+
+@pytest.mark.slow
+def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
+    photo = generate_dataset(tmp_path / "photo", scale="tiny", seed=0, progress=False, photo_like=0.5)
+
+    def files(root: Path, pattern: str) -> dict[str, bytes]:
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob(pattern)}
+
+    assert files(photo, "*.txt") == files(tiny, "*.txt")  # clouds and lists
+    plain_images, photo_images = files(tiny, "*.jpg"), files(photo, "*.jpg")
+    assert plain_images.keys() == photo_images.keys()
+    changed = sum(photo_images[k] != v for k, v in plain_images.items())
+    assert 0.3 < changed / len(plain_images) < 0.7  # about half, drawn per image; the rest byte-identical
+    assert json.loads((photo / "synth_config.json").read_text())["photo_like"] == 0.5
+    with pytest.raises(InputError, match="photo_like"):
+        generate_dataset(tmp_path / "bad", scale="tiny", photo_like=1.5, progress=False)
 
 
 @pytest.mark.slow

@@ -30,6 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives identical files (default: 0)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing folder once the new one is complete")
     parser.add_argument("--workers", type=int, default=None, help="processes to use (default: up to 2)")
+    parser.add_argument("--photo-like", type=float, default=0.0, metavar="SHARE",
+                        help="share of images (0-1) rendered closer to photographs: skin tones, clothes, "
+                             "photographic backgrounds (CC0 / public domain) (default: 0)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -40,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def run():
         started = time.monotonic()
-        out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite,
+        out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite, photo_like=args.photo_like,
                                progress=not args.quiet, workers=args.workers)
         yield f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s"
 

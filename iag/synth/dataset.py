@@ -52,6 +52,7 @@ __all__ = ["ScaleConfig", "SCALES", "GENERATOR_VERSION", "generate_dataset", "pl
 log = logging.getLogger(__name__)
 
 GENERATOR_VERSION = "1.0"
+_PHOTO_STREAM = 0x9E0
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -252,14 +253,16 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item = task
+    root, seed, item, photo_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
     if item.kind in (_KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE):
-        image, subject, box = render_interaction(obj, item.affordance, rng)
+        # Its own stream decides the look, so that plain renders are those of a plain dataset.
+        photo_like = photo_share > 0 and np.random.default_rng([seed, *item.key, _PHOTO_STREAM]).random() < photo_share
+        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -283,7 +286,7 @@ def _pool_context():
 
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
-                     *, workers: int | None = None) -> Path:
+                     *, workers: int | None = None, photo_like: float = 0.0) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -294,6 +297,11 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
         seed: any non-negative integer; the same seed gives identical files.
         progress: show a progress bar.
         workers: processes to use (default: up to 2, the cores there are).
+        photo_like: the share (0 to 1) of images rendered closer to photographs
+            (skin tones, clothes, photographic backgrounds; see
+            :func:`~iag.synth.images.render_interaction`), drawn per image. The
+            other images, the clouds and the lists are those of a dataset with 0,
+            the files of earlier versions for the same seed.
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.
@@ -304,6 +312,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
+    if isinstance(photo_like, bool) or not isinstance(photo_like, (int, float)) or not 0.0 <= photo_like <= 1.0:
+        raise InputError(f"photo_like {photo_like!r}: expected a share between 0 and 1")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed {seed!r}: expected a non-negative integer")
     out = Path(out)
@@ -313,7 +323,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     workers = max(1, min(int(workers), len(items)))
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        tasks = [(str(tmp), int(seed), item) for item in items]
+        tasks = [(str(tmp), int(seed), item, float(photo_like)) for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
             if workers == 1 or len(tasks) < 16:
@@ -339,6 +349,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "generator_version": GENERATOR_VERSION,
             "scale": scale,
             "seed": int(seed),
+            "photo_like": float(photo_like),
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

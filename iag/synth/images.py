@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import colorsys
 import math
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter
@@ -23,10 +25,15 @@ from iag.synth.objects import SynthObject
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
 
-__all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR"]
+__all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR", "SKIN_TONES", "PHOTO_BACKGROUND_SHARE"]
 
 IMAGE_SIDES = (256, 400)  # each side of an image is drawn from this range (pixels)
 SKIN_COLOUR = (0.88, 0.66, 0.52)
+# Photo-like renders draw the skin between these tones (light to dark, linear RGB-ish 0..1),
+# dress the figure, and paint the wall with a photograph this share of the time.
+SKIN_TONES = ((0.96, 0.80, 0.69), (0.88, 0.66, 0.52), (0.73, 0.52, 0.38), (0.55, 0.37, 0.25), (0.36, 0.23, 0.15))
+PHOTO_BACKGROUND_SHARE = 0.6
+_BACKGROUND_DIR = Path(__file__).with_name("backgrounds")
 _MIN_PIXELS = {OBJECT: 500, SUBJECT: 120}
 _ATTEMPTS = 8
 _TOUCH_PX = 2.0  # subject and object boxes must overlap or come this close
@@ -100,11 +107,26 @@ def _colour_of(prim: Primitive, palette: dict, rng: np.random.Generator):
     return palette.get(m, palette["main"])
 
 
-def _items(scene: Scene, palette: dict, rng: np.random.Generator) -> list[RenderItem]:
+def _dress(rng: np.random.Generator) -> dict:
+    """Skin and clothes of one photo-like figure: palette entries for the subject's materials."""
+    low = int(rng.integers(len(SKIN_TONES) - 1))
+    t = rng.random()
+    skin = tuple(float(v) for v in np.array(SKIN_TONES[low]) * (1 - t) + np.array(SKIN_TONES[low + 1]) * t)
+    top = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.0, 0.8), rng.uniform(0.12, 0.95))
+    bottoms = colorsys.hsv_to_rgb(rng.choice([0.6, 0.62, 0.08, 0.0]), rng.uniform(0.0, 0.6), rng.uniform(0.1, 0.7))
+    shoes = (rng.uniform(0.05, 0.9),) * 3
+    # Short sleeves show the skin of the upper arm.
+    return {"skin": skin, "top": top, "sleeve": top if rng.random() < 0.7 else skin, "bottoms": bottoms, "shoes": shoes}
+
+
+def _items(scene: Scene, palette: dict, rng: np.random.Generator, *, dressed: bool = False) -> list[RenderItem]:
     out = []
     for layer, prims in ((OBJECT, scene.obj), (SUBJECT, scene.subject.primitives), (PROP, scene.props)):
         for p in prims:
-            colour = _colour_of(p, palette, rng) if layer != SUBJECT else palette["skin"]
+            if layer != SUBJECT:
+                colour = _colour_of(p, palette, rng)
+            else:
+                colour = palette.get(p.material, palette["skin"]) if dressed else palette["skin"]
             shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
             out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"])),
                                   probe=p.sample(48, rng)[0]))
@@ -146,9 +168,35 @@ def _rays(camera: Camera) -> np.ndarray:
     return apply_rotation(camera.rotation.T, cam.reshape(-1, 3)).reshape(cam.shape)
 
 
-def _background(camera: Camera, scene: Scene, obj_points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """``[H, W, 3]`` float: a wall with clutter and, when the scene has one, a floor plane."""
+@lru_cache(maxsize=1)
+def _background_photos() -> tuple[np.ndarray, ...]:
+    """The bundled photographs (see ``backgrounds/LICENSES.md``) as ``[H, W, 3]`` uint8 arrays."""
+    return tuple(np.asarray(Image.open(p).convert("RGB")) for p in sorted(_BACKGROUND_DIR.glob("*.jpg")))
+
+
+def _photo_wall(width: int, height: int, rng: np.random.Generator) -> Image.Image:
+    """A random crop of a bundled photograph, flipped, tinted, resized to ``width x height``."""
+    photos = _background_photos()
+    photo = photos[int(rng.integers(len(photos)))]
+    ph, pw = photo.shape[:2]
+    aspect = width / height
+    crop_w = min(pw, ph * aspect) * rng.uniform(0.45, 1.0)
+    crop_h = crop_w / aspect
+    x0, y0 = rng.uniform(0, pw - crop_w), rng.uniform(0, ph - crop_h)
+    wall = Image.fromarray(photo).crop((int(x0), int(y0), int(x0 + crop_w), int(y0 + crop_h))).resize((width, height), Image.BILINEAR)
+    if rng.random() < 0.5:
+        wall = wall.transpose(Image.Transpose.FLIP_LEFT_RIGHT)
+    tint = np.array(_random_colour(rng, sat=(0.0, 0.35), val=(0.75, 1.0)), dtype=np.float32)
+    pixels = np.asarray(wall, dtype=np.float32) * (0.55 + 0.45 * tint) * rng.uniform(0.7, 1.2)
+    return Image.fromarray(np.clip(pixels, 0, 255).astype(np.uint8))
+
+
+def _background(camera: Camera, scene: Scene, obj_points: np.ndarray, rng: np.random.Generator, *, photo: bool = False) -> np.ndarray:
+    """``[H, W, 3]`` float: a wall with clutter (or a photograph) and, when the scene has one, a floor plane."""
     w, h = camera.width, camera.height
+    if photo:
+        canvas = _photo_wall(w, h, rng).filter(ImageFilter.GaussianBlur(rng.uniform(0.0, 2.5)))
+        return _floor(camera, scene, obj_points, np.asarray(canvas, dtype=np.float32) / np.float32(255.0), rng)
     top, bottom = np.array(_random_colour(rng, sat=(0.05, 0.45), val=(0.45, 0.95))), np.array(_random_colour(rng, sat=(0.05, 0.45), val=(0.3, 0.85)))
     t = np.linspace(0, 1, h)[:, None, None]
     wall = top * (1 - t) + bottom * t + np.zeros((1, w, 3))
@@ -167,7 +215,11 @@ def _background(camera: Camera, scene: Scene, obj_points: np.ndarray, rng: np.ra
             pts = [tuple(p) for p in rng.uniform([x0, y0], [x1 + 1, y1 + 1], (int(rng.integers(3, 6)), 2))]
             draw.polygon(pts, fill=c)
     canvas = canvas.filter(ImageFilter.GaussianBlur(rng.uniform(0.5, 2.5)))
-    bg = np.asarray(canvas, dtype=np.float32) / np.float32(255.0)
+    return _floor(camera, scene, obj_points, np.asarray(canvas, dtype=np.float32) / np.float32(255.0), rng)
+
+
+def _floor(camera: Camera, scene: Scene, obj_points: np.ndarray, bg: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``bg`` with the scene's floor plane (tiled, fogged, with a contact shadow), when it has one."""
     if scene.ground is not None:
         rays = _rays(camera).astype(np.float32)
         down = rays[..., 1] < -1e-6
@@ -228,7 +280,9 @@ def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
             and n_sub >= _MIN_PIXELS[SUBJECT] * area and _touching(obj_box, sub_box, max(_TOUCH_PX * scale, 1.0)))
 
 
-def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generator) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
+def render_interaction(
+    obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False
+) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
     Args:
@@ -236,6 +290,10 @@ def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generat
             *other* instances of the class).
         affordance: one of the affordances of ``obj``'s class.
         rng: drives the pose, props, camera, colours and background.
+        photo_like: skin tones from :data:`SKIN_TONES`, clothes on the figure,
+            and a photograph (``backgrounds/``) behind the scene in
+            :data:`PHOTO_BACKGROUND_SHARE` of the images. Off, the output is
+            exactly that of earlier versions for the same ``rng``.
 
     Returns:
         ``(image, subject_box, object_box)``: an RGB image with sides in
@@ -252,7 +310,9 @@ def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generat
         )
     scene = build_scene(obj, affordance, rng)
     palette = _palette(rng, scene.screen_on)
-    items = _items(scene, palette, rng)
+    if photo_like:
+        palette.update(_dress(rng))
+    items = _items(scene, palette, rng, dressed=photo_like)
     coarse = sample_surface(scene.obj, 400, rng).points
     frame_points = [coarse, scene.subject.frame]
     framed_props = [p for p in scene.props if p.part != "setting"]
@@ -270,7 +330,7 @@ def render_interaction(obj: SynthObject, affordance: str, rng: np.random.Generat
             break
     obj_box, _ = _bbox(layer, OBJECT)
     sub_box, _ = _bbox(layer, SUBJECT)
-    bg = _background(camera, scene, coarse, rng)
+    bg = _background(camera, scene, coarse, rng, photo=photo_like and rng.random() < PHOTO_BACKGROUND_SHARE)
     image = np.where((layer != BACKGROUND)[..., None], rgb, bg)
     image = image + np.float32(0.012) * rng.standard_normal(image.shape, dtype=np.float32)
     pil = Image.fromarray((np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)).filter(ImageFilter.GaussianBlur(0.5))

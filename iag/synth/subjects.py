@@ -23,6 +23,8 @@ from iag.synth.geometry import Capsule, Ellipsoid, Primitive, Revolve, capsule, 
 __all__ = ["Subject", "hand", "grip_hand", "press_hand", "push_hand", "pinch_hand", "figure", "two_link"]
 
 SKIN = "skin"
+# Clothing: coloured like skin unless the renderer dresses the figure (photo-like renders).
+TOP, SLEEVE, BOTTOMS, SHOES = "top", "sleeve", "bottoms", "shoes"
 _FINGER_OFFSETS = (0.028, 0.0095, -0.0095, -0.027)  # along the thumb side, index first
 _FINGER_LENGTHS = ((0.044, 0.027, 0.021), (0.047, 0.03, 0.022), (0.044, 0.028, 0.021), (0.034, 0.022, 0.018))
 _FINGER_RADII = (0.0092, 0.0096, 0.009, 0.0082)
@@ -54,8 +56,8 @@ def _unit(v) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _limb(a, b, radius: float) -> Capsule:
-    return capsule(a, b, radius, part="subject", material=SKIN)
+def _limb(a, b, radius: float, material: str = SKIN) -> Capsule:
+    return capsule(a, b, radius, part="subject", material=material)
 
 
 def _arm(wrist: np.ndarray, arm_dir: np.ndarray, *, forearm: float = 0.26, upper: float = 0.29,
@@ -74,7 +76,7 @@ def _arm(wrist: np.ndarray, arm_dir: np.ndarray, *, forearm: float = 0.26, upper
         Ellipsoid(radii=(0.037, 0.037, 0.037), translation=elbow, part="subject", material=SKIN),
     ]
     up_dir = d if bend is None else _unit(d + bend)
-    prims.append(_limb(elbow, elbow + up_dir * upper, 0.041))
+    prims.append(_limb(elbow, elbow + up_dir * upper, 0.041, SLEEVE))
     return prims, elbow
 
 
@@ -310,8 +312,8 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
     face = fwd if head_turn is None else _unit(head_turn)
     head = neck + spine * 0.15 * s + face * 0.01 * s
     prims: list[Primitive] = [
-        Ellipsoid(radii=(0.16 * s, 0.27 * s, 0.1 * s), rotation=torso_rot, translation=p + spine * 0.27 * s, part="subject", material=SKIN),
-        Ellipsoid(radii=(0.16 * s, 0.11 * s, 0.1 * s), rotation=torso_rot, translation=p + spine * 0.02 * s, part="subject", material=SKIN),
+        Ellipsoid(radii=(0.16 * s, 0.27 * s, 0.1 * s), rotation=torso_rot, translation=p + spine * 0.27 * s, part="subject", material=TOP),
+        Ellipsoid(radii=(0.16 * s, 0.11 * s, 0.1 * s), rotation=torso_rot, translation=p + spine * 0.02 * s, part="subject", material=BOTTOMS),
         _limb(neck - spine * 0.03 * s, head, 0.045 * s),
         Ellipsoid(radii=(0.078 * s, 0.105 * s, 0.092 * s), rotation=frame_with_y(spine, face), translation=head, part="subject", material=SKIN),
     ]
@@ -333,8 +335,8 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
         elbow, wrist = two_link(shoulder, wrist_goal, 0.29 * s, 0.26 * s, bend)
         hand_dir = _unit(wrist - elbow)
         prims += [
-            Ellipsoid(radii=(0.05 * s, 0.05 * s, 0.05 * s), translation=shoulder, part="subject", material=SKIN),
-            _limb(shoulder, elbow, 0.043 * s),
+            Ellipsoid(radii=(0.05 * s, 0.05 * s, 0.05 * s), translation=shoulder, part="subject", material=TOP),
+            _limb(shoulder, elbow, 0.043 * s, TOP),
             _limb(elbow, wrist, 0.036 * s),
             Ellipsoid(radii=(0.045 * s, 0.085 * s, 0.022 * s),
                       rotation=frame_with_y(hand_dir, normal if normal is not None else right * sign),
@@ -349,9 +351,9 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
         if target is None:
             target = hip + ground_down * 0.86 * s + right * sign * 0.03 * s
         knee, ankle = two_link(hip, np.asarray(target, dtype=np.float64), 0.44 * s, 0.43 * s, knee_bend)
-        prims += [_limb(hip, knee, 0.068 * s), _limb(knee, ankle, 0.05 * s)]
+        prims += [_limb(hip, knee, 0.068 * s, BOTTOMS), _limb(knee, ankle, 0.05 * s, BOTTOMS)]
         foot_dir = _unit(fwd0 - up0 * float(fwd0 @ up0)) if feet[k] is None or abs(float(up0[1])) > 0.5 else _unit(up0)
         prims.append(Ellipsoid(radii=(0.045 * s, 0.035 * s, 0.12 * s), rotation=frame_with_y(up0, foot_dir),
-                               translation=ankle + foot_dir * 0.07 * s - up0 * 0.03 * s, part="subject", material=SKIN))
+                               translation=ankle + foot_dir * 0.07 * s - up0 * 0.03 * s, part="subject", material=SHOES))
         frame.append(ankle)
     return Subject(prims, np.array(frame))
