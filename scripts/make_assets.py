@@ -100,17 +100,28 @@ def subset_setting(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", required=True, help="a generated SynthPIAD root")
+    parser.add_argument("--data", help="a generated SynthPIAD root (not needed with --model-only)")
     parser.add_argument("--run", required=True, help="an iag-train run folder (best.pt, train_config.json, log.jsonl, curves.png)")
     parser.add_argument("--out", default="assets")
     parser.add_argument("--test-clouds", type=int, default=2)
     parser.add_argument("--unseen-test-clouds", type=int, default=2)
     parser.add_argument("--train-images", type=int, default=1)
     parser.add_argument("--train-clouds", type=int, default=1)
+    parser.add_argument("--model-only", action="store_true",
+                        help="replace only the demo model and its records; keep the bundled dataset as it is")
     args = parser.parse_args(argv)
-    src, out, run = Path(args.data), Path(args.out), Path(args.run)
+    if not args.model_only and not args.data:
+        parser.error("--data is required unless --model-only")
+    src, out, run = Path(args.data or "."), Path(args.out), Path(args.run)
 
     counts = {}
+    if not args.model_only:
+        _write_subset(src, out, args, counts)
+    _write_model(run, out)
+    print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": str(run)}, indent=2))
+
+
+def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) -> None:
     with atomic_directory(out / "synthpiad", overwrite=True) as tmp:
         counts["Seen"] = subset_setting(src, tmp, "Seen", args.test_clouds, args.train_images, args.train_clouds)
         # Unseen: its held-out classes' test pairs; training lines shared with Seen's subset.
@@ -120,6 +131,8 @@ def main(argv: list[str] | None = None) -> None:
         synth_config["subset"] = {"of": str(src), "counts": counts, "made_by": "scripts/make_assets.py"}
         (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
 
+
+def _write_model(run: Path, out: Path) -> None:
     ckpt = run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
     model = iag.load_model(ckpt)
     saved = iag.checkpoint.read_checkpoint(ckpt)
@@ -131,7 +144,6 @@ def main(argv: list[str] | None = None) -> None:
     if (run / "log.jsonl").exists():
         epochs = [line for line in _lines(run / "log.jsonl") if json.loads(line).get("kind") == "epoch"]
         atomic_write_text(out / "demo_model_validation.jsonl", "\n".join(epochs) + "\n")
-    print(json.dumps({"subset": counts, "model": str(out / "demo_model.pt"), "from": str(ckpt)}, indent=2))
 
 
 if __name__ == "__main__":
