@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from PIL import Image, ImageDraw, ImageFont
 
-from iag.constants import IMAGE_SIZE
+from iag.inference import object_regions  # the regions phi's columns stand for: the library's door owns them
 
 __all__ = [
     "SUBJECT_COLOR",
@@ -30,28 +30,6 @@ SUBJECT_COLOR = (255, 215, 0)  # yellow, as the paper draws the subject box
 OBJECT_COLOR = (230, 0, 0)  # red, the object box
 REGION_COLOR = (255, 255, 255)
 SELECTED_COLOR = (0, 200, 255)
-# The published network widens the object ROI by half a feature cell on the
-# right (x2 + 0.5 on the 7x7 map of a stride-32 backbone), see the reference spec.
-_ROI_PAD_NETWORK_PX = 0.5 * IMAGE_SIZE / 7
-
-
-def object_regions(object_box: tuple[float, float, float, float], image_size: tuple[int, int]) -> np.ndarray:
-    """``[16, 4]`` the 4x4 ROI-Align bins of the object box, ``x1, y1, x2, y2`` in image pixels.
-
-    Row ``r * 4 + c`` is the bin in row ``r`` (top to bottom) and column ``c``
-    (left to right): column ``r * 4 + c`` of phi. The ROI includes the
-    network's half-cell widening on the right, clipped to the image.
-    """
-    width, height = image_size
-    x1, y1, x2, y2 = (float(v) for v in object_box)
-    x2 = min(x2 + _ROI_PAD_NETWORK_PX * width / IMAGE_SIZE, float(width))
-    xs = np.linspace(x1, x2, 5)
-    ys = np.linspace(y1, y2, 5)
-    regions = np.empty((16, 4), dtype=np.float64)
-    for r in range(4):
-        for c in range(4):
-            regions[r * 4 + c] = (xs[c], ys[r], xs[c + 1], ys[r + 1])
-    return regions
 
 
 def region_of_pixel(regions: np.ndarray, x: float, y: float) -> int | None:

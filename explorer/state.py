@@ -34,12 +34,10 @@ from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
 from iag.errors import IagError, InputError
-from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
+from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage, image_tensor
 from iag.io import (
     BoxPair,
-    boxes_to_network,
     check_boxes,
-    image_to_tensor,
     load_image,
     read_cloud_with_labels,
     read_labelme_boxes,
@@ -172,7 +170,7 @@ def read_image_upload(content: bytes, filename: str) -> ImageData:
         accepted = ", ".join(UPLOAD_IMAGE_SUFFIXES)
         raise InputError(f"{name}: expected a JPEG, PNG or WebP image ({accepted}), got {suffix or 'no suffix'}")
     image = load_image((bytes(content), name), max_bytes=MAX_UPLOAD_BYTES, max_pixels=MAX_UPLOAD_PIXELS, name=name)
-    return ImageData(name=name, image=image, tensor=image_to_tensor(image), source="upload")
+    return ImageData(name=name, image=image, tensor=image_tensor(image), source="upload")
 
 
 def read_cloud_upload(content: bytes, filename: str, key: Hashable) -> CloudData:
@@ -294,7 +292,7 @@ class ExplorerContext:
             boxes = None
             if item.box_path is not None:
                 boxes = check_boxes(read_labelme_boxes(item.box_path), image.size, name=f"boxes of {item.path.name}")
-            return ImageData(item.name, image, image_to_tensor(image), "dataset", item.affordance, item.object_class, boxes)
+            return ImageData(item.name, image, image_tensor(image), "dataset", item.affordance, item.object_class, boxes)
 
         return self._files.get(("image", item.path), read)
 
@@ -353,11 +351,9 @@ class ExplorerContext:
         if image is None:
             picture = Image.fromarray(rng.integers(0, 255, size=(64, 64, 3), dtype=np.uint8))
             boxes = BoxPair(object=(8.0, 8.0, 56.0, 56.0))
-            image = ImageData("warm-up", picture, image_to_tensor(picture), "warm-up", boxes=boxes)
+            image = ImageData("warm-up", picture, image_tensor(picture), "warm-up", boxes=boxes)
         boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(image.size[0]), float(image.size[1])))
-        checked = check_boxes(boxes, image.size)
-        sub_box, obj_box = boxes_to_network(checked, image.size)
-        prepared_image = PreparedImage(image.tensor, sub_box, obj_box, checked, image.size)
+        prepared_image = Grounder.prepare_tensor(image.tensor, image.size, boxes)
         for name in self.grounders:
             if cloud is None:
                 with self._model_lock:
@@ -456,7 +452,7 @@ class ExplorerState:
         with self.lock:
             self.cloud = cloud
             self.prepared = prepared
-            if self.selected_row is not None and self.selected_row >= prepared.encoding.levels[2][0].shape[1]:
+            if self.selected_row is not None and self.selected_row >= prepared.num_centres:
                 self.selected_row = None
             self._changed()
 
@@ -486,9 +482,7 @@ class ExplorerState:
             raise InputError("no image: choose a dataset image or upload one")
         if obj is None:
             raise InputError("no object box: draw one on the image")
-        checked = check_boxes(BoxPair(object=obj, subject=subject), image.size)
-        sub_box, obj_box = boxes_to_network(checked, image.size)
-        return PreparedImage(image.tensor, sub_box, obj_box, checked, image.size)
+        return Grounder.prepare_tensor(image.tensor, image.size, BoxPair(object=obj, subject=subject))
 
     def ground(self) -> GroundingResult | None:
         """Ground the current image and boxes on the current cloud; None (and :attr:`problem`) when not possible.
@@ -598,4 +592,4 @@ class ExplorerState:
             prepared = self.prepared
         if prepared is None:
             return None
-        return prepared.encoding.levels[2][0][0].detach().cpu().numpy().astype(np.float32)
+        return prepared.sa3_centres

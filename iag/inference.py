@@ -32,7 +32,7 @@ import torch
 from PIL import Image
 from torch import Tensor
 
-from iag.constants import AFFORDANCES, NUM_POINTS
+from iag.constants import AFFORDANCES, IMAGE_SIZE, NUM_POINTS
 from iag.errors import InputError
 from iag.io import (
     BoxPair,
@@ -47,8 +47,11 @@ from iag.io import (
     spread_weights,
 )
 from iag.model import IAG, PointEncoding
+from iag.modules import OBJECT_ROI_PAD_CELLS
 
-__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding"]
+__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "FEATURE_GRID"]
+
+FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +64,41 @@ class PreparedImage(NamedTuple):
     obj_box: Tensor  # [4]
     boxes: BoxPair  # the checked boxes in the image's own pixels
     image_size: tuple[int, int]  # (width, height) of the original image
+
+    @property
+    def object_regions(self) -> np.ndarray:
+        """``[16, 4]`` the image regions the columns of phi stand for (see :func:`object_regions`)."""
+        return object_regions(self.boxes.object, self.image_size)
+
+
+def image_tensor(image: Image.Image) -> Tensor:
+    """The network's input ``[3, 224, 224]`` of an RGB image (see :func:`iag.io.image_to_tensor`).
+
+    Made once per image, it can be paired with any boxes by
+    :meth:`Grounder.prepare_tensor`.
+    """
+    return image_to_tensor(image)
+
+
+def object_regions(object_box: Sequence[float], image_size: tuple[int, int]) -> np.ndarray:
+    """``[16, 4]`` the 4x4 ROI-Align bins of the object box, ``x1, y1, x2, y2`` in image pixels.
+
+    Row ``r * 4 + c`` is the bin in row ``r`` (top to bottom) and column ``c``
+    (left to right): column ``r * 4 + c`` of the similarity phi. The ROI
+    includes the network's half-cell widening on the right
+    (:data:`iag.modules.OBJECT_ROI_PAD_CELLS` of a feature cell), clipped to the image.
+    """
+    width, height = image_size
+    x1, y1, x2, y2 = (float(v) for v in object_box)
+    pad_network_px = OBJECT_ROI_PAD_CELLS * IMAGE_SIZE / FEATURE_GRID
+    x2 = min(x2 + pad_network_px * width / IMAGE_SIZE, float(width))
+    xs = np.linspace(x1, x2, 5)
+    ys = np.linspace(y1, y2, 5)
+    regions = np.empty((16, 4), dtype=np.float64)
+    for r in range(4):
+        for c in range(4):
+            regions[r * 4 + c] = (xs[c], ys[r], xs[c + 1], ys[r + 1])
+    return regions
 
 
 @dataclass(frozen=True)
@@ -84,6 +122,17 @@ class PreparedCloud:
     @property
     def num_points(self) -> int:
         return int(self.points.shape[0])
+
+    @property
+    def sa3_centres(self) -> np.ndarray:
+        """``[64, 3]`` float32 the centres of the deepest set-abstraction level (the rows of phi),
+        in the network's normalised coordinates (those of :attr:`normalised`)."""
+        return self.encoding.levels[2][0][0].detach().cpu().numpy().astype(np.float32)
+
+    @property
+    def num_centres(self) -> int:
+        """How many sa3 centres (rows of phi) the encoding has."""
+        return int(self.encoding.levels[2][0].shape[1])
 
     @property
     def normalised(self) -> np.ndarray:
@@ -143,14 +192,32 @@ class Grounder:
         """
         if not isinstance(image, Image.Image):
             raise InputError(f"image: expected a PIL image, got {type(image).__name__}")
+        return self.prepare_tensor(image_to_tensor(image), (int(image.width), int(image.height)), boxes, name=name)
+
+    @staticmethod
+    def prepare_tensor(
+        tensor: Tensor, image_size: tuple[int, int], boxes: BoxPair | str, *, name: str = "boxes"
+    ) -> PreparedImage:
+        """As :meth:`prepare_image`, for an image whose network tensor was made already.
+
+        Args:
+            tensor: ``[3, 224, 224]`` from :func:`image_tensor` of the image.
+            image_size: ``(width, height)`` of the original image, which ``boxes`` refer to.
+            boxes / name: as for :meth:`prepare_image`.
+
+        Needs no model, so the class can call it (``Grounder.prepare_tensor(...)``).
+        """
+        if not isinstance(tensor, Tensor) or tuple(tensor.shape) != (3, IMAGE_SIZE, IMAGE_SIZE):
+            shape = list(tensor.shape) if isinstance(tensor, Tensor) else type(tensor).__name__
+            raise InputError(f"tensor: expected an image tensor of shape [3, {IMAGE_SIZE}, {IMAGE_SIZE}], got {shape}")
         if isinstance(boxes, str):
             boxes = parse_box_string(boxes)
         if not isinstance(boxes, BoxPair):
             raise InputError(f"{name}: expected a BoxPair or a box string, got {type(boxes).__name__}")
-        size = (int(image.width), int(image.height))
+        size = (int(image_size[0]), int(image_size[1]))
         checked = check_boxes(boxes, size, name)
         sub, obj = boxes_to_network(checked, size)
-        return PreparedImage(image_to_tensor(image), sub, obj, checked, size)
+        return PreparedImage(tensor, sub, obj, checked, size)
 
     def prepare_cloud(self, points: np.ndarray) -> PreparedCloud:
         """Resample, normalise and encode a cloud ``[N, 3]`` (raw coordinates, N >= 3).

@@ -294,6 +294,10 @@ class ImageEncoder(nn.Module):
         return x if self.proj is None else self.proj(x)
 
 
+# The published network widens the object ROI by half a feature cell on the right (x2 + 0.5 on the feature map).
+OBJECT_ROI_PAD_CELLS = 0.5
+
+
 def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Object, subject and scene features ``F_i, F_s, F_e``, each ``[B, C, 16]``.
 
@@ -307,7 +311,7 @@ def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_b
     rows = torch.arange(batch, dtype=feature_map.dtype, device=feature_map.device)[:, None]
     obj = obj_box.to(feature_map.dtype) * scale
     sub = sub_box.to(feature_map.dtype) * scale
-    obj_rois = torch.cat([rows, obj[:, :2], obj[:, 2:3] + 0.5, obj[:, 3:4]], dim=1)
+    obj_rois = torch.cat([rows, obj[:, :2], obj[:, 2:3] + OBJECT_ROI_PAD_CELLS, obj[:, 3:4]], dim=1)
     sub_rois = torch.cat([rows, sub], dim=1)
     f_i = roi_align(feature_map, obj_rois, output_size=(4, 4), sampling_ratio=4)
     f_s = roi_align(feature_map, sub_rois, output_size=(4, 4), sampling_ratio=4)

@@ -1,7 +1,7 @@
 """Cross-similarity: phi ``[64, 16]`` of Joint Region Alignment, and where its rows and columns are.
 
 Row i of phi belongs to the i-th sa3 centre of the cloud (the point
-encoding's ``levels[2]`` centres), column j to the j-th cell of the 4x4
+``PreparedCloud.sa3_centres``), column j to the j-th cell of the 4x4
 object-box regions of the image (row-major). Choosing a row marks that
 centre in the cloud and shades the image regions by the row; choosing a
 column (here, or by clicking a cell on the image plane) outlines that region

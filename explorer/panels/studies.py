@@ -39,8 +39,8 @@ import viser
 from iag.constants import AFFORDANCE_INDEX, OBJECTS
 from iag.corrupt import CORRUPTIONS
 from iag.errors import IagError, InputError
-from iag.inference import PreparedImage
-from iag.io import BoxPair, boxes_to_network, check_boxes
+from iag.inference import Grounder, PreparedImage
+from iag.io import BoxPair
 from iag.studies import StudyCell, model_name, one_cloud_many_images, one_image_many_clouds, robustness
 
 from explorer.catalog import ALL, CloudItem, DatasetCatalog, ImageItem
@@ -327,9 +327,7 @@ def prepare_image(image: ImageData, boxes: BoxPair | None = None) -> PreparedIma
     if boxes is None:
         width, height = image.size
         boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(width), float(height)))
-    checked = check_boxes(boxes, image.size, name=f"boxes of {image.name}")
-    sub_box, obj_box = boxes_to_network(checked, image.size)
-    return PreparedImage(image.tensor, sub_box, obj_box, checked, image.size)
+    return Grounder.prepare_tensor(image.tensor, image.size, boxes, name=f"boxes of {image.name}")
 
 
 def _has_truth(labels: np.ndarray | None, affordance: str | None) -> bool:
