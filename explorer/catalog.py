@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from iag.constants import AFFORDANCES, OBJECTS, SETTINGS
-from iag.data import parse_image_name
+from iag.piad_files import cloud_class_in_file, cloud_name_class, find_setting_dir, parse_image_name
 from iag.errors import DatasetError, IagError, InputError
 
 __all__ = ["ImageItem", "CloudItem", "DatasetCatalog", "LIST_SPLITS", "ALL"]
@@ -95,7 +95,7 @@ class DatasetCatalog:
         if setting not in SETTINGS:
             raise InputError(f"setting: {setting!r}, expected one of {', '.join(SETTINGS)}")
         root = Path(root).expanduser()
-        setting_dir = _setting_dir(root, setting)
+        setting_dir = find_setting_dir(root, setting)
         images: list[ImageItem] = []
         clouds: list[CloudItem] = []
         skipped = 0
@@ -183,41 +183,13 @@ class DatasetCatalog:
 # ---------------------------------------------------------------------- helpers
 
 
-def _setting_dir(root: Path, setting: str) -> Path:
-    if not root.is_dir():
-        raise DatasetError(root, "no such folder, expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
-    if (root / setting).is_dir():
-        return root / setting
-    if root.name in SETTINGS and root.name != setting:
-        raise DatasetError(root, f"is the {root.name} folder, but setting {setting!r} was asked for")
-    others = [name for name in SETTINGS if name != setting and (root / name).is_dir()]
-    if others:
-        raise DatasetError(root, f"has {others[0]}/ but no {setting}/ folder")
-    return root
-
-
-def _cloud_class_from_name(path: Path) -> str | None:
-    fields = path.stem.split("_")
-    if len(fields) >= 3 and fields[-2] in OBJECTS:
-        return fields[-2]
-    return None
-
-
-def _cloud_class_from_file(path: Path) -> str | None:
-    """The CLASS token of a PIAD point file's first line (reads one line only)."""
-    try:
-        with path.open("r", encoding="utf-8", errors="replace") as handle:
-            for line in handle:
-                tokens = line.split()
-                if tokens:
-                    return tokens[1] if len(tokens) > 1 and tokens[1] in OBJECTS else None
-    except OSError:
-        return None
-    return None
-
-
 def _cloud_item(path: Path, split: str) -> CloudItem | None:
-    name = _cloud_class_from_name(path) or _cloud_class_from_file(path)
+    name = cloud_name_class(path)
+    if name is None:
+        try:
+            name = cloud_class_in_file(path)
+        except OSError:
+            return None
     return None if name is None else CloudItem(path, split, name)
 
 

@@ -1,26 +1,25 @@
-"""Colour maps for heatmaps on points, the binary mask, and the colour bar.
+"""The explorer's colour-map menu and colour bar; the colours themselves come from :mod:`iag.colours`.
 
 ``"grey-red"`` is the paper's: grey (190, 190, 190) at 0 to red (255, 0, 0)
-at 1, linear in RGB (as ``iag-infer`` writes its ``.ply``). ``"viridis"`` is
-perceptually uniform and readable for colour-blind viewers.
+at 1, linear in RGB (as ``iag-infer`` writes its ``.ply`` and the paper-style
+exports draw it). ``"viridis"`` is perceptually uniform and readable for
+colour-blind viewers.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from matplotlib import colormaps
 from PIL import Image, ImageDraw, ImageFont
+
+from iag.colours import HEATMAP_HIGH, HEATMAP_LOW, canonical_cmap, colour_map, mask_colours
 
 __all__ = ["COLORMAPS", "GREY", "RED", "heat_colors", "mask_colors", "colorbar_image"]
 
-COLORMAPS: tuple[str, ...] = ("grey-red", "viridis")
-GREY = np.array([190.0, 190.0, 190.0])
-RED = np.array([255.0, 0.0, 0.0])
+COLORMAPS: tuple[str, ...] = ("grey-red", "viridis")  # the menu's names (iag.colours knows "grey-red" as "paper")
+GREY = np.array(HEATMAP_LOW, dtype=np.float64)
+RED = np.array(HEATMAP_HIGH, dtype=np.float64)
 GREY.setflags(write=False)
 RED.setflags(write=False)
-# [256, 3] viridis in 0..255, read-only.
-_VIRIDIS = colormaps["viridis"](np.linspace(0.0, 1.0, 256))[:, :3] * 255.0
-_VIRIDIS.setflags(write=False)
 
 
 def _check_map(colormap: str) -> None:
@@ -29,20 +28,15 @@ def _check_map(colormap: str) -> None:
 
 
 def heat_colors(values: np.ndarray, colormap: str = "grey-red") -> np.ndarray:
-    """``[N, 3]`` uint8 colours of ``values [N]`` (clipped to [0, 1]) in ``colormap``."""
+    """``[N, 3]`` uint8 colours of ``values [N]`` (clipped to [0, 1]) in ``colormap`` (:func:`iag.colours.colour_map`)."""
     _check_map(colormap)
-    h = np.clip(np.nan_to_num(np.asarray(values, dtype=np.float64), nan=0.0), 0.0, 1.0)
-    if colormap == "grey-red":
-        rgb = (1.0 - h)[:, None] * GREY + h[:, None] * RED
-    else:
-        rgb = _VIRIDIS[np.rint(h * 255.0).astype(np.int64)]
-    return np.rint(rgb).astype(np.uint8)
+    return colour_map(values, canonical_cmap(colormap))
 
 
 def mask_colors(values: np.ndarray, threshold: float, colormap: str = "grey-red") -> np.ndarray:
     """``[N, 3]`` uint8: the map's top colour where ``values >= threshold``, its bottom colour elsewhere."""
-    on = np.asarray(values, dtype=np.float64) >= threshold
-    return heat_colors(on.astype(np.float64), colormap)
+    _check_map(colormap)
+    return mask_colours(values, threshold, canonical_cmap(colormap))
 
 
 def colorbar_image(colormap: str, *, threshold: float | None = None, width: int = 300, height: int = 46) -> np.ndarray:

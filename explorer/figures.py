@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from PIL import Image, ImageDraw, ImageFont
 
+from iag.colours import OBJECT_COLOUR, SUBJECT_COLOUR
 from iag.inference import object_regions  # the regions phi's columns stand for: the library's door owns them
 
 __all__ = [
@@ -26,8 +27,8 @@ __all__ = [
     "SimilarityFigure",
 ]
 
-SUBJECT_COLOR = (255, 215, 0)  # yellow, as the paper draws the subject box
-OBJECT_COLOR = (230, 0, 0)  # red, the object box
+SUBJECT_COLOR = SUBJECT_COLOUR  # yellow, as the paper draws the subject box (the exports' colour too)
+OBJECT_COLOR = OBJECT_COLOUR  # red, the object box
 REGION_COLOR = (255, 255, 255)
 SELECTED_COLOR = (0, 200, 255)
 

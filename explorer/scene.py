@@ -17,6 +17,8 @@ import numpy as np
 import viser
 from PIL import Image
 
+from iag.colours import HEATMAP_LOW
+
 from explorer.figures import OBJECT_COLOR, REGION_COLOR, SELECTED_COLOR, SUBJECT_COLOR
 
 __all__ = ["SceneView", "IMAGE_CENTRE", "PREDICTION_CENTRE", "COMPARE_CENTRE"]
@@ -65,12 +67,12 @@ class SceneView:
         self._box_nodes: dict[str, viser.LineSegmentsHandle] = {}
         empty = np.zeros((1, 3), dtype=np.float32)
         self.prediction = scene.add_point_cloud(
-            "/prediction", empty, (190, 190, 190), point_size=0.03, point_shape="circle", position=tuple(PREDICTION_CENTRE)
+            "/prediction", empty, HEATMAP_LOW, point_size=0.03, point_shape="circle", position=tuple(PREDICTION_CENTRE)
         )
         self.compare = scene.add_point_cloud(
             "/compare",
             empty,
-            (190, 190, 190),
+            HEATMAP_LOW,
             point_size=0.03,
             point_shape="circle",
             position=tuple(COMPARE_CENTRE),

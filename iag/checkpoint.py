@@ -26,7 +26,10 @@ from iag.atomic import atomic_path, deferred_interrupt
 from iag.errors import CheckpointError, InputError
 from iag.model import IAG, IAGConfig
 
-__all__ = ["load_model", "read_checkpoint", "load_weights", "save_checkpoint", "checkpoint_config"]
+__all__ = [
+    "load_model", "read_checkpoint", "read_state_dict", "load_weights", "strip_ddp_prefix", "weight_mismatches",
+    "save_checkpoint", "checkpoint_config",
+]
 
 log = logging.getLogger(__name__)
 
@@ -34,8 +37,8 @@ log = logging.getLogger(__name__)
 _UNUSED_PUBLISHED = ("img_encoder.model.fc.",)
 
 
-def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint file safely; raise :class:`CheckpointError` naming the problem."""
+def _load_file(path: str | Path) -> Any:
+    """The object in a file written by ``torch.save``, read with ``weights_only=True``; the one ``torch.load``."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(path, "no such checkpoint file")
@@ -48,7 +51,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     if not (magic.startswith(b"PK") or magic[:1] == b"\x80"):
         raise CheckpointError(path, "not a PyTorch checkpoint (expected a file written by torch.save)")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise CheckpointError(
             path,
@@ -59,6 +62,12 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(
             path, f"not a readable PyTorch checkpoint (truncated or foreign?): {type(exc).__name__}: {str(exc)[:200]}"
         ) from None
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint file safely; raise :class:`CheckpointError` naming the problem."""
+    path = Path(path)
+    data = _load_file(path)
     if isinstance(data, Mapping) and "model" in data:
         if not isinstance(data["model"], Mapping):
             raise CheckpointError(path, f"'model' is a {type(data['model']).__name__}, expected a state dict")
@@ -81,30 +90,62 @@ def checkpoint_config(checkpoint: Mapping[str, Any], path: str | Path = "<checkp
         raise CheckpointError(path, f"bad model config: {exc}") from None
 
 
-def load_weights(model: IAG, state_dict: Mapping[str, torch.Tensor], source: str | Path = "<state dict>") -> None:
-    """Copy ``state_dict`` into ``model``; raise :class:`CheckpointError` listing every mismatch."""
+def read_state_dict(path: str | Path) -> dict[str, Any]:
+    """A state dict from any ``torch.save`` file (e.g. torchvision's), through the checks of :func:`read_checkpoint`.
+
+    A dict holding a ``"state_dict"`` dict gives that; any other dict is taken as the state dict.
+    """
+    data = _load_file(path)
+    if isinstance(data, Mapping) and "state_dict" in data and isinstance(data["state_dict"], Mapping):
+        data = data["state_dict"]
+    if not isinstance(data, Mapping):
+        raise CheckpointError(path, f"expected a state dict, got {type(data).__name__}")
+    return dict(data)
+
+
+def strip_ddp_prefix(state_dict: Mapping[Any, Any], source: str | Path = "<state dict>") -> dict[str, Any]:
+    """``state_dict`` with the ``module.`` prefix that DistributedDataParallel adds removed from its keys."""
     state = {}
     for key, value in state_dict.items():
         if not isinstance(key, str):
             raise CheckpointError(source, f"state dict key {key!r:.60} is a {type(key).__name__}, expected parameter names")
         key = key[len("module."):] if key.startswith("module.") else key  # saved from DDP
         state[key] = value
-    expected = model.state_dict()
+    return state
+
+
+def weight_mismatches(
+    expected: Mapping[str, torch.Tensor], state: Mapping[str, Any], *, ignored: tuple[str, ...] = (), against: str = "model"
+) -> str | None:
+    """The one mismatch report: which keys of ``state`` are missing, unexpected or mis-shaped for ``expected``.
+
+    Keys starting with a prefix in ``ignored`` are never unexpected. Returns
+    None when ``state`` fits, else a message listing each kind of mismatch
+    (at most 12 keys each).
+    """
     missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected and not k.startswith(_UNUSED_PUBLISHED)]
+    unexpected = [k for k in state if k not in expected and not k.startswith(ignored)]
     misshaped = [
         f"{k}: file {list(state[k].shape) if isinstance(state[k], torch.Tensor) else type(state[k]).__name__} "
-        f"vs model {list(expected[k].shape)}"
+        f"vs {against} {list(expected[k].shape)}"
         for k in expected
         if k in state and (not isinstance(state[k], torch.Tensor) or state[k].shape != expected[k].shape)
     ]
-    if missing or unexpected or misshaped:
-        parts = []
-        for label, keys in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped)):
-            if keys:
-                shown = ", ".join(keys[:12]) + (f", ... ({len(keys)} in all)" if len(keys) > 12 else "")
-                parts.append(f"{len(keys)} {label}: {shown}")
-        raise CheckpointError(source, f"weights do not fit the model {model.config}: " + "; ".join(parts))
+    parts = []
+    for label, keys in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped)):
+        if keys:
+            shown = ", ".join(keys[:12]) + (f", ... ({len(keys)} in all)" if len(keys) > 12 else "")
+            parts.append(f"{len(keys)} {label}: {shown}")
+    return "; ".join(parts) or None
+
+
+def load_weights(model: IAG, state_dict: Mapping[str, torch.Tensor], source: str | Path = "<state dict>") -> None:
+    """Copy ``state_dict`` into ``model``; raise :class:`CheckpointError` listing every mismatch."""
+    state = strip_ddp_prefix(state_dict, source)
+    expected = model.state_dict()
+    problems = weight_mismatches(expected, state, ignored=_UNUSED_PUBLISHED)
+    if problems:
+        raise CheckpointError(source, f"weights do not fit the model {model.config}: {problems}")
     model.load_state_dict({k: state[k] for k in expected}, strict=True)
 
 

@@ -57,6 +57,7 @@ from torch.utils.data import Dataset
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.corrupt import corrupt, corruption_rng, parse_corruption
 from iag.errors import DatasetError, FileFormatError, InputError
+from iag.piad_files import cloud_name_class, find_setting_dir, parse_image_name
 from iag.io import (
     BoxPair,
     boxes_to_network,
@@ -83,41 +84,12 @@ METADATA_KEYS = ("index", "image_path", "box_path", "cloud_paths", "object_class
 _STREAM_VAL_SPLIT, _STREAM_VAL_PAIRING, _STREAM_TRAIN = 1, 2, 3
 
 
-def parse_image_name(path: str | Path) -> tuple[str, str]:
-    """``(object_class, affordance)`` from a PIAD image (or box) file name.
-
-    ``Img_Test_Bag_lift_1.jpg`` -> ``("Bag", "lift")``: the object is the
-    third-from-last ``_`` field of the stem, the affordance the second-from-last.
-
-    Raises:
-        DatasetError: too few fields, or a name outside the 23 objects / 17 affordances.
-    """
-    stem = Path(path).stem
-    fields = stem.split("_")
-    if len(fields) < 3:
-        raise DatasetError(path, "file name does not follow PIAD's Img_{Split}_{Object}_{affordance}_{n} pattern")
-    object_class, affordance = fields[-3], fields[-2]
-    if object_class not in OBJECTS:
-        raise DatasetError(path, f"unknown object class {object_class!r} in the file name, expected one of {', '.join(OBJECTS)}")
-    if affordance not in AFFORDANCE_INDEX:
-        raise DatasetError(path, f"unknown affordance {affordance!r} in the file name, expected one of {', '.join(AFFORDANCES)}")
-    return object_class, affordance
-
-
 def _is_file(path: Path) -> bool:
     """``path.is_file()``, but False where the system refuses the name (e.g. longer than it allows)."""
     try:
         return path.is_file()
     except OSError:
         return False
-
-
-def _cloud_name_class(path: Path) -> str | None:
-    """The class a point file's name states (``Point_Train_Bag_7`` -> Bag), if any."""
-    fields = path.stem.split("_")
-    if len(fields) >= 3 and fields[-2] in OBJECTS:
-        return fields[-2]
-    return None
 
 
 @dataclass(frozen=True)
@@ -363,17 +335,7 @@ class PiadDataset(Dataset):
     # ------------------------------------------------------------ finding files
 
     def _find_setting_dir(self) -> Path:
-        root = self.root
-        if not root.is_dir():
-            raise DatasetError(root, "no such folder, expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
-        if (root / self.setting).is_dir():
-            return root / self.setting
-        if root.name in SETTINGS and root.name != self.setting:
-            raise DatasetError(root, f"is the {root.name} folder, but setting {self.setting!r} was asked for")
-        others = [name for name in SETTINGS if name != self.setting and (root / name).is_dir()]
-        if others and root.name != self.setting:
-            raise DatasetError(root, f"has {others[0]}/ but no {self.setting}/ folder")
-        return root
+        return find_setting_dir(self.root, self.setting)
 
     def _bases(self, list_file: Path) -> list[Path]:
         candidates = [
@@ -494,7 +456,7 @@ class PiadDataset(Dataset):
         # Test pairs: the i-th test image of a class with the (i mod n)-th test cloud of that class.
         by_class: dict[str, list[Path]] = {}
         for path in points:
-            by_class.setdefault(_cloud_name_class(path) or "", []).append(path)
+            by_class.setdefault(cloud_name_class(path) or "", []).append(path)
         seen: Counter = Counter()
         point_entries: list = []
         for path in images:
@@ -558,7 +520,7 @@ class PiadDataset(Dataset):
         except FileFormatError as exc:
             self._bad(DatasetError(exc.path, f"{exc.problem} ({entry.where()})", line=exc.line))
             return None
-        named = _cloud_name_class(entry.path)
+        named = cloud_name_class(entry.path)
         if named is not None and named != piad.object_class:
             self._bad(DatasetError(entry.path, f"file name says {named} but the points are labelled {piad.object_class} ({entry.where()})"))
             return None

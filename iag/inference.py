@@ -39,6 +39,7 @@ from iag.io import (
     SpreadWeights,
     boxes_to_network,
     check_boxes,
+    check_cloud,
     image_to_tensor,
     normalize_cloud,
     parse_box_string,
@@ -225,14 +226,7 @@ class Grounder:
         The encoding of the point branch is computed here once and reused by
         every :meth:`ground` on this cloud.
         """
-        raw = np.asarray(points.detach().cpu() if isinstance(points, Tensor) else points)
-        if raw.ndim != 2 or raw.shape[1] != 3 or raw.dtype.kind not in "iuf":
-            raise InputError(f"points: expected a numeric array of shape [N, 3], got {list(raw.shape)} {raw.dtype}")
-        if raw.shape[0] < 3:
-            raise InputError(f"points: has {raw.shape[0]} points, expected at least 3")
-        if not np.isfinite(raw).all():
-            raise InputError("points: has NaN or infinite coordinates")
-        raw = np.ascontiguousarray(raw, dtype=np.float32)
+        raw = np.ascontiguousarray(check_cloud(points), dtype=np.float32)
         sampled, index = resample_cloud(raw, self.num_points)
         # PIAD normalisation of the points the network sees, as for its training clouds.
         network, centre, scale = normalize_cloud(sampled)

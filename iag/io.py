@@ -48,7 +48,7 @@ from PIL import Image, UnidentifiedImageError
 
 from iag.constants import AFFORDANCES, IMAGE_SIZE, IMAGENET_MEAN, IMAGENET_STD, NUM_POINTS, OBJECTS
 from iag.errors import FileFormatError, IagError, InputError
-from iag.ops import farthest_point_sample
+from iag.ops import farthest_point_sample, k_nearest
 
 __all__ = [
     "Box",
@@ -65,6 +65,7 @@ __all__ = [
     "read_cloud_with_labels",
     "check_box",
     "check_boxes",
+    "check_cloud",
     "normalize_cloud",
     "image_to_tensor",
     "boxes_to_network",
@@ -93,7 +94,7 @@ MAX_IMAGE_SIDE = 1_000_000
 BOX_TOLERANCE_PX = 5.0
 BOX_TOLERANCE_FRACTION = 0.02
 # Fine points per chunk when spreading a heatmap, bounds the distance matrix.
-SPREAD_CHUNK = 4096
+SPREAD_CHUNK = 256
 
 
 class BoxPair(NamedTuple):
@@ -848,7 +849,7 @@ def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     Raises:
         InputError: not ``[N, 3]`` with N >= 3, NaN / infinity, or all points equal.
     """
-    array = _as_cloud(points, "points")
+    array = check_cloud(points)
     centre = array.mean(axis=0)
     centred = array - centre
     scale = float(np.sqrt((centred * centred).sum(axis=1)).max())
@@ -857,16 +858,23 @@ def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return (centred / scale).astype(np.float32), centre, scale
 
 
-def _as_cloud(points, name: str) -> np.ndarray:
+def check_cloud(points, name: str = "points", *, min_points: int = 3) -> np.ndarray:
+    """``points`` as a float64 array ``[N, 3]`` after the checks every in-memory cloud gets.
+
+    The one cloud check of the library (normalisation, the grounder and the
+    renders use it): a numpy array or tensor of numbers, shape ``[N, 3]`` with
+    ``N >= min_points``, every coordinate finite.
+
+    Raises:
+        InputError: naming ``name`` and what is wrong.
+    """
     if isinstance(points, torch.Tensor):
         points = points.detach().cpu().numpy()
     array = np.asarray(points)
-    if array.ndim != 2 or array.shape[1] != 3:
-        raise InputError(f"{name}: expected an array of shape [N, 3], got {list(array.shape)}")
-    if array.dtype.kind not in "iuf":
-        raise InputError(f"{name}: expected numbers, got {array.dtype}")
-    if array.shape[0] < 3:
-        raise InputError(f"{name}: has {array.shape[0]} points, expected at least 3")
+    if array.ndim != 2 or array.shape[1] != 3 or array.dtype.kind not in "iuf":
+        raise InputError(f"{name}: expected a numeric array of shape [N, 3], got {list(array.shape)} {array.dtype}")
+    if array.shape[0] < min_points:
+        raise InputError(f"{name}: has {array.shape[0]} points, expected at least {min_points}")
     array = array.astype(np.float64)
     if not np.isfinite(array).all():
         raise InputError(f"{name}: has NaN or infinite coordinates")
@@ -975,36 +983,19 @@ def spread_weights(sampled: np.ndarray, points: np.ndarray) -> SpreadWeights:
         raise InputError(f"points: expected an array of shape [N, 3], got {list(points_np.shape)}")
     count = sampled_np.shape[0]
     k = min(3, count)
-    # Candidates from a matmul on unit-scaled coordinates (fast, relative error
-    # ~1e-7); the weights and the coincidence test then use exact differences.
-    centre = sampled_np.mean(axis=0, dtype=np.float64)
-    extent = float(np.abs(sampled_np - centre).max()) or 1.0
-    coarse = torch.from_numpy(sampled_np)
-    coarse_unit = torch.from_numpy(((sampled_np - centre) / extent).astype(np.float32))
-    coarse_sq = (coarse_unit * coarse_unit).sum(dim=1)
+    near = k_nearest(torch.from_numpy(points_np)[None], torch.from_numpy(sampled_np)[None], k, chunk=SPREAD_CHUNK)
+    index, d2 = near.index[0], near.square_distance[0]  # [N, k] nearest first, the lower index on ties
+    weight = 1.0 / (d2 + 1e-8)
+    weight = weight / weight.sum(dim=1, keepdim=True)
+    # A point on a sampled point takes it alone; ties put the lowest such index first.
+    exact = d2[:, 0] == 0
+    one_hot = torch.zeros_like(weight)
+    one_hot[:, 0] = 1.0
+    weight = torch.where(exact[:, None], one_hot, weight)
     index_out = np.zeros((points_np.shape[0], 3), dtype=np.int64)
     weight_out = np.zeros((points_np.shape[0], 3), dtype=np.float32)
-    for start in range(0, points_np.shape[0], SPREAD_CHUNK):
-        chunk = points_np[start : start + SPREAD_CHUNK]
-        fine = torch.from_numpy(chunk)
-        fine_unit = torch.from_numpy(((chunk - centre) / extent).astype(np.float32))
-        # |f - c|^2 up to the per-row constant |f|^2, which does not change the order.
-        approx = torch.addmm(coarse_sq[None, :], fine_unit, coarse_unit.T, alpha=-2)
-        index = torch.topk(approx, k, dim=1, largest=False, sorted=True).indices  # [M, k]
-        diff = fine[:, None, :] - coarse[index]
-        d2 = (diff * diff).sum(dim=-1)
-        weight = 1.0 / (d2 + 1e-8)
-        weight = weight / weight.sum(dim=1, keepdim=True)
-        hit = d2 == 0
-        exact = hit.any(dim=1)
-        hit_index = torch.where(hit, index, count).min(dim=1).values
-        index = torch.where(exact[:, None], torch.cat([hit_index[:, None], index[:, 1:]], dim=1), index)
-        one_hot = torch.zeros_like(weight)
-        one_hot[:, 0] = 1.0
-        weight = torch.where(exact[:, None], one_hot, weight)
-        stop = start + chunk.shape[0]
-        index_out[start:stop, :k] = index.numpy()
-        weight_out[start:stop, :k] = weight.numpy()
+    index_out[:, :k] = index.numpy()
+    weight_out[:, :k] = weight.numpy()
     return SpreadWeights(index_out, weight_out)
 
 

@@ -25,6 +25,8 @@ __all__ = [
     "ball_query",
     "three_nn_interpolate",
     "three_nn",
+    "k_nearest",
+    "KNearest",
     "gather_points",
     "square_distance",
     "NearestNeighbours",
@@ -54,6 +56,23 @@ def square_distance(a: Tensor, b: Tensor) -> Tensor:
     out += d * d
     d = a[:, :, None, 2] - b[:, None, :, 2]
     out += d * d
+    return out
+
+
+def _square_distance_in_place(a: Tensor, b: Tensor) -> Tensor:
+    """:func:`square_distance`, the same float operations in the same order, with fewer temporaries.
+
+    In-place arithmetic cannot be differentiated; with coordinates that need
+    gradients this falls back to :func:`square_distance`.
+    """
+    if a.requires_grad or b.requires_grad:
+        return square_distance(a, b)
+    out = a[:, :, None, 0] - b[:, None, :, 0]
+    out.mul_(out)
+    d = a[:, :, None, 1] - b[:, None, :, 1]
+    out.add_(d.mul_(d))
+    torch.sub(a[:, :, None, 2], b[:, None, :, 2], out=d)
+    out.add_(d.mul_(d))
     return out
 
 
@@ -186,6 +205,49 @@ class NearestNeighbours(NamedTuple):
     weight: Tensor  # [B, N, 3] inverse squared distance weights, summing to 1
 
 
+class KNearest(NamedTuple):
+    """The result of :func:`k_nearest`: which points, and how far (squared)."""
+
+    index: Tensor  # [B, M, k] int64 into the searched points, nearest first
+    square_distance: Tensor  # [B, M, k] dx*dx + dy*dy + dz*dz in the input dtype
+
+
+def k_nearest(query: Tensor, points: Tensor, k: int, *, chunk: int | None = None) -> KNearest:
+    """The ``k`` nearest of ``points [B, S, 3]`` to each of ``query [B, M, 3]``: the one neighbour search.
+
+    Exact squared distances (see :func:`square_distance`), nearest first; ties
+    in distance are broken by the lower index. When ``S < k`` all ``S``
+    points are returned. ``chunk`` bounds how many query points are compared
+    at once (memory ``chunk * S`` distances); it never changes the result.
+    The network's feature propagation (:func:`three_nn`), the spreading of a
+    heatmap to a file's points and the renders' normals all search through here.
+    """
+    _check_xyz("query", query)
+    _check_xyz("points", points, query.shape[0])
+    if k < 1:
+        raise ValueError(f"k: expected a positive int, got {k}")
+    if chunk is not None and chunk < 1:
+        raise ValueError(f"chunk: expected a positive int or None, got {chunk}")
+    if chunk is not None and query.shape[1] > chunk:
+        parts = [k_nearest(query[:, start : start + chunk], points, k) for start in range(0, query.shape[1], chunk)]
+        return KNearest(torch.cat([p.index for p in parts], dim=1), torch.cat([p.square_distance for p in parts], dim=1))
+    if query.shape[0] > 1 and query.shape[1] * points.shape[1] > 1 << 18:
+        # One sample at a time keeps the [M, S] temporaries small and in cache.
+        parts = [k_nearest(query[b : b + 1], points[b : b + 1], k) for b in range(query.shape[0])]
+        return KNearest(torch.cat([p.index for p in parts]), torch.cat([p.square_distance for p in parts]))
+    d2 = _square_distance_in_place(query, points)
+    k = min(k, points.shape[1])
+    if d2.dtype == torch.float32:
+        # Non-negative floats order like their bit patterns, so (bits << 32 | index)
+        # is one int64 key per pair that orders by distance, then by index.
+        key = d2.view(torch.int32).to(torch.int64)
+        key.bitwise_left_shift_(32).bitwise_or_(torch.arange(d2.shape[-1], device=d2.device))
+        nn_index = torch.topk(key, k, dim=-1, largest=False, sorted=True).values & 0xFFFFFFFF
+    else:
+        nn_index = torch.sort(d2, dim=-1, stable=True).indices[..., :k]
+    return KNearest(nn_index, torch.gather(d2, -1, nn_index))
+
+
 def three_nn(xyz_fine: Tensor, xyz_coarse: Tensor) -> NearestNeighbours:
     """The 3 nearest points of ``xyz_coarse [B, S, 3]`` for each of ``xyz_fine [B, N, 3]``.
 
@@ -194,20 +256,7 @@ def three_nn(xyz_fine: Tensor, xyz_coarse: Tensor) -> NearestNeighbours:
     """
     _check_xyz("xyz_fine", xyz_fine)
     _check_xyz("xyz_coarse", xyz_coarse, xyz_fine.shape[0])
-    if xyz_fine.shape[0] > 1 and xyz_fine.shape[1] * xyz_coarse.shape[1] > 1 << 18:
-        # One sample at a time keeps the [N, S] temporaries small and in cache.
-        parts = [three_nn(xyz_fine[b : b + 1], xyz_coarse[b : b + 1]) for b in range(xyz_fine.shape[0])]
-        return NearestNeighbours(torch.cat([p.index for p in parts]), torch.cat([p.weight for p in parts]))
-    d2 = square_distance(xyz_fine, xyz_coarse)
-    k = min(3, xyz_coarse.shape[1])
-    if d2.dtype == torch.float32:
-        # Non-negative floats order like their bit patterns, so (bits << 32 | index)
-        # is one int64 key per pair that orders by distance, then by index.
-        key = (d2.view(torch.int32).long() << 32) | torch.arange(d2.shape[-1], device=d2.device)
-        nn_index = torch.topk(key, k, dim=-1, largest=False, sorted=True).values & 0xFFFFFFFF
-    else:
-        nn_index = torch.sort(d2, dim=-1, stable=True).indices[..., :k]
-    nn_d2 = torch.gather(d2, -1, nn_index)
+    nn_index, nn_d2 = k_nearest(xyz_fine, xyz_coarse, 3)
     weight = 1.0 / (nn_d2 + 1e-8)
     weight = weight / weight.sum(dim=-1, keepdim=True)
     return NearestNeighbours(nn_index, weight)

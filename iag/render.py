@@ -36,8 +36,11 @@ import torch
 from PIL import Image, ImageDraw
 
 from iag.atomic import atomic_path
+from iag.colours import CMAPS, HEATMAP_HIGH, HEATMAP_LOW, OBJECT_COLOUR, SUBJECT_COLOUR, colour_map
+from iag.colours import matplotlib_cmap as _matplotlib_cmap
 from iag.errors import InputError, OutputError
-from iag.io import BoxPair
+from iag.io import BoxPair, check_cloud
+from iag.ops import k_nearest
 
 __all__ = [
     "CMAPS",
@@ -60,11 +63,8 @@ __all__ = [
     "figure_to_image",
 ]
 
-CMAPS: tuple[str, ...] = ("paper", "viridis")
-PAPER_GREY = (190, 190, 190)
-PAPER_RED = (255, 0, 0)
-SUBJECT_COLOUR = (255, 255, 0)
-OBJECT_COLOUR = (255, 0, 0)
+PAPER_GREY = HEATMAP_LOW
+PAPER_RED = HEATMAP_HIGH
 DEFAULT_VIEW = (20.0, -45.0)  # a three-quarter view from slightly above, as in the paper's figures
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -75,6 +75,7 @@ _SPECULAR = 0.08
 _DEPTH_DARKENING = 0.15  # the farthest point is this much darker than the nearest
 _SPHERE_BLEND = 0.3  # share of the sphere profile in a disc's normal (the rest: the surface normal)
 _NEIGHBOURS = 10  # for normals and the point spacing
+_NEIGHBOUR_CHUNK = 256  # points searched at once (keeps the distance block in cache)
 _RADIUS_FACTOR = 0.95  # sphere radius as a multiple of the distance to the 4th neighbour
 _RADIUS_CLIP = (0.8, 1.8)  # that distance bounded to these multiples of its median
 _MARGIN = 0.05  # empty border of a cloud panel, as a fraction of its side
@@ -83,40 +84,6 @@ Colour = Union[str, Sequence[float]]
 
 
 # --------------------------------------------------------------------- colours
-
-
-def colour_map(values, cmap: str = "paper", *, vmin: float = 0.0, vmax: float = 1.0) -> np.ndarray:
-    """RGB colours ``[N, 3]`` uint8 of values ``[N]``, clipped to ``[vmin, vmax]``.
-
-    ``"paper"``: ``round((1 - v) * (190, 190, 190) + v * (255, 0, 0))`` for the
-    value ``v`` scaled to [0, 1]; ``"viridis"``: matplotlib's viridis.
-    """
-    v = np.asarray(values, dtype=np.float64)
-    if v.ndim != 1:
-        raise InputError(f"values: expected shape [N], got {list(v.shape)}")
-    if not vmax > vmin:
-        raise InputError(f"vmin, vmax: expected vmin < vmax, got {vmin}, {vmax}")
-    v = np.clip((np.nan_to_num(v, nan=vmin) - vmin) / (vmax - vmin), 0.0, 1.0)
-    if cmap == "paper":
-        rgb = (1.0 - v)[:, None] * np.array(PAPER_GREY, float) + v[:, None] * np.array(PAPER_RED, float)
-        return np.rint(rgb).astype(np.uint8)
-    if cmap == "viridis":
-        from matplotlib import colormaps
-
-        return np.rint(colormaps["viridis"](v)[:, :3] * 255).astype(np.uint8)
-    raise InputError(f"cmap: {cmap!r}, expected one of {', '.join(CMAPS)}")
-
-
-def _matplotlib_cmap(cmap: str):
-    from matplotlib import colormaps
-    from matplotlib.colors import LinearSegmentedColormap
-
-    if cmap == "paper":
-        grey, red = (np.array(c) / 255.0 for c in (PAPER_GREY, PAPER_RED))
-        return LinearSegmentedColormap.from_list("iag_paper", [grey, red])
-    if cmap == "viridis":
-        return colormaps["viridis"]
-    raise InputError(f"cmap: {cmap!r}, expected one of {', '.join(CMAPS)}")
 
 
 def _rgb(colour: Colour, name: str = "background") -> np.ndarray:
@@ -177,15 +144,12 @@ def _camera_basis(view: Sequence[float], up: str) -> np.ndarray:
 
 def _neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Indices ``[N, k]`` and distances ``[N, k]`` of each point's k nearest other points."""
-    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
-    index, dist = [], []
-    chunk = max(1, 2_000_000 // max(1, len(xyz)))  # bounds the distance block to ~8 MB
-    for start in range(0, len(xyz), chunk):
-        d = torch.cdist(xyz[start : start + chunk], xyz)
-        values, idx = torch.topk(d, k + 1, dim=1, largest=False, sorted=True)
-        index.append(idx[:, 1:])  # the first is the point itself (or a duplicate of it)
-        dist.append(values[:, 1:])
-    return torch.cat(index).numpy(), torch.cat(dist).numpy().astype(np.float64)
+    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))[None]
+    near = k_nearest(xyz, xyz, k + 1, chunk=_NEIGHBOUR_CHUNK)
+    # The first is the point itself (or a duplicate of it with a lower index).
+    index = near.index[0, :, 1:].numpy()
+    dist = np.sqrt(near.square_distance[0, :, 1:].numpy().astype(np.float64))
+    return index, dist
 
 
 def estimate_normals(points, k: int = _NEIGHBOURS) -> np.ndarray:
@@ -210,15 +174,7 @@ def _normals_from(xyz: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 def _check_cloud(points) -> np.ndarray:
-    if isinstance(points, torch.Tensor):
-        points = points.detach().cpu().numpy()
-    xyz = np.asarray(points)
-    if xyz.ndim != 2 or xyz.shape[1] != 3 or xyz.shape[0] < 1 or xyz.dtype.kind not in "iuf":
-        raise InputError(f"points: expected a numeric array of shape [N, 3] with N >= 1, got {list(xyz.shape)} {xyz.dtype}")
-    xyz = xyz.astype(np.float64)
-    if not np.isfinite(xyz).all():
-        raise InputError("points: has NaN or infinite coordinates")
-    return xyz
+    return check_cloud(points, min_points=1)
 
 
 def _size(size) -> tuple[int, int]:

@@ -46,6 +46,7 @@ from iag.errors import FileFormatError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
 from iag.io import BoxPair, LoadedCloud, PiadCloud, load_image, parse_box_string, read_cloud_with_labels, read_labelme_boxes
 from iag.metrics import per_sample_metrics
+from iag.piad_files import cloud_class_in_file, cloud_name_class, image_affordance
 from iag.model import IAG
 
 __all__ = [
@@ -146,14 +147,6 @@ def _prepare_image(grounder: Grounder, image: Any, boxes: BoxesInput, name: str 
     if boxes is None:
         raise InputError(f"{name}: boxes are needed (a BoxPair, a box string or a LabelMe JSON)")
     return grounder.prepare_image(image, _read_boxes(boxes, f"{name} boxes"), name=f"{name} boxes"), affordance
-
-
-def image_affordance(path: str | Path) -> str | None:
-    """The affordance of a PIAD image name (``Img_Test_Bag_lift_1.jpg`` -> ``lift``), else None."""
-    fields = Path(path).stem.split("_")
-    if len(fields) >= 3 and fields[-3] in OBJECTS and fields[-2] in AFFORDANCE_INDEX:
-        return fields[-2]
-    return None
 
 
 def _read_cloud(cloud: CloudInput, index: int) -> _Cloud:
@@ -518,17 +511,13 @@ def compare_models(
 
 def _class_of_file(path: Path) -> str | None:
     """The object class a cloud file states: its PIAD name, else its first line's CLASS token."""
-    fields = path.stem.split("_")
-    if len(fields) >= 3 and fields[-2] in OBJECTS:
-        return fields[-2]
-    if path.suffix.lower() != ".txt":
-        return None
+    named = cloud_name_class(path)
+    if named is not None or path.suffix.lower() != ".txt":
+        return named
     try:
-        with open(path, encoding="utf-8", errors="replace") as handle:
-            tokens = handle.readline().split()
+        return cloud_class_in_file(path)
     except OSError as exc:
         raise FileFormatError(path, f"cannot be read ({exc.strerror or exc})") from None
-    return tokens[1] if len(tokens) >= 2 and tokens[1] in OBJECTS else None
 
 
 def list_clouds(source: Any) -> list[CloudEntry]:

@@ -57,7 +57,15 @@ from torch.utils.data import DataLoader, DistributedSampler, Sampler
 from tqdm import tqdm
 
 from iag.atomic import atomic_path, atomic_write_text
-from iag.checkpoint import checkpoint_config, load_weights, read_checkpoint, save_checkpoint
+from iag.checkpoint import (
+    checkpoint_config,
+    load_weights,
+    read_checkpoint,
+    read_state_dict,
+    save_checkpoint,
+    strip_ddp_prefix,
+    weight_mismatches,
+)
 from iag.constants import SETTINGS
 from iag.data import PiadDataset, collate
 from iag.errors import CheckpointError, DatasetError, InputError, OutputError
@@ -317,31 +325,13 @@ def load_image_weights(model: IAG, spec: str) -> None:
             raise InputError(
                 f"image_weights: {source}: no such file; expected none, imagenet or a torchvision {backbone} state-dict file"
             )
-        try:
-            state = torch.load(source, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - any failure to read means the same to the user
-            raise CheckpointError(source, f"not a readable state-dict file: {str(exc).splitlines()[0][:200]}") from None
-        if isinstance(state, Mapping) and "state_dict" in state and isinstance(state["state_dict"], Mapping):
-            state = state["state_dict"]
-        if not isinstance(state, Mapping):
-            raise CheckpointError(source, f"expected a state dict, got {type(state).__name__}")
-    state = {(k[len("module."):] if k.startswith("module.") else k): v for k, v in state.items()}
+        state = read_state_dict(source)
+    state = strip_ddp_prefix(state, source)
     expected = encoder.model.state_dict()
     trunk = [k for k in expected if not k.startswith(classifier)]
-    missing = [k for k in trunk if k not in state]
-    unexpected = [k for k in state if k not in expected and not k.startswith(classifier)]
-    misshaped = [
-        f"{k}: file {list(getattr(state[k], 'shape', []))} vs trunk {list(expected[k].shape)}"
-        for k in trunk
-        if k in state and (not isinstance(state[k], torch.Tensor) or state[k].shape != expected[k].shape)
-    ]
-    if missing or unexpected or misshaped:
-        parts = [
-            f"{len(keys)} {label}: {', '.join(keys[:6])}{' ...' if len(keys) > 6 else ''}"
-            for label, keys in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped))
-            if keys
-        ]
-        raise CheckpointError(source, f"does not fit torchvision's {backbone} trunk: " + "; ".join(parts))
+    problems = weight_mismatches({k: expected[k] for k in trunk}, state, ignored=(classifier,), against="trunk")
+    if problems:
+        raise CheckpointError(source, f"does not fit torchvision's {backbone} trunk: {problems}")
     merged = dict(expected)
     merged.update({k: state[k] for k in trunk})
     encoder.model.load_state_dict(merged, strict=True)

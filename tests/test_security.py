@@ -648,7 +648,7 @@ def test_every_load_in_the_code_is_safe():
                 value = keywords.get("allow_pickle")
                 assert isinstance(value, ast.Constant) and value.value is False, f"{where}: np.load without allow_pickle=False"
             assert name not in ("pickle.load", "pickle.loads", "eval", "exec", "marshal.loads", "yaml.load", "dill.load"), where
-    assert torch_loads >= 2  # checkpoint.read_checkpoint and train.load_image_weights
+    assert torch_loads >= 1  # the one reader, iag.checkpoint._load_file (checkpoints and trunk weights alike)
 
 
 def test_torch_load_is_called_weights_only(checkpoint, monkeypatch, tmp_path):

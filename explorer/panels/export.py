@@ -36,6 +36,7 @@ from PIL import Image
 from iag.constants import AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.io import BoxPair
+from iag.ply import point_ply_bytes
 from iag.render import CloudPanel, ImagePanel, render_columns
 from iag.studies import StudyCell
 
@@ -273,33 +274,18 @@ def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red", *, c
 # --------------------------------------------------------------------- points and heatmaps
 
 
-def _one_line(text: str) -> str:
-    return re.sub(r"[\x00-\x1f\x7f]+", " ", str(text))
-
-
 def ply_bytes(study: Study, positions: np.ndarray, colours: Sequence[np.ndarray]) -> bytes:
     """A binary PLY of every copy as shown: ``x y z`` (scene coordinates), ``red green blue``,
     the colour's ``value`` and the copy index ``cell``; a comment names each copy."""
-    count = sum(c.points.shape[0] for c in study.cells)
-    vertex = np.empty(count, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
-                                    ("blue", "u1"), ("value", "<f4"), ("cell", "<i4")])
-    start = 0
-    for i, (cell, centre, colour) in enumerate(zip(study.cells, positions, colours)):
-        end = start + cell.points.shape[0]
-        xyz = cell.points.astype(np.float64) + np.asarray(centre, dtype=np.float64)
-        vertex["x"][start:end], vertex["y"][start:end], vertex["z"][start:end] = xyz.T
-        vertex["red"][start:end], vertex["green"][start:end], vertex["blue"][start:end] = np.asarray(colour).T
-        vertex["value"][start:end] = cell.values
-        vertex["cell"][start:end] = i
-        start = end
-    lines = ["ply", "format binary_little_endian 1.0", f"comment iag-explore {_one_line(study.kind)}: {_one_line(study.title)}"]
-    lines += [f"comment cell {i}: {_one_line(c.title)} ({c.shows})" for i, c in enumerate(study.cells)]
-    lines += [f"element vertex {count}"]
-    lines += [f"property {kind} {name}" for name, kind in (
-        ("x", "float"), ("y", "float"), ("z", "float"), ("red", "uchar"), ("green", "uchar"), ("blue", "uchar"),
-        ("value", "float"), ("cell", "int"))]
-    lines.append("end_header")
-    return ("\n".join(lines) + "\n").encode("ascii", errors="replace") + vertex.tobytes()
+    cells = study.cells
+    xyz = np.concatenate([np.zeros((0, 3))] + [c.points.astype(np.float64) + np.asarray(centre, dtype=np.float64)
+                                               for c, centre in zip(cells, positions)])
+    rgb = np.concatenate([np.zeros((0, 3), np.uint8)] + [np.asarray(colour, np.uint8) for colour in colours[: len(cells)]])
+    values = np.concatenate([np.zeros(0, np.float32)] + [np.asarray(c.values, dtype=np.float32) for c in cells])
+    cell = np.concatenate([np.zeros(0, np.int32)] + [np.full(c.points.shape[0], i, dtype=np.int32) for i, c in enumerate(cells)])
+    comments = [f"iag-explore {study.kind}: {study.title}"]
+    comments += [f"cell {i}: {c.title} ({c.shows})" for i, c in enumerate(study.cells)]
+    return point_ply_bytes(xyz, rgb, {"value": (values, "float"), "cell": (cell, "int")}, comments)
 
 
 def npz_bytes(study: Study, positions: np.ndarray) -> bytes:

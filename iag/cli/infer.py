@@ -27,33 +27,22 @@ import numpy as np
 from iag.cli import run_command
 
 OUT_SUFFIXES = (".npz", ".ply")
-GREY = np.array([190.0, 190.0, 190.0])
-RED = np.array([255.0, 0.0, 0.0])
 
 
 def heatmap_colours(heatmap: np.ndarray) -> np.ndarray:
-    """``[N, 3]`` uint8 colours: ``round((1 - h) * grey + h * red)`` for ``h`` clipped to [0, 1]."""
-    h = np.clip(np.asarray(heatmap, dtype=np.float64), 0.0, 1.0)[:, None]
-    return np.rint((1.0 - h) * GREY + h * RED).astype(np.uint8)
+    """``[N, 3]`` uint8 colours: ``round((1 - h) * grey + h * red)`` for ``h`` clipped to [0, 1] (the paper's map)."""
+    from iag.colours import colour_map
+
+    return colour_map(heatmap, "paper")
 
 
 def ply_bytes(points: np.ndarray, heatmap: np.ndarray) -> bytes:
     """A binary little-endian PLY of coloured points with a ``heatmap`` vertex property."""
-    colours = heatmap_colours(heatmap)
-    vertex = np.empty(
-        len(points),
-        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("heatmap", "<f4")],
-    )
-    vertex["x"], vertex["y"], vertex["z"] = (points[:, i].astype(np.float32) for i in range(3))
-    vertex["red"], vertex["green"], vertex["blue"] = colours[:, 0], colours[:, 1], colours[:, 2]
-    vertex["heatmap"] = heatmap.astype(np.float32)
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment IAG affordance heatmap: grey (190,190,190) = 0, red (255,0,0) = 1\n"
-        f"element vertex {len(points)}\n"
-        "property float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float heatmap\nend_header\n"
-    )
-    return header.encode("ascii") + vertex.tobytes()
+    from iag.ply import point_ply_bytes
+
+    comment = "IAG affordance heatmap: grey (190,190,190) = 0, red (255,0,0) = 1"
+    properties = {"heatmap": (np.asarray(heatmap, dtype=np.float32), "float")}
+    return point_ply_bytes(points, heatmap_colours(heatmap), properties, [comment])
 
 
 def build_parser() -> argparse.ArgumentParser:
