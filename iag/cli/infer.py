@@ -38,7 +38,7 @@ def heatmap_colours(heatmap: np.ndarray) -> np.ndarray:
 
 def ply_bytes(points: np.ndarray, heatmap: np.ndarray) -> bytes:
     """A binary little-endian PLY of coloured points with a ``heatmap`` vertex property."""
-    from iag.ply import point_ply_bytes
+    from iag.io.ply import point_ply_bytes
 
     comment = "IAG affordance heatmap: grey (190,190,190) = 0, red (255,0,0) = 1"
     properties = {"heatmap": (np.asarray(heatmap, dtype=np.float32), "float")}
