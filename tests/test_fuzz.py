@@ -46,6 +46,7 @@ from PIL import Image, ImageFile
 
 import iag
 import iag.io as iag_io
+import iag.io.piad_points as piad_points_io
 from iag.checkpoint import read_checkpoint
 from iag.constants import AFFORDANCES, OBJECTS
 from iag.data import PiadDataset
@@ -295,7 +296,7 @@ def test_piad_huge_and_empty_files(tmp_path, monkeypatch):
     with attempt("PIAD point file"):
         path = tmp_path / "Point_Test_Bag_1.txt"
         path.write_text(("s Bag " + " ".join(["0.5"] * 20) + "\n") * 200)
-        monkeypatch.setattr(iag_io, "DEFAULT_CLOUD_BYTES", 1000)
+        monkeypatch.setattr(piad_points_io, "DEFAULT_CLOUD_BYTES", 1000)
         with mock.patch.object(Path, "read_bytes", side_effect=AssertionError("read despite the cap")):
             refused(lambda: read_piad_points(path), str(path), "bytes, more than the 1,000 accepted")
         refused(lambda: read_piad_points((path.read_bytes(), "up.txt")), "up.txt", "more than the 1,000")

@@ -50,6 +50,7 @@ from PIL import Image, ImageFile
 
 import iag
 import iag.io as iag_io
+import iag.io.clouds as clouds_io
 import iag.train
 from iag.checkpoint import read_checkpoint
 from iag.errors import CheckpointError, FileFormatError, InputError
@@ -413,11 +414,11 @@ MESH = trimesh.creation.icosphere(subdivisions=2)  # 162 vertices, 320 faces
 def test_meshes_over_the_element_cap_are_refused_before_loading(suffix, monkeypatch):
     data = MESH.export(file_type=suffix[1:])
     data = data.encode() if isinstance(data, str) else data
-    monkeypatch.setattr(iag_io, "MAX_MESH_ELEMENTS", 100)
+    monkeypatch.setattr(clouds_io, "MAX_MESH_ELEMENTS", 100)
     with mock.patch.object(trimesh, "load", side_effect=AssertionError("loaded despite the cap")):
         with pytest.raises(FileFormatError, match=rf"sphere{suffix}: has \d+ vertices and \d+ faces, more than the 100 accepted"):
             read_cloud((data, f"sphere{suffix}"))
-    monkeypatch.setattr(iag_io, "MAX_MESH_ELEMENTS", 5_000_000)
+    monkeypatch.setattr(clouds_io, "MAX_MESH_ELEMENTS", 5_000_000)
     assert read_cloud((data, f"sphere{suffix}")).shape == (2048, 3)  # the same file, under the cap
 
 
@@ -761,7 +762,7 @@ TRAVERSALS = [
     "/etc/passwd",
     "/proc/self/environ",
     "/%2fproc%2fself%2fenviron",
-    "/../../iag/io.py",
+    "/../../iag/io/__init__.py",
     "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/%2e%2e/pyproject.toml",
     "/../_viser.py",
     "/.%2e/.%2e/.%2e/.%2e/etc/passwd",
@@ -778,7 +779,7 @@ def test_the_http_server_returns_only_its_own_static_files(served):
     status, index = http_get(served.port, "/")
     assert status == 200 and hashlib.sha256(index).hexdigest() in own and b"<html" in index.lower()  # the probe is real
     secrets = [Path("/etc/passwd").read_bytes()[:64]] if Path("/etc/passwd").is_file() else []
-    secrets += [(REPO / "iag" / "io.py").read_bytes()[:64], (REPO / "pyproject.toml").read_bytes()[:64]]
+    secrets += [(REPO / "iag" / "io" / "__init__.py").read_bytes()[:64], (REPO / "pyproject.toml").read_bytes()[:64]]
     for path in TRAVERSALS:
         status, body = http_get(served.port, path)
         if status == 200:

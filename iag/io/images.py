@@ -1,0 +1,68 @@
+"""Interaction images: raster formats PIL decodes by itself, with byte and pixel caps checked before decoding.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import warnings
+from pathlib import Path
+from typing import Union
+
+from PIL import Image, UnidentifiedImageError
+
+from iag.errors import FileFormatError
+from iag.io.sources import _read_bytes, _source_name
+
+
+# Raster formats PIL decodes by itself (no Ghostscript or other helper programs).
+IMAGE_FORMATS: tuple[str, ...] = ("JPEG", "PNG", "WEBP", "BMP", "GIF", "TIFF", "PPM", "TGA")
+
+
+def load_image(
+    source: Union[str, Path, bytes, tuple[bytes, str]],
+    *,
+    max_bytes: int = 20_000_000,
+    max_pixels: int = 20_000_000,
+    name: str | None = None,
+) -> Image.Image:
+    """Open an image as RGB, refusing oversized files before decoding them.
+
+    Args:
+        source: a path, the file's bytes, or ``(bytes, filename)``.
+        max_bytes: largest file accepted.
+        max_pixels: largest ``width * height`` accepted; read from the header,
+            so an oversized image (a decompression bomb) is never decoded.
+        name: how messages name the file.
+
+    Formats: JPEG, PNG, WebP, BMP, GIF (first frame), TIFF, PPM, TGA. EXIF
+    orientation is not applied (the published pipeline did not either, and
+    LabelMe boxes refer to the stored pixels).
+
+    Raises:
+        FileFormatError: not an image, truncated or corrupt, or over a cap.
+    """
+    where = _source_name(source, name)
+    data = _read_bytes(source, where, max_bytes)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            image = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)
+    except Image.DecompressionBombError:
+        raise FileFormatError(where, f"has more than the {max_pixels:,} pixels accepted") from None
+    except UnidentifiedImageError:
+        raise FileFormatError(where, "is not an image that can be read (expected JPEG, PNG, WebP, ...)") from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise FileFormatError(where, f"is not an image that can be read (JPEG, PNG, WebP, ...): {exc}") from None
+    width, height = image.size
+    if width * height > max_pixels:
+        raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
+    if width < 1 or height < 1:
+        raise FileFormatError(where, f"has no pixels ({width}x{height})")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            image.load()
+            return image.convert("RGB")
+    except (OSError, SyntaxError, ValueError, struct.error, Image.DecompressionBombError) as exc:
+        raise FileFormatError(where, f"is truncated or corrupt ({exc})") from None
