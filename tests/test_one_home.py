@@ -199,7 +199,9 @@ def test_every_neighbour_search_is_k_nearest():
     np.testing.assert_array_equal(spread_weights(sampled, points).index, want)
     fine, coarse = torch.from_numpy(points)[None], torch.from_numpy(sampled)[None]
     np.testing.assert_array_equal(ops.three_nn(fine, coarse).index[0].numpy(), want)
-    index, dist = render._neighbours(points.astype(np.float64), 4)
+    from iag.render.clouds import _neighbours
+
+    index, dist = _neighbours(points.astype(np.float64), 4)
     self_first, d2 = _brute_k_nearest(points, points, 5)
     np.testing.assert_array_equal(index, self_first[:, 1:])
     np.testing.assert_allclose(dist, np.sqrt(d2[:, 1:].astype(np.float64)), rtol=1e-6)

@@ -52,6 +52,8 @@ import iag
 import iag.io as iag_io
 import iag.io.clouds as clouds_io
 import iag.train
+import iag.train.loop
+import iag.train.run_files
 from iag.checkpoint import read_checkpoint
 from iag.errors import CheckpointError, FileFormatError, InputError
 from iag.inference import Grounder
@@ -826,7 +828,7 @@ def fill_disk_after_first_checkpoint(monkeypatch, folder: Path, leave: int, simu
     checkpoint write under ``folder`` stops part-way with ENOSPC instead.
     """
     saved: list[str] = []
-    real_save, real_torch_save = iag.train.save_checkpoint, torch.save
+    real_save, real_torch_save = iag.train.loop.save_checkpoint, torch.save
 
     def torch_save_on_a_full_disk(obj, f, *args, **kwargs):
         if str(getattr(f, "name", f)).startswith(str(folder)):
@@ -848,7 +850,7 @@ def fill_disk_after_first_checkpoint(monkeypatch, folder: Path, leave: int, simu
                 while remaining > 0:
                     remaining -= ballast.write(b"\0" * min(remaining, 1 << 20))
 
-    monkeypatch.setattr(iag.train, "save_checkpoint", save_then_fill)
+    monkeypatch.setattr(iag.train.loop, "save_checkpoint", save_then_fill)
     return saved
 
 
@@ -889,9 +891,9 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_the_run_resumes(disk, tiny_pi
             saved = fill_disk_after_first_checkpoint(patch, folder, 0 if "nothing" in disk else 100_000, disk.startswith("simulated"))
             if disk == "simulated, log write fails":  # the next log line, before the next checkpoint, finds the disk full
                 full = [False]
-                real_save = iag.train.save_checkpoint
-                patch.setattr(iag.train, "save_checkpoint", lambda *a, **k: (real_save(*a, **k), full.__setitem__(0, True)))
-                patch.setattr(iag.train, "open", lambda path, *a, **k: FullDiskLog(path, full), raising=False)
+                real_save = iag.train.loop.save_checkpoint
+                patch.setattr(iag.train.loop, "save_checkpoint", lambda *a, **k: (real_save(*a, **k), full.__setitem__(0, True)))
+                patch.setattr(iag.train.run_files, "open", lambda path, *a, **k: FullDiskLog(path, full), raising=False)
             status = train_main(small_run(tiny_piad, run_dir, "--save-every", "1"))
             err = capsys.readouterr().err
         assert saved == ["last.pt"]  # one checkpoint written, then the disk was full
@@ -932,7 +934,7 @@ def test_an_unwritable_run_folder_is_refused_before_any_work(how, tiny_piad, tmp
             (tmp_path / "blocker").write_text("a file, not a folder")
             out = tmp_path / "blocker" / "run"
         no_work = mock.Mock(side_effect=AssertionError("work started before the output was checked"))
-        monkeypatch.setattr(iag.train, "PiadDataset", no_work)
+        monkeypatch.setattr(iag.train.loop, "PiadDataset", no_work)
         monkeypatch.setattr("iag.evaluate.PiadDataset", no_work)
         started = time.perf_counter()
         assert train_main(small_run(tiny_piad, out)) == 2

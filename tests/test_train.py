@@ -19,6 +19,7 @@ from PIL import Image
 
 import iag
 import iag.train
+import iag.train.loop
 from iag.cli.train import main as train_main
 from iag.constants import AFFORDANCES
 from iag.data import PiadDataset, collate
@@ -191,14 +192,14 @@ def uninterrupted(tiny, tmp_path_factory):
     """A 2-epoch run (4 steps); records which dataset splits validation used."""
     out = tmp_path_factory.mktemp("runs") / "a"
     splits = []
-    real_evaluate = iag.train.evaluate
+    real_evaluate = iag.train.loop.evaluate
 
     def recording(model, dataset, **kwargs):
         splits.append(dataset.split)
         return real_evaluate(model, dataset, **kwargs)
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(iag.train, "evaluate", recording)
+        patch.setattr(iag.train.loop, "evaluate", recording)
         torch.set_num_threads(1)
         result = train(small_config(tiny, out), progress=False)
     return out, result, splits
@@ -359,7 +360,7 @@ def steps_after_resume(run_dir: Path) -> int:
 @pytest.mark.slow
 def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(tiny, tmp_path):
     run_dir = tmp_path / "killed"
-    argv = [PYTHON, "-m", "iag.train", "--data", str(tiny), "--out", str(run_dir), "--epochs", "50", "--batch-size", "2",
+    argv = [PYTHON, "-m", "iag.cli.train", "--data", str(tiny), "--out", str(run_dir), "--epochs", "50", "--batch-size", "2",
             "--val-fraction", "0.34", "--num-workers", "0", "--save-every", "1", "--no-progress", "-q", *SMALL_FLAGS]
     process = subprocess.Popen(argv, env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -381,7 +382,7 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
 
     # Resume, then Ctrl-C: exit 130, a clear message, no traceback, a loadable last.pt.
     # SIGINT back to its default in the child: a shell starts background jobs with it ignored, and that is inherited.
-    resumed = subprocess.Popen([PYTHON, "-m", "iag.train", "--out", str(run_dir), "--resume", "--no-progress", "-q"],
+    resumed = subprocess.Popen([PYTHON, "-m", "iag.cli.train", "--out", str(run_dir), "--resume", "--no-progress", "-q"],
                                env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
@@ -427,7 +428,7 @@ def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write(tmp_path):
 @pytest.mark.slow
 def test_ddp_with_two_cpu_processes(tiny, tmp_path):
     run_dir = tmp_path / "ddp"
-    argv = [PYTHON, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "iag.train",
+    argv = [PYTHON, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "iag.cli.train",
             "--data", str(tiny), "--out", str(run_dir), "--epochs", "1", "--batch-size", "2", "--val-fraction", "0.34",
             "--num-workers", "0", "--no-progress", *SMALL_FLAGS]
     done = subprocess.run(argv, env=subprocess_env(), capture_output=True, text=True, timeout=300)

@@ -2,7 +2,7 @@
 
     iag-train --data PIAD --setting Seen --out runs/seen [--config FILE] [--epochs N]
               [--batch-size B] [--max-steps S] [--seed S] [--resume] ...
-    torchrun --nproc_per_node 2 -m iag.train --data PIAD --setting Seen --out runs/seen
+    torchrun --nproc_per_node 2 -m iag.cli.train --data PIAD --setting Seen --out runs/seen
 
 Settings come from the defaults (the published recipe), then ``--config FILE``
 (a JSON object of :class:`iag.train.TrainConfig` fields), then the flags

@@ -1,0 +1,100 @@
+"""The model a run trains: the IAG of its config, with pretrained weights in the image trunk when asked.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torchvision
+
+from iag.checkpoint import (
+    checkpoint_config,
+    load_weights,
+    read_checkpoint,
+    read_state_dict,
+    strip_ddp_prefix,
+    weight_mismatches,
+)
+from iag.errors import CheckpointError, InputError
+from iag.model import IAG
+from iag.train.config import TrainConfig
+
+log = logging.getLogger(__name__)
+
+
+# The classifier heads of the image trunks, which IAG never uses.
+_TRUNK_CLASSIFIERS = {"resnet18": "fc.", "mobilenet_v3_small": "classifier."}
+
+
+def load_image_weights(model: IAG, spec: str) -> None:
+    """Load pretrained weights into the image trunk.
+
+    Args:
+        model: the IAG whose ``img_encoder.model`` (a torchvision resnet18 or
+            mobilenet_v3_small) receives them.
+        spec: ``"none"`` (keep the initialisation), ``"imagenet"`` (torchvision's
+            ImageNet weights, downloaded or read from torch's cache) or the path
+            of a torchvision state-dict file for that trunk. The classifier
+            keys (``fc.*`` / ``classifier.*``) are ignored.
+
+    Raises:
+        InputError: the download failed or the file does not exist.
+        CheckpointError: the file is unreadable or does not fit the trunk.
+    """
+    if spec in ("", "none"):
+        return
+    encoder = model.img_encoder
+    backbone = encoder.backbone
+    classifier = _TRUNK_CLASSIFIERS[backbone]
+    if spec == "imagenet":
+        weights = {
+            "resnet18": torchvision.models.ResNet18_Weights.IMAGENET1K_V1,
+            "mobilenet_v3_small": torchvision.models.MobileNet_V3_Small_Weights.IMAGENET1K_V1,
+        }[backbone]
+        try:
+            state = weights.get_state_dict(progress=False, check_hash=True)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise InputError(
+                f"image_weights: imagenet: could not download {weights.url} ({exc}); fetch that file where the "
+                f"network allows and pass it: --image-weights PATH (a torchvision {backbone} state dict)"
+            ) from None
+        source: str | Path = weights.url
+    else:
+        source = Path(spec).expanduser()
+        if not source.is_file():
+            raise InputError(
+                f"image_weights: {source}: no such file; expected none, imagenet or a torchvision {backbone} state-dict file"
+            )
+        state = read_state_dict(source)
+    state = strip_ddp_prefix(state, source)
+    expected = encoder.model.state_dict()
+    trunk = [k for k in expected if not k.startswith(classifier)]
+    problems = weight_mismatches({k: expected[k] for k in trunk}, state, ignored=(classifier,), against="trunk")
+    if problems:
+        raise CheckpointError(source, f"does not fit torchvision's {backbone} trunk: {problems}")
+    merged = dict(expected)
+    merged.update({k: state[k] for k in trunk})
+    encoder.model.load_state_dict(merged, strict=True)
+    log.info("image trunk %s: loaded %d tensors from %s", backbone, len(trunk), source)
+
+
+def build_model(config: TrainConfig) -> IAG:
+    """A fresh IAG of ``config``'s architecture with its image weights; the unused classifier frozen."""
+    model = IAG(config.model_config())
+    load_image_weights(model, config.image_weights)
+    if config.init:
+        # Weights only: the optimizer, schedule and step start afresh (unlike --resume).
+        init = read_checkpoint(config.init)
+        if checkpoint_config(init, config.init) != model.config:
+            raise CheckpointError(
+                config.init, f"init: the checkpoint's model {checkpoint_config(init, config.init)} differs from this run's {model.config}"
+            )
+        load_weights(model, init["model"], config.init)
+        log.info("weights initialised from %s", config.init)
+    classifier = _TRUNK_CLASSIFIERS[model.img_encoder.backbone]
+    for name, parameter in model.img_encoder.model.named_parameters():
+        if name.startswith(classifier):
+            # Never used by IAG: frozen so that DDP does not wait for its gradients.
+            parameter.requires_grad_(False)
+    return model
