@@ -39,7 +39,7 @@ from explorer.panels.export import (
     ply_bytes,
     view_of_camera,
 )
-from explorer.panels.studies import (
+from explorer.studies import (
     MAX_CELLS,
     AllModels,
     Corruptions,
@@ -483,7 +483,7 @@ def test_export_names_and_camera_views():
 def test_hand_picked_list_dedupes_caps_and_clears():
     from types import SimpleNamespace
 
-    from explorer.panels.studies import HandPicked
+    from explorer.studies import HandPicked
 
     notes = []
     session = SimpleNamespace(notify=lambda title, body, error=False: notes.append((title, body)))

@@ -19,7 +19,7 @@ from PIL import Image
 
 from explorer.app import create_app
 from explorer.colors import GREY, heat_colors
-from explorer.panels.studies import StudyState, choose_clouds, grid_layout
+from explorer.studies import StudyState, choose_clouds, grid_layout
 
 from test_explorer_browser import SHOTS, choose, drag, open_explorer, screen_position, wait_for
 from test_explorer_state import build_small_checkpoint

@@ -93,7 +93,7 @@ def _read_ply(data: bytes) -> tuple[list[str], np.ndarray]:
 
 def test_infer_and_export_write_the_same_ply_layout():
     from explorer.panels.export import ply_bytes as export_ply
-    from explorer.panels.studies import ShownCell, Study
+    from explorer.studies import ShownCell, Study
     from iag.cli.infer import ply_bytes as infer_ply
 
     rng = np.random.default_rng(2)

@@ -1,6 +1,6 @@
 """Export what the scene shows: a figure (PNG), the coloured points (PLY) and the heatmaps (NPZ).
 
-"What is shown" is the study on show (:mod:`explorer.panels.studies`) or,
+"What is shown" is the study on show (:mod:`explorer.studies`) or,
 without one, the main view: the image with its boxes, the prediction and the
 comparison cloud. Two figure styles:
 
@@ -43,7 +43,7 @@ from iag.studies import StudyCell
 from explorer.colors import heat_colors
 from explorer.panels.compare import compare_values
 from explorer.panels.grounding import prediction_colors
-from explorer.panels.studies import (
+from explorer.studies import (
     ShownCell,
     Study,
     cell_colours,
@@ -164,7 +164,7 @@ def paper_figure(
     """A figure of ``study`` in the paper's style (a matplotlib Figure, see :func:`iag.render.render_columns`).
 
     One column per copy, titled with its label (shortened to fit, see
-    :func:`~explorer.panels.studies.fit_titles`) and captioned with its
+    :func:`~explorer.studies.fit_titles`) and captioned with its
     prediction. Copies with their own image (one cloud, many images) have it
     above them; the study's one image stands left of the first band, or above
     every cloud with ``image_beside``. ``truth_row`` adds the ground truth

@@ -17,7 +17,7 @@ from iag.errors import IagError
 
 from explorer.catalog import ALL, CloudItem
 from explorer.panels import escape_markdown
-from explorer.panels.studies import CLOUD_SETS, MAX_CELLS, HandPicked, ManyClouds, choose_clouds, follow_study_table, format_seconds, study_state
+from explorer.studies import CLOUD_SETS, MAX_CELLS, HandPicked, ManyClouds, choose_clouds, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
 __all__ = ["build_many_clouds_panel", "DEFAULT_COUNT"]

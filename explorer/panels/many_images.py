@@ -17,7 +17,7 @@ from iag.errors import IagError
 from iag.io import BoxPair
 
 from explorer.panels import escape_markdown
-from explorer.panels.studies import IMAGE_SETS, MAX_CELLS, HandPicked, ManyImages, choose_images, follow_study_table, format_seconds, study_state
+from explorer.studies import IMAGE_SETS, MAX_CELLS, HandPicked, ManyImages, choose_images, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 from explorer.panels.uploads import image_from_upload
 

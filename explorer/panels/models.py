@@ -14,7 +14,7 @@ import math
 import viser
 
 from explorer.panels import escape_markdown
-from explorer.panels.studies import AllModels, follow_study_table, format_seconds, study_state
+from explorer.studies import AllModels, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
 __all__ = ["build_models_panel"]

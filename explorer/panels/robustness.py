@@ -18,7 +18,7 @@ import viser
 from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS
 
 from explorer.panels import user_event
-from explorer.panels.studies import Corruptions, follow_study_table, format_seconds, study_state
+from explorer.studies import Corruptions, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
 __all__ = ["build_robustness_panel", "LEVEL_RANGES", "metrics_table"]
