@@ -1,5 +1,11 @@
 """What the explorer knows, without any GUI: shared resources and per-client state.
 
+Split by what each part is (every name is still importable from here):
+:mod:`explorer.inputs` (an image and a cloud as read), :mod:`explorer.uploads`
+(checking and reading uploaded files), :mod:`explorer.cache` (the LRU cache),
+:mod:`explorer.context` (:class:`ExplorerContext`); this module keeps one
+client's :class:`ExplorerState`.
+
 - :class:`ExplorerContext` is shared by every client: the models (each a
   :class:`iag.inference.Grounder`), the dataset index, and small caches of
   files read and clouds encoded. It is made once by the app.
@@ -15,38 +21,32 @@ tensor is made once per image.
 
 from __future__ import annotations
 
-import contextlib
-import itertools
-import logging
 import math
 import threading
-import time
-import unicodedata
-from collections import OrderedDict
-from collections.abc import Callable, Hashable, Iterator, Mapping
+from collections.abc import Hashable
 from dataclasses import dataclass
-from pathlib import PurePath
-from typing import Any
 
 import numpy as np
-import torch
-from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
 from iag.errors import IagError, InputError
-from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage, image_tensor
-from iag.io import (
-    BoxPair,
-    check_boxes,
-    load_image,
-    read_cloud_with_labels,
-    read_labelme_boxes,
-    read_piad_points,
-)
+from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
+from iag.io import BoxPair
 from iag.metrics import per_sample_metrics
 
-from explorer.catalog import CloudItem, DatasetCatalog, ImageItem
 from explorer.colors import COLORMAPS
+from explorer.context import ExplorerContext
+from explorer.inputs import CloudData, ImageData
+from explorer.uploads import (
+    MAX_UPLOAD_BYTES,
+    MAX_UPLOAD_PIXELS,
+    MAX_UPLOAD_POINTS,
+    MESH_SAMPLES,  # noqa: F401 (importable from here as before)
+    UPLOAD_IMAGE_SUFFIXES,  # noqa: F401
+    read_cloud_upload,
+    read_image_upload,
+    safe_name,
+)
 
 __all__ = [
     "Box",
@@ -68,7 +68,6 @@ __all__ = [
     "MAX_UPLOAD_POINTS",
 ]
 
-log = logging.getLogger(__name__)
 
 Box = tuple[float, float, float, float]  # x1, y1, x2, y2 in the image's pixels
 
@@ -77,48 +76,6 @@ DRAW_MODES: tuple[str, ...] = ("off", "subject", "object")
 COMPARE_VIEWS: tuple[str, ...] = ("ground truth", "error |pred - gt|", "hidden")
 IMAGE_AFFORDANCE = "image's affordance"  # the GT column that follows the image
 MIN_BOX_PX = 2.0  # smallest box side; keeps a dragged click from making a degenerate box
-
-MAX_UPLOAD_BYTES = 20_000_000
-MAX_UPLOAD_PIXELS = 20_000_000
-MAX_UPLOAD_POINTS = 500_000
-UPLOAD_IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".webp")
-MESH_SAMPLES = 8192  # points sampled from an uploaded mesh (denser than the network's 2048, for display)
-
-
-# --------------------------------------------------------------------- inputs
-
-
-@dataclass(frozen=True)
-class ImageData:
-    """An interaction image, with its network tensor made once."""
-
-    name: str
-    image: Image.Image  # RGB
-    tensor: torch.Tensor  # [3, 224, 224] ImageNet-normalised
-    source: str  # "dataset" or "upload"
-    affordance: str | None = None  # known for dataset images (from the file name)
-    object_class: str | None = None
-    boxes: BoxPair | None = None  # the dataset's own boxes, checked against the image
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return (int(self.image.width), int(self.image.height))
-
-
-@dataclass(frozen=True)
-class CloudData:
-    """A point cloud as read (model independent); ``key`` names it in the caches."""
-
-    key: Hashable
-    name: str
-    points: np.ndarray  # [N, 3] float32 as in the file
-    labels: np.ndarray | None  # [N, 17] float32 soft ground truth (PIAD point files only)
-    object_class: str | None
-    source: str  # "dataset" or "upload"
-
-    @property
-    def num_points(self) -> int:
-        return int(self.points.shape[0])
 
 
 @dataclass(frozen=True)
@@ -130,60 +87,6 @@ class GroundingResult:
     model: str
     version: int  # ExplorerState.version of the inputs it was computed from
     cloud_key: Hashable  # CloudData.key of the cloud it was computed on
-
-
-def safe_name(filename: str, limit: int = 60) -> str:
-    """A display name for an uploaded file: its last path part, printable, at most ``limit`` characters.
-
-    Upload names come from the browser; they only ever label things, they are
-    never opened as paths.
-    """
-    name = PurePath(str(filename).replace("\\", "/")).name or "upload"
-    name = "".join(ch for ch in name if unicodedata.category(ch)[0] not in ("C",))
-    name = name.replace("`", "'")
-    if len(name) > limit:
-        suffix = PurePath(name).suffix  # kept: it picks the upload's format
-        suffix = suffix if len(suffix) <= 10 else ""
-        name = name[: limit - 3 - len(suffix)] + "..." + suffix
-    return name or "upload"
-
-
-def _check_upload_size(content: bytes, name: str) -> None:
-    if not isinstance(content, (bytes, bytearray)):
-        raise InputError(f"{name}: expected the uploaded bytes, got {type(content).__name__}")
-    if len(content) == 0:
-        raise InputError(f"{name}: the file is empty")
-    if len(content) > MAX_UPLOAD_BYTES:
-        raise InputError(f"{name}: {len(content):,} bytes, more than the {MAX_UPLOAD_BYTES // 1_000_000} MB accepted")
-
-
-def read_image_upload(content: bytes, filename: str) -> ImageData:
-    """Check and decode an uploaded image (JPEG, PNG or WebP; at most 20 MB and 20 megapixels).
-
-    Raises:
-        InputError / FileFormatError: naming the file and what is wrong.
-    """
-    name = safe_name(filename)
-    _check_upload_size(content, name)
-    suffix = PurePath(name).suffix.lower()
-    if suffix not in UPLOAD_IMAGE_SUFFIXES:
-        accepted = ", ".join(UPLOAD_IMAGE_SUFFIXES)
-        raise InputError(f"{name}: expected a JPEG, PNG or WebP image ({accepted}), got {suffix or 'no suffix'}")
-    image = load_image((bytes(content), name), max_bytes=MAX_UPLOAD_BYTES, max_pixels=MAX_UPLOAD_PIXELS, name=name)
-    return ImageData(name=name, image=image, tensor=image_tensor(image), source="upload")
-
-
-def read_cloud_upload(content: bytes, filename: str, key: Hashable) -> CloudData:
-    """Check and read an uploaded cloud (any format ``iag-infer`` reads; at most 20 MB and 500k points).
-
-    A PIAD point file keeps its labels, so ground truth can be compared.
-    """
-    name = safe_name(filename)
-    _check_upload_size(content, name)
-    loaded = read_cloud_with_labels(
-        (bytes(content), name), max_points=MAX_UPLOAD_POINTS, mesh_samples=MESH_SAMPLES, name=name, max_bytes=MAX_UPLOAD_BYTES
-    )
-    return CloudData(key, name, loaded.points, loaded.labels, loaded.object_class, "upload")
 
 
 def clamp_box(box: Box, image_size: tuple[int, int], min_size: float = MIN_BOX_PX) -> Box:
@@ -217,152 +120,6 @@ def clamp_box(box: Box, image_size: tuple[int, int], min_size: float = MIN_BOX_P
     x1, x2 = axis(x1, x2, float(width))
     y1, y2 = axis(y1, y2, float(height))
     return (x1, y1, x2, y2)
-
-
-# ------------------------------------------------------------------- context
-
-
-class _Cache:
-    """A small thread-safe LRU of values computed on demand."""
-
-    def __init__(self, size: int):
-        self.size = size
-        self._items: OrderedDict[Hashable, Any] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key: Hashable, make: Callable[[], Any]) -> Any:
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
-        value = make()  # outside the lock: reading or encoding may take a while
-        with self._lock:
-            self._items[key] = value
-            self._items.move_to_end(key)
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-        return value
-
-
-class ExplorerContext:
-    """Resources every client shares: models, the dataset index, caches.
-
-    Args:
-        grounders: model name -> :class:`Grounder` (the first is the default).
-        catalog: the dataset index, or None to work from uploads only.
-        cache_size: files and encodings kept in memory.
-
-    The networks run one at a time (a lock), so grounding times are those of
-    one request and concurrent clients queue rather than thrash the CPU.
-    """
-
-    def __init__(self, grounders: Mapping[str, Grounder], catalog: DatasetCatalog | None, *, cache_size: int = 48):
-        if not grounders:
-            raise InputError("grounders: expected at least one model")
-        self.grounders: dict[str, Grounder] = dict(grounders)
-        self.catalog = catalog
-        self._model_lock = threading.Lock()
-        self._files = _Cache(cache_size)
-        self._encodings = _Cache(cache_size)
-        self._upload_ids = itertools.count(1)
-
-    @property
-    def model_names(self) -> tuple[str, ...]:
-        return tuple(self.grounders)
-
-    @property
-    def default_model(self) -> str:
-        return next(iter(self.grounders))
-
-    def upload_key(self, name: str) -> tuple[str, int, str]:
-        """A cache key no other upload shares."""
-        return ("upload", next(self._upload_ids), name)
-
-    # -- files -------------------------------------------------------------
-
-    def dataset_image(self, item: ImageItem) -> ImageData:
-        """Read (once, cached) a dataset image and its boxes.
-
-        Raises:
-            IagError: the image or its box file cannot be read, or the boxes do not fit it.
-        """
-
-        def read() -> ImageData:
-            image = load_image(item.path)
-            boxes = None
-            if item.box_path is not None:
-                boxes = check_boxes(read_labelme_boxes(item.box_path), image.size, name=f"boxes of {item.path.name}")
-            return ImageData(item.name, image, image_tensor(image), "dataset", item.affordance, item.object_class, boxes)
-
-        return self._files.get(("image", item.path), read)
-
-    def dataset_cloud(self, item: CloudItem) -> CloudData:
-        """Read (once, cached) a dataset point file with its labels."""
-
-        def read() -> CloudData:
-            piad = read_piad_points(item.path)
-            return CloudData(("cloud", item.path), item.name, piad.points, piad.labels, piad.object_class, "dataset")
-
-        return self._files.get(("cloud", item.path), read)
-
-    # -- network -----------------------------------------------------------
-
-    def grounder(self, model: str) -> Grounder:
-        try:
-            return self.grounders[model]
-        except KeyError:
-            raise InputError(f"model {model!r}: expected one of {', '.join(self.grounders)}") from None
-
-    def prepared_cloud(self, cloud: CloudData, model: str) -> PreparedCloud:
-        """``cloud`` resampled, normalised and encoded by ``model`` (cached per cloud and model)."""
-        grounder = self.grounder(model)
-
-        def encode() -> PreparedCloud:
-            started = time.perf_counter()
-            with self._model_lock:
-                prepared = grounder.prepare_cloud(cloud.points)
-            log.info("encoded %s with %s in %.0f ms", cloud.name, model, 1000 * (time.perf_counter() - started))
-            return prepared
-
-        return self._encodings.get((model, cloud.key), encode)
-
-    @contextlib.contextmanager
-    def networks(self) -> Iterator[None]:
-        """Hold the networks for a batch of groundings (a study): other clients queue as for one grounding."""
-        with self._model_lock:
-            yield
-
-    def ground(self, image: PreparedImage, cloud: PreparedCloud, model: str) -> tuple[Grounding, float]:
-        """Ground one image on one prepared cloud; also the seconds it took (lock wait excluded)."""
-        grounder = self.grounder(model)
-        with self._model_lock:
-            started = time.perf_counter()
-            result = grounder.ground(image, cloud)
-            seconds = time.perf_counter() - started
-        return result, seconds
-
-    def warm_up(self, image: ImageData | None = None, cloud: CloudData | None = None) -> None:
-        """Run every model twice, so that a client's first grounding is as fast as the rest.
-
-        With a dataset sample given, its cloud is encoded (and cached) for every
-        model on the way; otherwise a random cloud and image are used.
-        """
-        rng = np.random.default_rng(0)
-        if image is None:
-            picture = Image.fromarray(rng.integers(0, 255, size=(64, 64, 3), dtype=np.uint8))
-            boxes = BoxPair(object=(8.0, 8.0, 56.0, 56.0))
-            image = ImageData("warm-up", picture, image_tensor(picture), "warm-up", boxes=boxes)
-        boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(image.size[0]), float(image.size[1])))
-        prepared_image = Grounder.prepare_tensor(image.tensor, image.size, boxes)
-        for name in self.grounders:
-            if cloud is None:
-                with self._model_lock:
-                    prepared = self.grounders[name].prepare_cloud(rng.normal(size=(2048, 3)).astype(np.float32))
-            else:
-                prepared = self.prepared_cloud(cloud, name)
-            for _ in range(2):
-                self.ground(prepared_image, prepared, name)
-            log.info("warmed up %s", name)
 
 
 # --------------------------------------------------------------------- state

@@ -1,0 +1,48 @@
+"""The explorer's inputs as read, model independent: an interaction image and a point cloud.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from PIL import Image
+
+from iag.io import (
+    BoxPair,
+)
+
+
+@dataclass(frozen=True)
+class ImageData:
+    """An interaction image, with its network tensor made once."""
+
+    name: str
+    image: Image.Image  # RGB
+    tensor: torch.Tensor  # [3, 224, 224] ImageNet-normalised
+    source: str  # "dataset" or "upload"
+    affordance: str | None = None  # known for dataset images (from the file name)
+    object_class: str | None = None
+    boxes: BoxPair | None = None  # the dataset's own boxes, checked against the image
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (int(self.image.width), int(self.image.height))
+
+
+@dataclass(frozen=True)
+class CloudData:
+    """A point cloud as read (model independent); ``key`` names it in the caches."""
+
+    key: Hashable
+    name: str
+    points: np.ndarray  # [N, 3] float32 as in the file
+    labels: np.ndarray | None  # [N, 17] float32 soft ground truth (PIAD point files only)
+    object_class: str | None
+    source: str  # "dataset" or "upload"
+
+    @property
+    def num_points(self) -> int:
+        return int(self.points.shape[0])
