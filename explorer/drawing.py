@@ -117,7 +117,4 @@ class BoxDrawing:
 
 def box_drawing(session: ClientSession) -> BoxDrawing:
     """The tab's :class:`BoxDrawing`, made on first use."""
-    found = session.panel_data.get("box_drawing")
-    if found is None:
-        found = session.panel_data["box_drawing"] = BoxDrawing(session)
-    return found
+    return session.shared(BoxDrawing, lambda: BoxDrawing(session))[0]

@@ -14,20 +14,21 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import TypeVar
 from concurrent.futures import ThreadPoolExecutor
 
 import viser
 
+from explorer.changes import INPUT_CHANGES, Change, check_changes
 from explorer.scene import SceneView
 from explorer.state import ExplorerContext, ExplorerState
 
-__all__ = ["ClientSession", "INPUT_CHANGES", "Redraw"]
+__all__ = ["ClientSession", "Change", "INPUT_CHANGES", "Redraw"]
 
 log = logging.getLogger(__name__)
 
-# Changes that need a new grounding; anything else only redraws.
-INPUT_CHANGES = frozenset({"image", "boxes", "cloud", "model"})
-Redraw = Callable[[frozenset[str]], None]
+Redraw = Callable[[frozenset[Change]], None]
+T = TypeVar("T")
 
 
 class ClientSession:
@@ -55,8 +56,8 @@ class ClientSession:
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"explorer-client-{client.client_id}")
         self.updates = 0  # completed update passes (tests wait on it)
         self.last_pass_seconds = 0.0  # server time of the last pass: grounding and every redraw
-        # Objects several panels of this tab share, by name (e.g. the study on show).
-        self.panel_data: dict[str, object] = {}
+        # Objects several panels of this tab share, one per type (e.g. the studies); see shared().
+        self.panel_data: dict[object, object] = {}
 
     # -- wiring ------------------------------------------------------------
 
@@ -74,6 +75,22 @@ class ClientSession:
         self._computes.append(compute)
         return compute
 
+    def shared(self, kind: type[T], make: Callable[[], T]) -> tuple[T, bool]:
+        """The tab's one object of type ``kind``, made by ``make()`` on first use; and whether it was just made.
+
+        Keyed by the type, not by a string, so a panel cannot mistype another's key.
+        """
+        with self._lock:
+            found = self.panel_data.get(kind)
+            if found is not None:
+                return found, False  # type: ignore[return-value]
+        made = make()
+        if not isinstance(made, kind):
+            raise TypeError(f"shared({kind.__name__}): make() gave a {type(made).__name__}")
+        with self._lock:
+            found = self.panel_data.setdefault(kind, made)
+        return found, found is made  # type: ignore[return-value]
+
     def on_start(self, start: Callable[[], None]) -> Callable[[], None]:
         """Register ``start()``, called once when every panel is built (e.g. to pick a first sample)."""
         self._starters.append(start)
@@ -83,7 +100,7 @@ class ClientSession:
         """Run the registered start functions, then one full redraw."""
         for start in self._starters:
             start()
-        self.changed("image", "boxes", "cloud", "display", "compare", "selection")
+        self.changed(Change.IMAGE, Change.BOXES, Change.CLOUD, Change.DISPLAY, Change.COMPARE, Change.SELECTION)
 
     def notify(self, title: str, body: str, *, error: bool = False) -> None:
         """Show a notification in this tab only."""
@@ -94,8 +111,13 @@ class ClientSession:
 
     # -- the update loop ---------------------------------------------------
 
-    def changed(self, *changes: str) -> None:
-        """Schedule an update pass for ``changes`` (returns at once)."""
+    def changed(self, *changes: Change | str) -> None:
+        """Schedule an update pass for ``changes`` (returns at once).
+
+        Raises:
+            ValueError: a topic that is not a :class:`~explorer.changes.Change`.
+        """
+        changes = check_changes(changes)
         with self._lock:
             if self._closed:
                 return
@@ -106,8 +128,9 @@ class ClientSession:
             self._scheduled = True
         self._worker.submit(self._run)
 
-    def update_now(self, *changes: str) -> None:
+    def update_now(self, *changes: Change | str) -> None:
         """Run an update pass for ``changes`` in this thread (start-up and tests)."""
+        changes = check_changes(changes)
         with self._lock:
             self._pending.update(changes)
         self._pass()
@@ -142,7 +165,7 @@ class ClientSession:
         started = time.perf_counter()
         if changes & INPUT_CHANGES:
             self.state.ground()
-            changes = changes | {"grounding"}
+            changes = changes | {Change.GROUNDING}
         for compute in self._computes:
             try:
                 compute(changes)

@@ -3,7 +3,7 @@
 viser buffers every part of an upload in memory and hands the panel the
 whole file only at the end, so a size check in the panel comes after the
 memory is spent. :class:`UploadGuard` sits in front of viser's two upload
-message handlers (viser 1.1.1, pinned): it refuses a transfer whose declared
+message handlers (viser 1.1.1, pinned; taken from :mod:`explorer.viser_private`): it refuses a transfer whose declared
 size is over the cap when it starts, drops a transfer whose parts add up to
 more than it declared, and lets each client have only a few transfers in
 flight. A refused transfer is never buffered; its later parts are ignored.
@@ -16,7 +16,8 @@ import threading
 from collections.abc import Callable
 
 import viser
-from viser import _messages
+
+from explorer.viser_private import FileTransferPart, FileTransferStartUpload, upload_handlers
 
 __all__ = ["UploadGuard", "MAX_TRANSFERS_PER_CLIENT"]
 
@@ -31,19 +32,15 @@ class UploadGuard:
     """Install the bounds on ``server``; ``on_refused(client_id, filename, why)`` tells the user."""
 
     def __init__(self, server: viser.ViserServer, max_bytes: int, on_refused: Refused) -> None:
-        gui = server.gui
         self.max_bytes = int(max_bytes)
         self.refused = 0
         self._on_refused = on_refused
         self._lock = threading.Lock()
-        self._states: dict = gui._current_file_upload_states
-        self._start = gui._handle_file_transfer_start
-        self._part = gui._handle_file_transfer_part
-        sockets = gui._websock_interface
-        sockets.unregister_handler(_messages.FileTransferStartUpload, self._start)
-        sockets.unregister_handler(_messages.FileTransferPart, self._part)
-        sockets.register_handler(_messages.FileTransferStartUpload, self._on_start)
-        sockets.register_handler(_messages.FileTransferPart, self._on_part)
+        handlers = upload_handlers(server)  # viser's private parts, read in one place
+        self._states: dict = handlers.states
+        self._start = handlers.start
+        self._part = handlers.part
+        handlers.replace(self._on_start, self._on_part)
 
     def in_flight(self, client_id: int | None = None) -> int:
         """Transfers being received (by one client, or by all)."""
@@ -57,7 +54,7 @@ class UploadGuard:
         except Exception:  # telling the user must never break the message loop
             log.exception("reporting a refused upload failed")
 
-    def _on_start(self, client_id: int, message: _messages.FileTransferStartUpload) -> None:
+    def _on_start(self, client_id: int, message: FileTransferStartUpload) -> None:
         size, parts = message.size_bytes, message.part_count
         with self._lock:
             if not isinstance(size, int) or not isinstance(parts, int) or size < 0 or parts < 0 or parts > max(size, 1):
@@ -72,7 +69,7 @@ class UploadGuard:
                 return
         self._refuse(client_id, message.filename, why)
 
-    def _on_part(self, client_id: int, message: _messages.FileTransferPart) -> None:
+    def _on_part(self, client_id: int, message: FileTransferPart) -> None:
         state = self._states.get(message.transfer_uuid)
         if state is None:
             return  # refused, dropped or unknown: nothing is buffered

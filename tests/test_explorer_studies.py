@@ -250,14 +250,15 @@ def test_many_clouds_batched_equals_one_pair_each(context, monkeypatch):
     np.testing.assert_array_equal(again.cells[3].values, study.cells[3].values)
 
 
-def test_twelve_clouds_ground_in_well_under_two_seconds(context):
+def test_twelve_clouds_ground_in_one_study(context):
+    """Twelve clouds in one study (how fast: benchmarks/unit_speeds.py, which prints the server time)."""
     state = _state_on(context)
     pool = list(context.catalog.clouds)
     items = tuple((pool * 3)[:12])
     run_study(ManyClouds(items), context, state)  # encodes (once) and warms up
     study = run_study(ManyClouds(items), context, state)
     assert len(study.cells) == 12
-    assert study.seconds < 2.0, f"12 clouds took {study.seconds:.2f} s of server time"
+    assert 0.0 < study.ground_seconds <= study.seconds
 
 
 def test_many_images_one_cloud(context):

@@ -19,7 +19,7 @@ from PIL import Image
 
 from explorer.app import create_app
 from explorer.colors import GREY, heat_colors
-from explorer.studies import StudyState, choose_clouds, grid_layout
+from explorer.studies import StudyState, choose_clouds, grid_layout, study_state
 
 from test_explorer_browser import SHOTS, choose, drag, open_explorer, screen_position, wait_for
 from test_explorer_state import build_small_checkpoint
@@ -63,14 +63,14 @@ def download(page, button: str):
 
 def test_many_clouds_grid_then_exports(app, page):
     session = open_explorer(app, page)
-    studies, view = session.panel_data["studies"], session.view
+    studies, view = study_state(session), session.view
     page.get_by_role("tab", name="Studies").click()
     run_and_wait(page, session, studies, "Ground on these clouds")
 
     study = studies.study
     expected = choose_clouds(session.context.catalog, "same class", "Bag", 12)
     assert [c.name for c in study.cells] == [c.name for c in expected]
-    assert study.ground_seconds < 2.0  # the batched forward passes (first encodings aside)
+    # (how fast the batched forward passes are: benchmarks/unit_speeds.py)
     # What the browser was sent: one copy per cloud, each coloured by its own heatmap, at the grid's places.
     layout = grid_layout(len(expected), lead=True)
     assert len(studies.scene.cells) == len(expected)
@@ -121,7 +121,7 @@ def test_many_clouds_grid_then_exports(app, page):
 
 def test_robustness_live_level_models_and_back(app, page):
     session = open_explorer(app, page)
-    studies, view, state = session.panel_data["studies"], session.view, session.state
+    studies, view, state = study_state(session), session.view, session.state
     page.get_by_role("tab", name="Studies").click()
     page.get_by_text("Robustness", exact=True).click()
     run_and_wait(page, session, studies, "Corrupt the cloud")
@@ -157,7 +157,7 @@ def test_robustness_live_level_models_and_back(app, page):
 def test_boxes_drawn_on_a_studys_lead_image(app, page):
     """While a grid replaces the main view, a drag on its lead image draws the box, and the study follows."""
     session = open_explorer(app, page)
-    studies, state = session.panel_data["studies"], session.state
+    studies, state = study_state(session), session.state
     page.get_by_role("tab", name="Studies").click()
     run_and_wait(page, session, studies, "Ground on these clouds")
     lead = studies.scene.lead

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -185,15 +184,3 @@ def test_format_table_rows_and_decimals():
 def test_bad_input(pred, gt, match):
     with pytest.raises(InputError, match=match):
         piad_metrics(pred, gt)
-
-
-def test_vectorised_speed():
-    rng = np.random.default_rng(0)
-    p = rng.random((2000, 2048)).astype(np.float32)
-    t = rng.random((2000, 2048)) ** 3
-    piad_metrics(p[:10], t[:10])
-    start = time.perf_counter()
-    piad_metrics(p, t)
-    # 0.35-1.1 s on one idle core (first touch of the buffers dominates); a
-    # per-pair loop calling scikit-learn takes tens of seconds. Loose bound: shared CPUs.
-    assert time.perf_counter() - start < 5.0

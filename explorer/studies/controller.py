@@ -167,10 +167,8 @@ class StudyState:
 
 def study_state(session: ClientSession) -> StudyState:
     """The tab's :class:`StudyState`, made (and wired to the session's passes) on first use."""
-    found = session.panel_data.get("studies")
-    if found is None:
-        found = StudyState(session)
-        session.panel_data["studies"] = found
+    found, made = session.shared(StudyState, lambda: StudyState(session))
+    if made:
         session.on_compute(found.compute)
         session.on_redraw(found.redraw)
     return found

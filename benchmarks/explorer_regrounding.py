@@ -1,6 +1,6 @@
 """How long the explorer takes to re-ground after a box or image change, on this machine.
 
-    python -m explorer.timing [--data DIR] [--checkpoint CKPT | --config demo|published] [--repeats 30] [--threads N]
+    python benchmarks/explorer_regrounding.py [--data DIR] [--checkpoint CKPT | --config demo|published] [--repeats 30] [--threads N]
 
 Grounds one dataset sample through the same state object the app uses, then
 moves the object box (or swaps the image) ``repeats`` times and prints the
@@ -22,14 +22,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import iag
-from iag.errors import IagError
-from iag.inference import Grounder
-from iag.model import IAG, IAGConfig
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads
-from explorer.catalog import DatasetCatalog
-from explorer.state import ExplorerContext, ExplorerState
+import iag  # noqa: E402
+from iag.errors import IagError  # noqa: E402
+from iag.inference import Grounder  # noqa: E402
+from iag.model import IAG, IAGConfig  # noqa: E402
+
+from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads  # noqa: E402
+from explorer.catalog import DatasetCatalog  # noqa: E402
+from explorer.state import ExplorerContext, ExplorerState  # noqa: E402
 
 CONFIGS = {
     "published": IAGConfig(),
@@ -84,7 +86,7 @@ def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m explorer.timing", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python benchmarks/explorer_regrounding.py", description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--setting", default="Seen")
     parser.add_argument(
