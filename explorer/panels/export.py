@@ -36,7 +36,7 @@ from PIL import Image
 from iag.constants import AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.io import BoxPair
-from iag.io.ply import point_ply_bytes
+from iag.io import point_ply_bytes
 from iag.render import CloudPanel, ImagePanel, render_columns
 from iag.studies import StudyCell
 

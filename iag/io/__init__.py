@@ -56,6 +56,7 @@ from iag.io.boxes import (
 )
 from iag.io.clouds import CLOUD_SUFFIXES, MAX_MESH_ELEMENTS, MESH_SUFFIXES, LoadedCloud, read_cloud, read_cloud_with_labels
 from iag.io.images import IMAGE_FORMATS, load_image
+from iag.io.ply import point_ply_bytes
 from iag.io.piad_points import DEFAULT_CLOUD_BYTES, PIAD_TOKENS, PiadCloud, read_piad_points
 from iag.io.preprocessing import boxes_to_network, check_cloud, image_to_tensor, normalize_cloud, resample_cloud
 from iag.io.sources import Source
@@ -84,6 +85,7 @@ __all__ = [
     "SpreadWeights",
     "spread_weights",
     "spread_to_points",
+    "point_ply_bytes",
     # Limits and formats, importable from here as before; each is read (and patched, in tests) in its own module.
     "BOX_TOLERANCE_FRACTION",
     "BOX_TOLERANCE_PX",
