@@ -1,5 +1,9 @@
 """Procedural objects: one generator per PIAD class, built from named parts.
 
+(Longer than the ~700 lines a module usually gets: it is a table of 23
+independent recipes, one per class, read one at a time; splitting it would
+only scatter the table.)
+
 Each generator draws its proportions (and optional parts) from the caller's
 random generator, so every instance differs. An object also names
 

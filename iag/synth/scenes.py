@@ -1,5 +1,8 @@
 """Interaction scenes: for every (class, affordance) pair, how a subject meets the object.
 
+(Longer than the ~700 lines a module usually gets: it is a table of
+independent recipes, one per (class, affordance) pair, read one at a time.)
+
 A recipe poses the object (opens a door, tilts a mug), places a subject in
 contact with the part that affords the action, adds props that make the
 action unmistakable (a stream for pour, contents for contain, a loaf under
