@@ -49,6 +49,7 @@ from PIL import Image, UnidentifiedImageError
 from iag.constants import AFFORDANCES, IMAGE_SIZE, IMAGENET_MEAN, IMAGENET_STD, NUM_POINTS, OBJECTS
 from iag.errors import FileFormatError, IagError, InputError
 from iag.ops import farthest_point_sample
+from iag.orientation import check_up, to_y_up
 
 __all__ = [
     "Box",
@@ -538,13 +539,14 @@ def read_cloud(
     seed: int = 0,
     name: str | None = None,
     max_bytes: int = DEFAULT_CLOUD_BYTES,
+    up: str = "y",
 ) -> np.ndarray:
     """Read the points ``[N, 3]`` (float32) of any supported cloud or mesh file.
 
     See :func:`read_cloud_with_labels`, which also returns a PIAD file's labels.
     """
     return read_cloud_with_labels(
-        source, max_points=max_points, mesh_samples=mesh_samples, seed=seed, name=name, max_bytes=max_bytes
+        source, max_points=max_points, mesh_samples=mesh_samples, seed=seed, name=name, max_bytes=max_bytes, up=up
     ).points
 
 
@@ -556,6 +558,7 @@ def read_cloud_with_labels(
     seed: int = 0,
     name: str | None = None,
     max_bytes: int = DEFAULT_CLOUD_BYTES,
+    up: str = "y",
 ) -> LoadedCloud:
     """Read a point cloud, keeping its labels when it is a PIAD point file.
 
@@ -567,6 +570,10 @@ def read_cloud_with_labels(
         seed: seed of the mesh sampling, so a mesh always gives the same cloud.
         name: how messages name the file.
         max_bytes: largest file accepted.
+        up: the file's up axis, ``"y"`` (PIAD's, the default) or ``"z"``
+            (most robotics and CAD tools); a z-up cloud is turned y-up by
+            ``(x, y, z) -> (x, z, -y)`` (:func:`iag.orientation.to_y_up`),
+            exactly, before anything else sees it.
 
     Formats, by suffix:
 
@@ -586,13 +593,16 @@ def read_cloud_with_labels(
 
     Returns:
         :class:`LoadedCloud`: ``points [N, 3]`` float32 in the file's own
-        units (not normalised), ``labels [N, 17]`` or None, the PIAD class or None.
+        units (not normalised), y-up, ``labels [N, 17]`` or None, the PIAD
+        class or None.
 
     Raises:
         FileFormatError: unknown suffix, unreadable or malformed file, a mesh
             too large, fewer than 3 or more than ``max_points`` points, NaN or
             infinite coordinates.
+        InputError: ``up`` is not ``"y"`` or ``"z"``.
     """
+    up = check_up(up)
     where = _source_name(source, name)
     suffix = _suffix(source, name)
     if suffix not in CLOUD_SUFFIXES:
@@ -613,7 +623,7 @@ def read_cloud_with_labels(
         points = _points_from_array(_load_npz(data, where, max_bytes), where)
     else:
         points = _load_mesh(data, suffix, where, mesh_samples=mesh_samples, seed=seed, max_points=max_points)
-    points = _check_points(points, where, max_points)
+    points = to_y_up(_check_points(points, where, max_points), up)
     return LoadedCloud(points=points, labels=labels, object_class=object_class)
 
 

@@ -38,6 +38,7 @@ from PIL import Image, ImageDraw
 from iag.atomic import atomic_path
 from iag.errors import InputError, OutputError
 from iag.io import BoxPair
+from iag.orientation import from_y_up
 
 __all__ = [
     "CMAPS",
@@ -167,12 +168,8 @@ def _camera_basis(view: Sequence[float], up: str) -> np.ndarray:
     right = np.array([math.cos(a), 0.0, -math.sin(a)])
     screen_up = np.cross(toward, right)
     basis = np.stack([right, screen_up, toward])
-    if up == "y":
-        return basis
-    if up == "z":
-        # world (x, y, z) with z up plays the role of (x, z, -y) in the y-up frame
-        return basis[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])
-    raise InputError(f"up: {up!r}, expected 'y' or 'z'")
+    # Each row a direction of the y-up frame, taken back to the cloud's own frame.
+    return from_y_up(basis, up)
 
 
 def _neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

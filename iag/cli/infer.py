@@ -7,9 +7,10 @@
 ``--boxes`` is a LabelMe JSON (as in PIAD) or ``x1,y1,x2,y2[;x1,y1,x2,y2]``
 (object, then optional subject) in the image's own pixels. ``--points`` is a
 PIAD point file, a mesh or cloud trimesh reads (.ply .obj .off .stl .glb;
-meshes are sampled), .npy/.npz or .xyz/.txt. Each ``--out`` is a ``.npz``
+meshes are sampled), .npy/.npz or .xyz/.txt; ``--up z`` turns a z-up file
+y-up first, ``(x, y, z) -> (x, z, -y)``. Each ``--out`` is a ``.npz``
 (``heatmap [N]``, ``logits [17]``, ``probabilities [17]``, ``similarity
-[64, 16]``, ``points [N, 3]`` as read, ``affordances [17]``) or a ``.ply``
+[64, 16]``, ``points [N, 3]`` as read, y-up, ``affordances [17]``) or a ``.ply``
 of the points coloured from grey (190, 190, 190) at heatmap 0 to red
 (255, 0, 0) at 1, with the heatmap as a vertex property. The top-3
 affordances are printed. Bad input prints ``error: ...`` and exits 2.
@@ -77,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where the network runs (default: cpu)")
     parser.add_argument("--mesh-samples", type=int, default=2048, help="points sampled from a mesh's surface (default: 2048)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mesh sampling (default: 0)")
+    parser.add_argument(
+        "--up", default="y", choices=("y", "z"),
+        help="the cloud's up axis: y (PIAD, default) or z (pybullet, MuJoCo, ROS, Blender); z-up is turned y-up by (x, y, z) -> (x, z, -y)",
+    )
     parser.add_argument("--top-k", type=int, default=3, help="affordances to print (default: 3)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
     return parser
@@ -120,7 +125,7 @@ def run(args: argparse.Namespace) -> list[str]:
 
     image = load_image(args.image)
     boxes = read_boxes(args.boxes)
-    points = read_cloud(args.points, mesh_samples=args.mesh_samples, seed=args.seed)
+    points = read_cloud(args.points, mesh_samples=args.mesh_samples, seed=args.seed, up=args.up)
     model = iag.load_model(None if args.random_weights else args.checkpoint, device=args.device)
     grounder = Grounder(model, args.device, top_k=args.top_k)
     prepared_image = grounder.prepare_image(image, boxes, name=f"--boxes {args.boxes}")

@@ -3,9 +3,9 @@
     iag-render pairs --data PIAD --setting Seen --checkpoint IAG_Seen.pt \\
         [--checkpoint Baseline.pt] [--indices 0,5,9 | --count 6] --out fig.png
     iag-render image-clouds --checkpoint CKPT --image IMG [--boxes BOXES] \\
-        --clouds C1 C2 ... [--affordance A] --out fig.png
+        --clouds C1 C2 ... [--affordance A] [--up y|z] --out fig.png
     iag-render cloud-images --checkpoint CKPT --cloud C --images I1 I2 ... \\
-        [--boxes B1 B2 ...] --out fig.pdf
+        [--boxes B1 B2 ...] [--up y|z] --out fig.pdf
 
 - ``pairs``: test pairs of a PIAD tree (line k of the test lists), as
   columns of image (subject box yellow, object box red) / ground truth /
@@ -20,7 +20,8 @@ Boxes are LabelMe JSONs or ``x1,y1,x2,y2[;x1,y1,x2,y2]`` (object, then
 subject) in image pixels; by default the JSON beside each image (or in the
 ``Box/`` folder of a PIAD tree, for an image under ``Img/``). Samples
 are laid out ``--cols`` to a band (``--rows`` bands); ``--checkpoint`` may
-repeat to compare models row by row. Output ``.png``, ``.pdf`` or ``.svg``,
+repeat to compare models row by row. ``--up z`` turns z-up cloud files y-up
+(``(x, y, z) -> (x, z, -y)``) before grounding. Output ``.png``, ``.pdf`` or ``.svg``,
 written atomically. Bad input prints ``error: ...`` and exits 2.
 """
 
@@ -80,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     cloud_images.add_argument("--images", type=Path, nargs="+", required=True, help="interaction images")
     cloud_images.add_argument("--boxes", nargs="+", help="one LabelMe JSON or box string per image (default: each image's .json)")
     common(cloud_images)
+    for reads_clouds in (image_clouds, cloud_images):
+        reads_clouds.add_argument(
+            "--up", default="y", choices=("y", "z"),
+            help="the cloud files' up axis: y (PIAD, default) or z; z-up is turned y-up by (x, y, z) -> (x, z, -y)",
+        )
     return parser
 
 
@@ -252,7 +258,7 @@ def _pairs(args: argparse.Namespace, checked: dict[str, Any]):
 
 
 def _image_clouds(args: argparse.Namespace, checked: dict[str, Any]):
-    from iag.io import load_image
+    from iag.io import load_image, read_cloud_with_labels
     from iag.render import CloudPanel, ImagePanel, render_columns
     from iag.studies import one_image_many_clouds
 
@@ -262,8 +268,9 @@ def _image_clouds(args: argparse.Namespace, checked: dict[str, Any]):
 
     affordance = parse_affordance(args.affordance, "--affordance") or image_affordance(args.image)
     models = _models(args.checkpoint, checked["device"])
+    clouds = [read_cloud_with_labels(path, up=args.up) for path in args.clouds]
     studies = [
-        one_image_many_clouds(model, image, boxes, list(args.clouds), affordance=affordance,
+        one_image_many_clouds(model, image, boxes, clouds, affordance=affordance,
                               names=[p.stem for p in args.clouds])
         for _, model in models
     ]
@@ -284,7 +291,7 @@ def _image_clouds(args: argparse.Namespace, checked: dict[str, Any]):
 
 def _cloud_images(args: argparse.Namespace, checked: dict[str, Any]):
     from iag.errors import InputError
-    from iag.io import load_image
+    from iag.io import load_image, read_cloud_with_labels
     from iag.render import CloudPanel, ImagePanel, render_columns
     from iag.studies import image_affordance, one_cloud_many_images
 
@@ -297,8 +304,9 @@ def _cloud_images(args: argparse.Namespace, checked: dict[str, Any]):
     affordances = [image_affordance(p) for p in args.images]
     models = _models(args.checkpoint, checked["device"])
     names = [p.stem for p in args.images]
+    cloud = read_cloud_with_labels(args.cloud, up=args.up)
     studies = [
-        one_cloud_many_images(model, args.cloud, pairs, affordances=affordances, names=names) for _, model in models
+        one_cloud_many_images(model, cloud, pairs, affordances=affordances, names=names) for _, model in models
     ]
     has_truth = any(cell.ground_truth is not None for cell in studies[0])
     columns, titles = [], []
