@@ -8,6 +8,7 @@ on the points, without writing code. Features:
   image (its own boxes come with it) and a cloud; a preview with both boxes;
 - uploads of an image (JPEG, PNG, WebP) and of a cloud (any format
   ``iag-infer`` reads), capped in bytes, pixels and points;
+- the cloud's up axis (y or z) and a turn with the mouse, re-grounded at once;
 - boxes drawn with the mouse on the image plane in the 3D view, or typed;
 - live grounding on every change of image, box, cloud or model, on the
   cloud's cached point encoding, with the top-3 affordances and the time it
@@ -62,6 +63,7 @@ from explorer.panels.grounding import build_grounding_panel, build_summary_panel
 from explorer.panels.many_clouds import build_many_clouds_panel
 from explorer.panels.many_images import build_many_images_panel
 from explorer.panels.models import build_models_panel
+from explorer.panels.orientation import build_orientation_panel
 from explorer.panels.robustness import build_robustness_panel
 from explorer.panels.similarity import build_similarity_panel
 from explorer.panels.studies import build_studies_panel
@@ -81,7 +83,7 @@ DEFAULT_CHECKPOINT = ASSETS / "demo_model.pt"
 PanelBuilder = Callable[[viser.GuiApi, ClientSession], None]
 # The sidebar's tabs, in reading order: (label, icon, panels). New panels add a tab here.
 TABS: tuple[tuple[str, viser.IconName, tuple[PanelBuilder, ...]], ...] = (
-    ("Input", viser.Icon.PHOTO, (build_dataset_panel, build_uploads_panel)),
+    ("Input", viser.Icon.PHOTO, (build_dataset_panel, build_uploads_panel, build_orientation_panel)),
     ("Boxes", viser.Icon.PENCIL, (build_boxes_panel,)),
     ("Heatmap", viser.Icon.FLAME, (build_grounding_panel, build_compare_panel)),
     ("phi", viser.Icon.GRID_DOTS, (build_similarity_panel,)),

@@ -17,6 +17,7 @@ from iag.errors import IagError
 
 from explorer.catalog import ALL, LIST_SPLITS, CloudItem, ImageItem
 from explorer.figures import object_regions, preview_image
+from explorer.orientation import source_key
 from explorer.panels import escape_markdown, user_event
 from explorer.session import ClientSession
 
@@ -106,7 +107,7 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             changes = ["image", "boxes"]
             if not (keep_cloud.value and state.cloud is not None):
                 cloud = refill_clouds(item)
-                if cloud is not None and (state.cloud is None or state.cloud.key != ("cloud", cloud.path)):
+                if cloud is not None and source_key(state.cloud) != ("cloud", cloud.path):  # an oriented cloud stays
                     if choose_cloud(cloud):
                         changes.append("cloud")
             session.changed(*changes)
