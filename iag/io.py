@@ -9,7 +9,8 @@ Readers (numpy, PIL, trimesh):
   without outside programs, with byte and pixel caps checked before decoding.
 - :func:`read_cloud` / :func:`read_cloud_with_labels`: a PIAD point file,
   ``.xyz``/``.txt`` columns, ``.npy``/``.npz`` arrays, or a mesh / cloud that
-  trimesh reads (``.ply .obj .off .stl .glb``; meshes are sampled).
+  trimesh reads (``.ply .obj .off .stl .glb``; meshes are sampled);
+  ``up="z"`` turns a z-up file y-up (:mod:`iag.orientation`).
 
 Every reader takes a path or, for uploads, ``(bytes, filename)``; an upload's
 filename only picks the format (by its suffix) and names the input in

@@ -14,6 +14,7 @@ was. The logic is :class:`explorer.orientation.CloudOrientation`.
 from __future__ import annotations
 
 import logging
+import threading
 
 import viser
 
@@ -91,13 +92,20 @@ def build_orientation_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     def _(event) -> None:
         change(orientation.reset, "Orientation not reset")
 
+    # viser runs these callbacks in a thread pool, possibly out of order: a pose
+    # update that runs after its drag ended must not turn the nodes again.
+    dragging = threading.Event()
+
     @rings.on_update
     def _(event) -> None:
-        if event.phase == "update":
+        if event.phase == "start":
+            dragging.set()
+        elif event.phase == "update" and dragging.is_set():
             # The cloud follows the rings while they turn; its points are turned on release.
             for node in (view.prediction, view.centres):
                 node.wxyz = event.target.wxyz
         elif event.phase == "end":
+            dragging.clear()
             wxyz = tuple(float(v) for v in event.target.wxyz)
             change(lambda: orientation.turn_quaternion(wxyz), "Turn refused")
 
