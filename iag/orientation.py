@@ -124,6 +124,7 @@ def rotate_points(points: np.ndarray, rotation: np.ndarray, name: str = "points"
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise InputError(
-            f"{name}: turning point {i} gives {turned[i].tolist()}, not a finite float32 point; the rotation is refused"
+            f"{name}: turning point {i} gives ({', '.join(f'{v:.3g}' for v in turned[i])}), "
+            "not a finite float32 point; the rotation is refused"
         )
     return turned.astype(np.float32)

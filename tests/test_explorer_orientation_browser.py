@@ -57,15 +57,9 @@ def test_up_axis_and_a_mouse_turn_re_ground(app, page):
     page.get_by_text("up axis z", exact=False).first.wait_for(timeout=10_000)
     page.screenshot(path=str(SHOTS / "up_axis_z.png"))
 
-    # Turn with the mouse: drag the ring about the view axis (the xy plane's quarter arc) a little way round.
-    page.get_by_text("Turn with the mouse", exact=True).click()
-    wait_for(lambda: _rings(session).visible, what="the rotation rings")
-    page.wait_for_timeout(500)
-    radius = 0.65 * 1.25  # where the rings' arcs lie (a fraction of the gizmo's scale)
-    start, end = (math.radians(40), math.radians(75))
-    at = lambda angle: screen_position(page, session, PREDICTION_CENTRE + radius * np.array([math.cos(angle), math.sin(angle), 0.0]))  # noqa: E731
+    # Turn with the mouse: drag the ring about the view axis a little way round.
     before_turn = state.cloud.points.copy()
-    drag(page, at(start), at(end), moves=15)
+    turn_about_view_axis(page, session)
     wait_settled(session, lambda: state.cloud.key[0] == ORIENTED and not np.array_equal(state.cloud.points, before_turn),
                  "the cloud turned by the drag")
     # A turn about the view axis (z): z coordinates stay, x and y turn by the dragged angle.
@@ -80,6 +74,40 @@ def test_up_axis_and_a_mouse_turn_re_ground(app, page):
     page.get_by_role("button", name="Reset orientation").click()
     wait_settled(session, lambda: state.cloud is source, "the cloud as read")
     np.testing.assert_array_equal(shown_colours(session), colours_y)
+
+
+def turn_about_view_axis(page, session, degrees=(40.0, 75.0)) -> None:
+    """Show the rotation rings and drag the one about z (its quarter arc in the xy plane) between two angles."""
+    page.get_by_text("Turn with the mouse", exact=True).click()
+    wait_for(lambda: _rings(session).visible, what="the rotation rings")
+    page.wait_for_timeout(500)
+    radius = 0.65 * 1.25  # where the rings' arcs lie: a fraction of the gizmo's scale (1.25)
+
+    def at(angle: float):
+        on_arc = PREDICTION_CENTRE + radius * np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle)), 0.0])
+        return screen_position(page, session, on_arc)
+
+    drag(page, at(degrees[0]), at(degrees[1]), moves=15)
+
+
+def test_a_turn_to_non_finite_points_is_refused_with_a_notification(app, page):
+    session = open_explorer(app, page)
+    state = session.state
+    # Finite as read, but turned off the diagonal |x| or |y| passes float32's largest value.
+    far = "\n".join(["3e38 3e38 0", "1 0 0", "0 1 0", "0 0 1", "0.5 0.5 0.5"]) + "\n"
+    page.locator("input[type=file]").nth(1).set_input_files(
+        files=[{"name": "far away.xyz", "mimeType": "text/plain", "buffer": far.encode()}])
+    wait_settled(session, lambda: state.cloud.name == "far away.xyz", "the uploaded cloud grounded")
+    cloud, result = state.cloud, state.result
+    turn_about_view_axis(page, session)
+    page.get_by_text("Turn refused").first.wait_for(timeout=20_000)
+    assert page.get_by_text("not a finite float32 point; the rotation is refused", exact=False).first.is_visible()
+    session.wait_idle(10.0)
+    # Nothing lost: the cloud and its grounding are those of before, the rings back at rest.
+    assert state.cloud is cloud and state.result is result and state.is_current
+    assert np.asarray(_rings(session).wxyz) == pytest.approx([1.0, 0.0, 0.0, 0.0])
+    assert np.asarray(session.view.prediction.wxyz) == pytest.approx([1.0, 0.0, 0.0, 0.0])
+    page.screenshot(path=str(SHOTS / "turn_refused.png"))
 
 
 def _rings(session):
