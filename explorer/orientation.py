@@ -31,7 +31,8 @@ import viser.transforms as vtf
 from iag.errors import InputError
 from iag.orientation import check_rotation, check_up, rotate_points, to_y_up, up_to_y_rotation
 
-from explorer.state import CloudData, ExplorerState
+from explorer.inputs import CloudData
+from explorer.state import ExplorerState
 
 __all__ = ["Orientation", "CloudOrientation", "source_key", "quaternion_to_matrix", "describe", "ORIENTED"]
 

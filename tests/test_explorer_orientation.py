@@ -14,7 +14,9 @@ from iag.io import read_cloud_with_labels
 
 from explorer.catalog import DatasetCatalog
 from explorer.orientation import CloudOrientation, Orientation, describe, quaternion_to_matrix, source_key
-from explorer.state import ExplorerContext, ExplorerState, read_cloud_upload
+from explorer.context import ExplorerContext
+from explorer.state import ExplorerState
+from explorer.uploads import read_cloud_upload
 
 from test_explorer_state import build_small_checkpoint, build_tiny_tree
 

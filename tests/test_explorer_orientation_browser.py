@@ -13,6 +13,7 @@ import pytest
 from explorer.app import create_app
 from explorer.colors import heat_colors
 from explorer.orientation import ORIENTED, source_key
+from explorer.panels.orientation import turn_rings
 from explorer.scene import PREDICTION_CENTRE
 
 from test_explorer_browser import SHOTS, choose, drag, open_explorer, screen_position, shown_colours, wait_for, wait_settled
@@ -111,4 +112,4 @@ def test_a_turn_to_non_finite_points_is_refused_with_a_notification(app, page):
 
 
 def _rings(session):
-    return session.panel_data["turn_rings"]
+    return turn_rings(session)

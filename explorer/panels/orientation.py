@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from dataclasses import dataclass
 
 import viser
 
@@ -25,8 +26,9 @@ from explorer.orientation import CloudOrientation, describe
 from explorer.panels import user_event
 from explorer.scene import PREDICTION_CENTRE
 from explorer.session import ClientSession
+from explorer.studies.controller import study_state
 
-__all__ = ["build_orientation_panel", "cloud_orientation", "TURN_HANDLE"]
+__all__ = ["build_orientation_panel", "cloud_orientation", "turn_rings", "TurnRings", "TURN_HANDLE"]
 
 log = logging.getLogger(__name__)
 
@@ -34,12 +36,22 @@ TURN_HANDLE = "/turn"  # the scene name of the rotation rings
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 
 
+@dataclass(frozen=True)
+class TurnRings:
+    """The tab's rotation rings (a viser transform control), shared by type through the session."""
+
+    handle: viser.TransformControlsHandle
+
+
 def cloud_orientation(session: ClientSession) -> CloudOrientation:
     """The tab's :class:`CloudOrientation`, made on first use."""
-    found = session.panel_data.get("orientation")
-    if found is None:
-        found = session.panel_data["orientation"] = CloudOrientation(session.state)
-    return found
+    return session.shared(CloudOrientation, lambda: CloudOrientation(session.state))[0]
+
+
+def turn_rings(session: ClientSession) -> viser.TransformControlsHandle | None:
+    """The tab's rotation rings, or None before the Orientation panel is built."""
+    found = session.panel_data.get(TurnRings)
+    return found.handle if isinstance(found, TurnRings) else None
 
 
 def build_orientation_panel(gui: viser.GuiApi, session: ClientSession) -> None:
@@ -61,7 +73,7 @@ def build_orientation_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         TURN_HANDLE, scale=1.25, disable_axes=True, disable_sliders=True, depth_test=False,
         position=tuple(PREDICTION_CENTRE), visible=False,
     )
-    session.panel_data["turn_rings"] = rings
+    session.shared(TurnRings, lambda: TurnRings(rings))
 
     def change(action, failure: str) -> None:
         """Run an orientation change; on success re-ground, on failure say why (nothing changed)."""
@@ -111,8 +123,7 @@ def build_orientation_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
-        studies = session.panel_data.get("studies")
-        visible = bool(handle_shown.value) and state.prepared is not None and getattr(studies, "study", None) is None
+        visible = bool(handle_shown.value) and state.prepared is not None and study_state(session).study is None
         if rings.visible != visible:
             rings.visible = visible
         if not changes & {"cloud", "orientation"}:
