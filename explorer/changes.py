@@ -27,6 +27,7 @@ class Change(str, Enum):
     SELECTION = "selection"  # a row or column of phi
     STUDY = "study"  # the study on show
     LAYOUT = "layout"  # the study grid's columns
+    ORIENTATION = "orientation"  # the orientation controls (up axis, rotation rings), not the cloud
 
     def __str__(self) -> str:
         return self.value

@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 # Layers of iag, lowest first (a module may import from its layer and those before it).
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("iag.errors", "iag.constants", "iag.atomic", "iag.colours", "iag.corrupt", "iag.metrics", "iag.piad_files",
-     "iag.augment"),
+     "iag.augment", "iag.orientation"),
     ("iag.ops",),
     ("iag.backbones", "iag.modules", "iag.model", "iag.losses"),
     ("iag.checkpoint",),
@@ -31,7 +31,7 @@ LAYER_OF = {module: level for level, modules in enumerate(LAYERS) for module in 
 # What the explorer may import: the door (Grounder and its types) and the public readers, renders and studies.
 EXPLORER_MAY_USE = frozenset({
     "iag", "iag.constants", "iag.errors", "iag.inference", "iag.io", "iag.colours", "iag.render", "iag.studies",
-    "iag.corrupt", "iag.metrics", "iag.piad_files",
+    "iag.corrupt", "iag.metrics", "iag.piad_files", "iag.orientation",
 })
 
 

@@ -1,5 +1,6 @@
 """Point clouds from any supported file: PIAD point files, ``.xyz``/``.txt`` columns,
-``.npy``/``.npz`` arrays, and meshes or clouds trimesh reads (meshes are sampled).
+``.npy``/``.npz`` arrays, and meshes or clouds trimesh reads (meshes are sampled);
+``up="z"`` turns a z-up file y-up (:mod:`iag.orientation`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from iag.constants import NUM_POINTS
 from iag.errors import FileFormatError, IagError, InputError
 from iag.io.piad_points import DEFAULT_CLOUD_BYTES, _finite_float32, _first_bad_number, _looks_like_piad, _nonblank_rows, _parse_piad
 from iag.io.sources import Source, _decode_text, _read_bytes, _source_name, _suffix
+from iag.orientation import check_up, to_y_up
 
 
 MESH_SUFFIXES: tuple[str, ...] = (".ply", ".obj", ".off", ".stl", ".glb")
@@ -44,13 +46,14 @@ def read_cloud(
     seed: int = 0,
     name: str | None = None,
     max_bytes: int = DEFAULT_CLOUD_BYTES,
+    up: str = "y",
 ) -> np.ndarray:
     """Read the points ``[N, 3]`` (float32) of any supported cloud or mesh file.
 
     See :func:`read_cloud_with_labels`, which also returns a PIAD file's labels.
     """
     return read_cloud_with_labels(
-        source, max_points=max_points, mesh_samples=mesh_samples, seed=seed, name=name, max_bytes=max_bytes
+        source, max_points=max_points, mesh_samples=mesh_samples, seed=seed, name=name, max_bytes=max_bytes, up=up
     ).points
 
 
@@ -62,6 +65,7 @@ def read_cloud_with_labels(
     seed: int = 0,
     name: str | None = None,
     max_bytes: int = DEFAULT_CLOUD_BYTES,
+    up: str = "y",
 ) -> LoadedCloud:
     """Read a point cloud, keeping its labels when it is a PIAD point file.
 
@@ -73,6 +77,10 @@ def read_cloud_with_labels(
         seed: seed of the mesh sampling, so a mesh always gives the same cloud.
         name: how messages name the file.
         max_bytes: largest file accepted.
+        up: the file's up axis, ``"y"`` (PIAD's, the default) or ``"z"``
+            (most robotics and CAD tools); a z-up cloud is turned y-up by
+            ``(x, y, z) -> (x, z, -y)`` (:func:`iag.orientation.to_y_up`),
+            exactly, before anything else sees it.
 
     Formats, by suffix:
 
@@ -92,13 +100,16 @@ def read_cloud_with_labels(
 
     Returns:
         :class:`LoadedCloud`: ``points [N, 3]`` float32 in the file's own
-        units (not normalised), ``labels [N, 17]`` or None, the PIAD class or None.
+        units (not normalised), y-up, ``labels [N, 17]`` or None, the PIAD
+        class or None.
 
     Raises:
         FileFormatError: unknown suffix, unreadable or malformed file, a mesh
             too large, fewer than 3 or more than ``max_points`` points, NaN or
             infinite coordinates.
+        InputError: ``up`` is not ``"y"`` or ``"z"``.
     """
+    up = check_up(up)
     where = _source_name(source, name)
     suffix = _suffix(source, name)
     if suffix not in CLOUD_SUFFIXES:
@@ -119,7 +130,7 @@ def read_cloud_with_labels(
         points = _points_from_array(_load_npz(data, where, max_bytes), where)
     else:
         points = _load_mesh(data, suffix, where, mesh_samples=mesh_samples, seed=seed, max_points=max_points)
-    points = _check_points(points, where, max_points)
+    points = to_y_up(_check_points(points, where, max_points), up)
     return LoadedCloud(points=points, labels=labels, object_class=object_class)
 
 

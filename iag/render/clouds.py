@@ -18,6 +18,7 @@ from iag.colours import colour_map
 from iag.errors import InputError
 from iag.io import check_cloud
 from iag.ops import k_nearest
+from iag.orientation import from_y_up
 
 
 DEFAULT_VIEW = (20.0, -45.0)  # a three-quarter view from slightly above, as in the paper's figures
@@ -102,12 +103,8 @@ def _camera_basis(view: Sequence[float], up: str) -> np.ndarray:
     right = np.array([math.cos(a), 0.0, -math.sin(a)])
     screen_up = np.cross(toward, right)
     basis = np.stack([right, screen_up, toward])
-    if up == "y":
-        return basis
-    if up == "z":
-        # world (x, y, z) with z up plays the role of (x, z, -y) in the y-up frame
-        return basis[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])
-    raise InputError(f"up: {up!r}, expected 'y' or 'z'")
+    # Each row a direction of the y-up frame, taken back to the cloud's own frame.
+    return from_y_up(basis, up)
 
 
 def _neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
