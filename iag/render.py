@@ -37,6 +37,7 @@ from PIL import Image, ImageDraw
 
 from iag.atomic import atomic_path
 from iag.errors import InputError, OutputError
+from iag.figure_layout import GridText, draw_colorbar, draw_texts, layout_grid, new_figure, panel_axes, saving_fonts
 from iag.io import BoxPair
 
 __all__ = [
@@ -595,14 +596,12 @@ def render_grid(
         font_size: in points; None scales with ``panel_size``.
 
     Panel titles (``CloudPanel.title``, ``ImagePanel.title``) are written
-    under their panel. Returns a :class:`matplotlib.figure.Figure` bound to
-    an Agg canvas; save it with :func:`save_figure`.
+    under their panel. Text is placed by :func:`iag.figure_layout.layout_grid`:
+    long titles wrap (or give a shared ``(detail)`` to an empty row label) and
+    the figure grows to hold them, so no text overlaps another or a panel.
+    Returns a :class:`matplotlib.figure.Figure` bound to an Agg canvas; save
+    it with :func:`save_figure`.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
-    from matplotlib.figure import Figure
-
     rows = [list(row) for row in panels]
     if not rows or not rows[0]:
         raise InputError("panels: expected at least one row with at least one panel")
@@ -636,63 +635,24 @@ def render_grid(
         "back": back, "max_points": 50_000, "geometries": {},
     }
 
-    # Layout in pixels from the top left; every panel is size x size.
-    size = int(panel_size)
-    points_per_px = 72.0 / dpi
-    font = font_size or max(6.0, size / 18.0 * points_per_px * 1.4)
-    font_px = font / points_per_px
-    title_h = int(round(font_px * 1.6)) if any(_panel_title(p) for row in rows for p in row) else 0
-    header_h = int(round(font_px * 2.0))
-    left = int(round(font_px * 2.0)) if row_titles and any(row_titles) else gap
-    bar_w = int(round(max(10, size * 0.06))) if colorbar else 0
-    right = (gap * 3 + bar_w + int(round(font_px * 4.5))) if colorbar else gap
-    row_y = []
-    y = 0 if 0 in headers else gap
-    for r in range(n_rows):
-        if r in headers:
-            y += header_h if r == 0 else header_h - gap
-        row_y.append(y)
-        y += size + title_h + gap
-    fig_w = left + n_cols * size + (n_cols - 1) * gap + right
-    fig_h = y
-
-    fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor=back / 255.0)
-    FigureCanvasAgg(fig)
-    text_colour = "black"
-
-    def axes_at(x: float, y: float, w: float, h: float):
-        """Axes at pixel box (x from the left, y from the top)."""
-        return fig.add_axes((x / fig_w, 1 - (y + h) / fig_h, w / fig_w, h / fig_h))
-
-    def text_at(x: float, y: float, text: str, **kwargs) -> None:
-        fig.text(x / fig_w, 1 - y / fig_h, text, ha="center", va="center", color=text_colour, **kwargs)
-
+    # Where the panels and the text go: the layout engine shared by every paper-style figure.
+    layout = layout_grid(
+        GridText(n_rows, n_cols, headers, list(row_titles or [None] * n_rows),
+                 [[_panel_title(p) for p in row] for row in rows], colorbar_label if colorbar else None),
+        panel_size=int(panel_size), gap=int(gap), dpi=int(dpi), font_size=font_size,
+    )
+    size = layout.panel_size
+    fig = new_figure(layout, back / 255.0)
     for r, row in enumerate(rows):
-        y = row_y[r]
         for c, panel in enumerate(row):
-            x = left + c * (size + gap)
             pixels = _panel_pixels(panel, size, size, options, f"panels[{r}][{c}]")
-            ax = axes_at(x, y, size, size)
-            ax.set_axis_off()
+            ax = panel_axes(fig, layout, r, c)
             if pixels is not None:
                 ax.imshow(pixels, extent=(0, size, size, 0), interpolation="nearest", aspect="auto")
                 ax.set_xlim(0, size)
                 ax.set_ylim(size, 0)
-            title = _panel_title(panel)
-            if title:
-                text_at(x + size / 2, y + size + title_h * 0.5, title, fontsize=font * 0.85)
-            if r in headers and headers[r][c]:
-                text_at(x + size / 2, y - header_h * 0.5, headers[r][c], fontsize=font, fontweight="bold")
-        if row_titles and row_titles[r]:
-            text_at(left * 0.45, y + size / 2, row_titles[r], rotation=90, fontsize=font, fontweight="bold")
-    if colorbar:
-        first, last = row_y[0], row_y[-1] + size
-        bar_h = max((last - first) - size * 0.2, size * 0.5)
-        cax = axes_at(left + n_cols * (size + gap) + gap, first + ((last - first) - bar_h) / 2, bar_w, bar_h)
-        mappable = ScalarMappable(norm=Normalize(0.0, 1.0), cmap=_matplotlib_cmap(cmap))
-        bar = fig.colorbar(mappable, cax=cax)
-        bar.set_label(colorbar_label, fontsize=font * 0.85)
-        bar.ax.tick_params(labelsize=font * 0.75)
+    draw_texts(fig, layout)
+    draw_colorbar(fig, layout, _matplotlib_cmap(cmap))
     return fig
 
 
@@ -785,7 +745,7 @@ def save_figure(figure, path: str | Path) -> Path:
         raise InputError(f"{path}: expected a {', '.join(FIGURE_SUFFIXES)} file, got {suffix or 'no suffix'!r}")
     if path.is_dir():
         raise OutputError(f"{path}: is a folder, expected a file name")
-    with atomic_path(path) as tmp:
+    with atomic_path(path) as tmp, saving_fonts():
         figure.savefig(tmp, format=suffix[1:], dpi=figure.dpi, facecolor=figure.get_facecolor())
     return path
 

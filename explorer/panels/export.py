@@ -1,4 +1,4 @@
-"""Export what the scene shows: a figure (PNG), the coloured points (PLY) and the heatmaps (NPZ).
+"""Export what the scene shows: a figure (PNG, PDF or SVG), the coloured points (PLY) and the heatmaps (NPZ).
 
 "What is shown" is the study on show (:mod:`explorer.panels.studies`) or,
 without one, the main view: the image with its boxes, the prediction and the
@@ -9,7 +9,11 @@ comparison cloud. Two figure styles:
   colour bar), one column per copy as the grid lays them out, titled with
   the copies' labels; optionally the interaction image with its boxes above
   each cloud and a ground-truth row. The clouds are seen from the browser
-  camera's direction, or from a fixed view.
+  camera's direction, or from a fixed view. Text is placed by the layout
+  engine of ``iag-render`` (:mod:`iag.figure_layout`): full titles, wrapped
+  where long, never overlapping. The panel size is in screen pixels (100
+  dpi); 150 or 300 dpi renders the same figure with 1.5 or 3 times the
+  pixels.
 - ``browser view``: the browser's own render of the 3D view
   (``client.get_render``) on white, with a title and the colour bar.
 
@@ -27,14 +31,15 @@ import re
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from datetime import datetime
 
 import numpy as np
 import viser
-from PIL import Image
 
 from iag.constants import AFFORDANCES
 from iag.errors import IagError, InputError
+from iag.figure_layout import TextMeasure, figure_bytes, wrap_text
 from iag.io import BoxPair
 from iag.render import CloudPanel, ImagePanel, render_columns
 from iag.studies import StudyCell
@@ -48,8 +53,6 @@ from explorer.panels.studies import (
     cell_colours,
     format_seconds,
     grid_layout,
-    fit_titles,
-    lead_title,
     study_state,
 )
 from explorer.scene import COMPARE_CENTRE, PREDICTION_CENTRE
@@ -58,13 +61,19 @@ from explorer.state import ExplorerState
 
 __all__ = [
     "FIGURE_STYLES",
+    "FIGURE_FORMATS",
+    "RESOLUTIONS",
+    "PANEL_SIZES",
     "VIEWS",
+    "FigureOptions",
     "build_export_panel",
     "main_view",
     "shown",
     "view_of_camera",
     "paper_figure",
+    "export_figure",
     "figure_png",
+    "browser_figure",
     "browser_png",
     "ply_bytes",
     "npz_bytes",
@@ -74,6 +83,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 FIGURE_STYLES: tuple[str, ...] = ("paper style", "browser view")
+FIGURE_FORMATS: dict[str, str] = {"PNG": "png", "PDF": "pdf", "SVG": "svg"}  # the Format dropdown -> file type
+RESOLUTIONS: dict[str, int] = {"150 dpi": 150, "300 dpi": 300}
+PANEL_SIZES: tuple[int, ...] = tuple(range(120, 481, 40))  # the Panel size slider's values, screen pixels
+SCREEN_DPI = 100  # the panel size is in pixels at this many per inch
+_SUPERSAMPLE_UP_TO_PX = 720  # larger cloud panels are sharp enough without supersampling
 VIEWS: dict[str, tuple[float, float] | None] = {
     "the browser's camera": None,
     "three-quarter (20, -45)": (20.0, -45.0),
@@ -159,12 +173,15 @@ def paper_figure(
     truth_row: bool = False,
     columns: int | None = None,
     panel_size: int = 240,
+    dpi: int = SCREEN_DPI,
 ):
     """A figure of ``study`` in the paper's style (a matplotlib Figure, see :func:`iag.render.render_columns`).
 
-    One column per copy, titled with its label (shortened to fit, see
-    :func:`~explorer.panels.studies.fit_titles`) and captioned with its
-    prediction. Copies with their own image (one cloud, many images) have it
+    One column per copy, titled with its full label (wrapped, or its
+    ``(detail)`` moved to the row label, by :mod:`iag.figure_layout`) and
+    captioned with its prediction. ``panel_size`` is a panel's side in
+    screen pixels (:data:`SCREEN_DPI`); the figure has ``dpi / SCREEN_DPI``
+    times as many pixels at ``dpi``, with the same layout. Copies with their own image (one cloud, many images) have it
     above them; the study's one image stands left of the first band, or above
     every cloud with ``image_beside``. ``truth_row`` adds the ground truth
     under each prediction that has one (ground-truth copies are then left out).
@@ -199,26 +216,68 @@ def paper_figure(
     if depth > 1:
         row_titles = (["image"] if image_row else []) + ["prediction"] + (["ground truth"] if truth else [])
     width = columns or grid_layout(len(cells), thumbnails=image_row, lead=lead is not None).columns
-    limit = max(8, panel_size // 12)  # characters of a bold column title that fit over a panel
+    scale = dpi / SCREEN_DPI
+    pixels = int(round(panel_size * scale))
     return render_columns(
         samples,
         row_titles=row_titles,
-        column_titles=fit_titles([c.title for c in cells], limit),
+        column_titles=[c.title for c in cells],
         cols=width,
         lead=lead,
-        lead_title=lead_title(study.lead, limit) if lead is not None else "",
+        lead_title=_image_title(study.lead) if lead is not None else "",
         cmap=_render_cmap(colormap),
         view=view,
-        panel_size=panel_size,
+        panel_size=pixels,
+        gap=int(round(6 * scale)),
+        dpi=int(dpi),
+        supersample=2 if pixels <= _SUPERSAMPLE_UP_TO_PX else 1,
         colorbar_label="heatmap",
     )
 
 
+def _image_title(image) -> str:
+    """A dataset image as ``Class · affordance`` (what its long PIAD name says), any other by its name."""
+    if image.object_class and image.affordance:
+        return f"{image.object_class} · {image.affordance}"
+    return image.name
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    """What the Export tab's figure controls ask for (see :func:`export_figure`)."""
+
+    colormap: str = "grey-red"
+    view: tuple[float, float] = (20.0, -45.0)
+    image_beside: bool = False
+    truth_row: bool = False
+    columns: int | None = None  # the study grid's columns; None: automatic
+    panel_size: int = 240  # screen pixels, one of PANEL_SIZES
+    dpi: int = 150  # one of RESOLUTIONS
+    fmt: str = "png"  # one of FIGURE_FORMATS' values
+
+
+def export_figure(study: Study, options: FigureOptions) -> tuple[bytes, object]:
+    """The paper-style figure of ``study`` as the Export tab downloads it: ``(file bytes, the Figure)``."""
+    if options.dpi not in RESOLUTIONS.values():
+        raise InputError(f"resolution: {options.dpi} dpi, expected one of {', '.join(RESOLUTIONS)}")
+    figure = paper_figure(
+        study, colormap=options.colormap, view=options.view, image_beside=options.image_beside,
+        truth_row=options.truth_row, columns=options.columns, panel_size=options.panel_size, dpi=options.dpi,
+    )
+    return figure_bytes(figure, options.fmt), figure
+
+
+def figure_note(figure, fmt: str) -> str:
+    """``"PNG 1234x567 px, 300 dpi (4.1 x 1.9 in)"``: what was exported, for the panel."""
+    inches = figure.get_size_inches()
+    width, height = (int(round(v * figure.dpi)) for v in inches)
+    size = f"{width}x{height} px, {figure.dpi:.0f} dpi" if fmt == "png" else f"{figure.dpi:.0f} dpi images"
+    return f"{fmt.upper()} {size} ({inches[0]:.1f} x {inches[1]:.1f} in)"
+
+
 def figure_png(figure) -> bytes:
     """The figure as PNG bytes, at its own pixel size."""
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=figure.dpi, facecolor=figure.get_facecolor())
-    return buffer.getvalue()
+    return figure_bytes(figure, "png")
 
 
 def _crop_to_content(pixels: np.ndarray, margin: int = 24) -> np.ndarray:
@@ -233,8 +292,13 @@ def _crop_to_content(pixels: np.ndarray, margin: int = 24) -> np.ndarray:
 
 
 def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red", *, crop: bool = True) -> bytes:
+    """:func:`browser_figure` as PNG bytes."""
+    return figure_png(browser_figure(render, title, colormap, crop=crop))
+
+
+def browser_figure(render: np.ndarray, title: str, colormap: str = "grey-red", *, crop: bool = True):
     """The browser's render ``[H, W, 3 or 4]`` uint8 (transparent: white), cut to its content
-    (``crop``), with ``title`` above and the colour bar below."""
+    (``crop``), with ``title`` above and the colour bar below, as a matplotlib Figure."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
@@ -253,21 +317,25 @@ def browser_png(render: np.ndarray, title: str, colormap: str = "grey-red", *, c
         pixels = np.pad(pixels, ((0, 0), (pad // 2, pad - pad // 2), (0, 0)), constant_values=255)
     height, width = pixels.shape[:2]
     dpi = 100
-    head, foot = BROWSER_HEAD_PX, BROWSER_FOOT_PX
+    # A long title wraps (as a paper-style one does), and the head grows to hold it.
+    measure = TextMeasure(dpi)
+    title = "\n".join(wrap_text(title, width - 24, 11, measure))
+    head, foot = max(BROWSER_HEAD_PX, int(round(measure.size(title, 11)[1] + 16))), BROWSER_FOOT_PX
     total = height + head + foot
     figure = Figure(figsize=(width / dpi, total / dpi), dpi=dpi, facecolor="white")
     FigureCanvasAgg(figure)
     axes = figure.add_axes((0.0, foot / total, 1.0, height / total))
     axes.imshow(pixels, interpolation="nearest", aspect="auto")
     axes.set_axis_off()
-    figure.text(0.5, 1.0 - head / 2 / total, title, ha="center", va="center", fontsize=11)
+    figure.text(0.5, 1.0 - head / 2 / total, title, ha="center", va="center", multialignment="center", fontsize=11,
+                parse_math=False)
     bar_w = min(0.6, 360.0 / width)
-    cax = figure.add_axes(((1.0 - bar_w) / 2, 40.0 / total, bar_w, 12.0 / total))
+    cax = figure.add_axes(((1.0 - bar_w) / 2, 44.0 / total, bar_w, 12.0 / total))  # its label clear of the edge
     ramp = ListedColormap(heat_colors(np.linspace(0.0, 1.0, 256), colormap) / 255.0)
     bar = figure.colorbar(ScalarMappable(norm=Normalize(0.0, 1.0), cmap=ramp), cax=cax, orientation="horizontal")
     bar.set_label("heatmap", fontsize=9)
     bar.ax.tick_params(labelsize=8)
-    return figure_png(figure)
+    return figure
 
 
 # --------------------------------------------------------------------- points and heatmaps
@@ -373,10 +441,17 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         style = gui.add_dropdown(
             "Figure", FIGURE_STYLES, hint="paper style: drawn on the server; browser view: this tab's 3D view"
         )
+        file_format = gui.add_dropdown("Format", tuple(FIGURE_FORMATS), hint="PNG, or PDF / SVG with vector text")
+        resolution = gui.add_dropdown(
+            "Resolution", tuple(RESOLUTIONS), hint="paper style: pixels per inch of the clouds and images (the layout stays)"
+        )
         view = gui.add_dropdown("View", tuple(VIEWS), hint="paper style: the direction the clouds are seen from")
         beside = gui.add_checkbox("Image beside each cloud", False, hint="paper style: the image with its boxes above each cloud")
         truth = gui.add_checkbox("Ground-truth row", False, hint="paper style: the truth under each prediction that has one")
-        size = gui.add_slider("Panel size (px)", 120, 480, 40, 240)
+        size = gui.add_slider(
+            "Panel size (px)", PANEL_SIZES[0], PANEL_SIZES[-1], PANEL_SIZES[1] - PANEL_SIZES[0], 240,
+            hint="paper style: a panel's side on screen (100 dpi); the file has resolution / 100 times the pixels",
+        )
         figure_button = gui.add_button("Export figure", icon=viser.Icon.DOWNLOAD)
         ply_button = gui.add_button("Export .ply (coloured points)", icon=viser.Icon.FILE_DOWNLOAD)
         npz_button = gui.add_button("Export .npz (heatmaps)", icon=viser.Icon.FILE_DOWNLOAD)
@@ -392,23 +467,26 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         except Exception:  # the browser has not reported its camera yet
             return (20.0, -45.0)
 
-    def figure_bytes() -> tuple[bytes, str, str]:
+    def figure_file() -> tuple[bytes, str, str, str]:
         study, _, _ = shown(session)
+        fmt = FIGURE_FORMATS[file_format.value]
         if style.value == "paper style":
             studies = study_state(session)
-            columns = studies.columns if studies.study is not None else None
-            figure = paper_figure(
-                study, colormap=state.colormap, view=chosen_view(), image_beside=bool(beside.value),
-                truth_row=bool(truth.value), columns=columns, panel_size=int(size.value),
+            options = FigureOptions(
+                colormap=state.colormap, view=chosen_view(), image_beside=bool(beside.value), truth_row=bool(truth.value),
+                columns=studies.columns if studies.study is not None else None, panel_size=int(size.value),
+                dpi=RESOLUTIONS[resolution.value], fmt=fmt,
             )
-            return figure_png(figure), "paper style", study.kind
+            content, figure = export_figure(study, options)
+            return content, fmt, f"paper style, {figure_note(figure, fmt)}", study.kind
         camera = client.camera
         width, height = int(camera.image_width), int(camera.image_height)
         if width < 16 or height < 16:
             raise InputError("browser view: this tab has not reported the size of its 3D view yet")
         render = client.get_render(height, width, transport_format="png", timeout=_RENDER_TIMEOUT_S)
         title = study.title + (f" · model {study.model}" if study.model else "")
-        return browser_png(render, title, state.colormap), "browser view", study.kind
+        figure = browser_figure(render, title, state.colormap)
+        return figure_bytes(figure, fmt), fmt, f"browser view, {figure_note(figure, fmt)}", study.kind
 
     def export(what: str, make) -> None:
         # GUI callbacks run in a worker thread, so waiting for the browser's render here is fine.
@@ -433,10 +511,8 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     # Each returns (bytes, suffix, a note for the panel, the kind of view exported).
     def make_figure() -> tuple[bytes, str, str, str]:
-        content, note, kind = figure_bytes()
-        with Image.open(io.BytesIO(content)) as decoded:
-            note = f"{note}, {decoded.width}x{decoded.height} px"
-        return content, ".png", note, kind
+        content, fmt, note, kind = figure_file()
+        return content, f".{fmt}", note, kind
 
     def make_ply() -> tuple[bytes, str, str, str]:
         study, positions, colours = shown(session)
