@@ -20,8 +20,9 @@ on the points, without writing code. Features:
 - studies: one image against many clouds, one cloud through many images,
   robustness to rotation / partialness / jitter / dropout, several models
   side by side (repeat ``--checkpoint``);
-- export: a paper-style PNG (or the browser's view), ``.ply`` with colours
-  and ``.npz`` heatmaps of what is shown, sent as downloads;
+- export: a paper-style PNG, PDF or SVG at 150 or 300 dpi (or the browser's
+  view), ``.ply`` with colours and ``.npz`` heatmaps of what is shown, sent
+  as downloads;
 - every browser tab has its own state, GUI and scene.
 
 ``iag-explore`` with no arguments opens the bundled SynthPIAD and its model

@@ -8,10 +8,12 @@ saved file shows, and the figure grows to hold its text instead of clipping
 it. The rules, in order:
 
 1. A column title is wrapped onto as many lines as it needs, each no wider
-   than its panel. Lines break after spaces, ``_``, ``/`` and ``·``, after
-   ``-``, ``.``, ``:`` or ``,`` when a letter follows (so ``0.5`` stays
-   whole) and before ``(``; a piece that is still too wide is cut between
-   characters. The header band above a row is as tall as its tallest title.
+   than its panel. Lines break at spaces; a word wider than a line breaks
+   after ``_``, ``/`` and ``·``, after ``-``, ``.``, ``:`` or ``,`` when a
+   letter follows (so ``0.5`` stays whole) and before ``(``; a piece that is
+   still too wide is cut between characters. The lines are balanced (no lone
+   last character). The header band above a row is as tall as its tallest
+   title.
 2. A title ``"head (detail)"`` too wide for one line gives its detail to
    the row label when that row has none and every title of the header that
    has a detail has the same one (``"prediction (demo_model)"`` becomes the
@@ -21,8 +23,8 @@ it. The rules, in order:
    height; the left margin is as wide as the widest.
 4. Captions under panels wrap like titles; the band under a row is as tall
    as its tallest caption.
-5. The colour bar's tick labels and its label are measured, and the right
-   margin holds them.
+5. The colour bar (at most 1.6 panels tall, centred on the rows) has its
+   tick labels and its label measured, and the right margin holds them.
 
 No two texts then share a pixel, and none reaches outside the figure, at any
 panel size (the tests check this from the drawn figure's text extents).
@@ -91,27 +93,62 @@ class TextMeasure:
         return self._cache[key]
 
     def width(self, text: str, points: float, bold: bool = False) -> float:
-        return self.size(text, points, bold)[0]
+        """Width in pixels of one line of ``text`` (the renderer's own metrics, as a Text's extent has)."""
+        key = (text, round(points, 3), bold, "width")
+        if key not in self._cache:
+            from matplotlib.font_manager import FontProperties
+
+            properties = FontProperties(size=points, weight="bold" if bold else "normal")
+            self._cache[key] = (float(self._renderer.get_text_width_height_descent(text, properties, ismath=False)[0]), 0.0)
+        return self._cache[key][0]
 
 
 def wrap_text(text: str, width: float, points: float, measure: TextMeasure, bold: bool = False) -> list[str]:
     """``text`` as lines no wider than ``width`` pixels (rule 1 of the module docstring).
 
-    Every character of ``text`` is kept, except spaces where a line breaks;
-    an empty text gives no lines.
+    Words (split at spaces) stay whole where they fit a line; only a word
+    wider than a line breaks at its ``_``, ``/``, ``-``, ``.`` or ``(``, and
+    a piece wider than a line between characters. Of the wrappings with the
+    fewest lines, the one with the narrowest longest line is taken, so a
+    title does not end in a lone ``9``. Every character of ``text`` is kept,
+    except spaces where a line breaks; an empty text gives no lines.
     """
     text = " ".join(str(text).split())
     if not text:
         return []
     if measure.width(text, points, bold) <= width:
         return [text]
+    words: list[str] = []
+    for word in re.split(r"(?<= )", text):
+        if words and not any(ch.isalnum() for ch in word):
+            words[-1] += word  # a lone separator ("·", "-", "|") ends its line, never starts one
+        else:
+            words.append(word)
+    pieces = []
+    for word in words:
+        pieces += [word] if measure.width(word.rstrip(), points, bold) <= width else _BREAK.split(word)
+    lines, cuts = _greedy(pieces, width, points, measure, bold)
+    # Balance: the narrowest width that keeps as many lines and as few cuts inside pieces.
+    low, high = 0.0, float(width)
+    for _ in range(10):
+        middle = (low + high) / 2
+        trial, trial_cuts = _greedy(pieces, middle, points, measure, bold)
+        if len(trial) == len(lines) and trial_cuts <= cuts:
+            high = middle
+        else:
+            low = middle
+    return _greedy(pieces, high, points, measure, bold)[0]
+
+
+def _greedy(pieces: list[str], width: float, points: float, measure: TextMeasure, bold: bool) -> tuple[list[str], int]:
+    """Pieces packed into lines of at most ``width`` pixels, first fit; and how many cuts inside a piece it took."""
 
     def fits(part: str) -> bool:
         return measure.width(part.rstrip(), points, bold) <= width
 
     lines: list[str] = []
-    line = ""
-    for piece in _BREAK.split(text):
+    line, cuts = "", 0
+    for piece in pieces:
         if fits(line + piece):
             line += piece
             continue
@@ -126,9 +163,10 @@ def wrap_text(text: str, width: float, points: float, measure: TextMeasure, bold
                 low, high = (middle, high) if fits(line[:middle]) else (low, middle - 1)
             lines.append(line[:low].rstrip())
             line = line[low:].lstrip()
+            cuts += 1
     if line.strip():
         lines.append(line.rstrip())
-    return lines
+    return lines, cuts
 
 
 def split_detail(title: str) -> tuple[str, str | None]:
@@ -271,7 +309,7 @@ def layout_grid(text: GridText, *, panel_size: int, gap: int = 6, dpi: int = 100
     right = gap
     if text.colorbar_label is not None:
         first, last = row_y[0], row_y[-1] + size
-        bar_h = int(round(max((last - first) - size * 0.2, size * 0.5)))
+        bar_h = int(round(min(max((last - first) - size * 0.2, size * 0.5), size * 1.6)))  # at most 1.6 panels
         bar_w = int(round(max(10, size * 0.06)))
         bar_x = left + grid_w + 2 * gap + int(round(pad))
         bar_y = int(round(first + ((last - first) - bar_h) / 2))

@@ -87,7 +87,7 @@ FIGURE_FORMATS: dict[str, str] = {"PNG": "png", "PDF": "pdf", "SVG": "svg"}  # t
 RESOLUTIONS: dict[str, int] = {"150 dpi": 150, "300 dpi": 300}
 PANEL_SIZES: tuple[int, ...] = tuple(range(120, 481, 40))  # the Panel size slider's values, screen pixels
 SCREEN_DPI = 100  # the panel size is in pixels at this many per inch
-_SUPERSAMPLE_UP_TO_PX = 720  # larger cloud panels are sharp enough without supersampling
+_SUPERSAMPLE_UP_TO_PX = 480  # larger cloud panels are sharp enough without supersampling (and 4x cheaper)
 VIEWS: dict[str, tuple[float, float] | None] = {
     "the browser's camera": None,
     "three-quarter (20, -45)": (20.0, -45.0),
