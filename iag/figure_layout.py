@@ -58,7 +58,6 @@ __all__ = [
 
 FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
 
-_LINE_SPACING = 1.2  # matplotlib's default for multi-line text
 _PAD = 0.35  # space between a text and what it labels, in font heights
 _TICK_POINTS = 3.5 + 3.5  # matplotlib's default tick length + tick label pad, in points
 _LABEL_PAD_POINTS = 4.0  # the colour bar label's default pad, in points
@@ -252,20 +251,22 @@ def layout_grid(text: GridText, *, panel_size: int, gap: int = 6, dpi: int = 100
     px_per_point = dpi / 72.0
     font = float(font_size) if font_size else max(6.0, size / 18.0 / px_per_point * 1.4)
     caption_font, bar_font = font * 0.85, font * 0.85
-    line_px = font * px_per_point * _LINE_SPACING
     pad = max(2.0, _PAD * font * px_per_point)
 
-    # Rule 2: a shared detail of over-long titles moves to an empty row label.
     headers = {int(r): [str(t or "") for t in titles] for r, titles in text.headers.items()}
-    row_labels = [str(t) if t else None for t in text.row_labels]
     for r, titles in headers.items():
-        if row_labels[r]:
-            continue
-        details = {split_detail(t)[1] for t in titles if split_detail(t)[1]}
-        too_wide = any(split_detail(t)[1] and measure.width(t, font, True) > size for t in titles)
-        if len(details) == 1 and too_wide:
-            row_labels[r] = details.pop()
-            headers[r] = [split_detail(t)[0] for t in titles]
+        if not 0 <= r < rows or len(titles) != columns:
+            raise InputError(f"headers: row {r} with {len(titles)} titles, expected rows 0..{rows - 1} of {columns}")
+    row_labels = [str(t) if t else None for t in text.row_labels]
+    # Rule 2: a shared detail of over-long titles moves to the empty row labels, alike in every band.
+    with_detail = {r for r, titles in headers.items() if any(split_detail(t)[1] for t in titles)}
+    details = {split_detail(t)[1] for r in with_detail for t in headers[r]} - {None}
+    too_wide = any(split_detail(t)[1] and measure.width(t, font, True) > size for r in with_detail for t in headers[r])
+    if len(details) == 1 and too_wide and not any(row_labels[r] for r in with_detail):
+        detail = details.pop()
+        for r in with_detail:
+            row_labels[r] = detail
+            headers[r] = [split_detail(t)[0] for t in headers[r]]
 
     def block(lines: list[str], points: float, bold: bool) -> float:
         return measure.size("\n".join(lines), points, bold)[1] if lines else 0.0

@@ -17,11 +17,18 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from iag.atomic import atomic_path  # noqa: E402
 from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, _first_sample, open_context  # noqa: E402
 from explorer.panels.compare import compare_values  # noqa: E402
-from explorer.panels.export import PANEL_SIZES, RESOLUTIONS, FigureOptions, export_figure, figure_note, main_view  # noqa: E402
+from explorer.panels.export import (  # noqa: E402
+    PANEL_SIZES,
+    RESOLUTIONS,
+    FigureOptions,
+    export_figure,
+    figure_note,
+    main_view,
+)
 from explorer.state import ExplorerState  # noqa: E402
+from iag.atomic import atomic_path  # noqa: E402
 
 
 def main() -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import re
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,15 @@ def test_many_clouds_grid_then_exports(app, page):
     figure = np.asarray(Image.open(io.BytesIO(content)).convert("RGB"))
     np.testing.assert_array_equal(figure[0, 0], [255, 255, 255])
     assert ((figure[:, :, 0].astype(int) - figure[:, :, 1]) > 60).mean() > 0.01  # red on the clouds
+    # The same figure as SVG, then as PDF at 300 dpi: the file type follows the Format dropdown.
+    choose(page, "Format", "SVG")
+    name, content = download(page, "Export figure")
+    assert name.endswith(".svg") and ET.fromstring(content).tag == "{http://www.w3.org/2000/svg}svg"
+    choose(page, "Format", "PDF")
+    choose(page, "Resolution", "300 dpi")
+    name, content = download(page, "Export figure")
+    assert name.endswith(".pdf") and content.startswith(b"%PDF-") and content.rstrip().endswith(b"%%EOF")
+    choose(page, "Format", "PNG")
 
     page.get_by_role("combobox", name="Figure", exact=True).click()
     page.get_by_role("option", name="browser view", exact=True).click()

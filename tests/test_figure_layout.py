@@ -24,12 +24,6 @@ import pytest
 from matplotlib.text import Text
 from PIL import Image
 
-import iag
-from iag import render
-from iag.errors import InputError
-from iag.figure_layout import GridText, TextMeasure, figure_bytes, layout_grid, split_detail, wrap_text
-from iag.inference import Grounder
-
 from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, _first_sample, open_context
 from explorer.panels.compare import compare_values
 from explorer.panels.export import (
@@ -42,6 +36,17 @@ from explorer.panels.export import (
 )
 from explorer.panels.studies import ManyClouds, ManyImages, choose_clouds, run_study
 from explorer.state import ExplorerContext, ExplorerState
+from iag import render
+from iag.errors import InputError
+from iag.figure_layout import (
+    GridText,
+    TextMeasure,
+    figure_bytes,
+    layout_grid,
+    split_detail,
+    wrap_text,
+)
+from iag.inference import Grounder
 
 pytestmark = pytest.mark.usefixtures("app_threads")
 
