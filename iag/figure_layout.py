@@ -32,9 +32,11 @@ panel size (the tests check this from the drawn figure's text extents).
 
 from __future__ import annotations
 
+import contextlib
 import io
 import re
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 from iag.errors import InputError
@@ -66,6 +68,7 @@ _TICKS = ("0.0", "0.2", "0.4", "0.6", "0.8", "1.0")
 # Break opportunities: after spaces, "_", "/" and "·"; after "-", ".", ":", "," before a letter; before "(".
 _BREAK = re.compile(r"(?<=[\s_/\u00b7])(?=\S)|(?<=[-.:,;])(?=[^\s\d])|(?<=[^\s(])(?=\()")
 _DETAIL = re.compile(r"^(?P<head>.*\S)\s*\((?P<detail>[^()]+)\)$")
+_SAVING = threading.Lock()  # serialises saving_fonts (matplotlib's settings are process-wide)
 
 
 class TextMeasure:
@@ -375,11 +378,17 @@ def draw_colorbar(figure, layout: GridLayout, cmap) -> None:
     bar.outline.set_linewidth(0.6)
 
 
-def saving_fonts():
-    """A context in which ``savefig`` embeds fonts as :func:`figure_bytes` says (TrueType in PDFs)."""
+@contextlib.contextmanager
+def saving_fonts() -> Iterator[None]:
+    """A context in which ``savefig`` embeds fonts as :func:`figure_bytes` says (TrueType in PDFs).
+
+    matplotlib reads these from its global settings while saving, so the
+    settings are changed (and restored) by one thread at a time.
+    """
     from matplotlib import rc_context
 
-    return rc_context({"pdf.fonttype": 42, "svg.fonttype": "path"})
+    with _SAVING, rc_context({"pdf.fonttype": 42, "svg.fonttype": "path"}):
+        yield
 
 
 def figure_bytes(figure, fmt: str) -> bytes:

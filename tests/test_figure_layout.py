@@ -203,6 +203,16 @@ def test_render_columns_with_long_names_is_clear(panel_size, dpi):
     assert sizes == {(panel_size, panel_size)}
 
 
+def test_names_are_drawn_as_given_never_as_maths():
+    # An upload's name is text: "$...$" is not typeset, a line break in it is a space.
+    name = "scan_$x^2$_v1\n.ply"
+    figure = render.render_grid([[render.ImagePanel(solid((9, 9, 9)), title=name)]], column_titles=[f"{name} (m)"],
+                                panel_size=SMALLEST)
+    texts = [text for text, _ in drawn_texts(figure)]
+    assert any("$x^2$" in t for t in texts) and all("\n.ply" not in t for t in texts)
+    assert_clear(figure)
+
+
 # ------------------------------------------------------------------ the explorer's exports
 
 
@@ -278,6 +288,16 @@ def test_study_grid_export_with_long_names_is_clear(bundled, panel_size, kind):
     for name in LONG_NAMES[: len(study.cells)]:
         assert squeezed(name) in shown, name
     assert squeezed(LONG_CAPTION) in shown
+
+
+def test_an_export_too_large_is_refused_before_drawing(bundled):
+    state = state_on(bundled)
+    clouds = choose_clouds(bundled.catalog, "other classes", state.cloud.object_class, 5)
+    study = run_study(ManyClouds(tuple(clouds)), bundled, state)
+    many = dataclasses.replace(study, cells=study.cells * 4)  # 20 copies, 6 to a band
+    options = FigureOptions(panel_size=LARGEST, dpi=300, truth_row=True, image_beside=True)
+    with pytest.raises(InputError, match=r"figure: \d+ x 6 panels of 1440 px would exceed 64 megapixels"):
+        export_figure(many, options)
 
 
 @needs_assets

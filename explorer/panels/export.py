@@ -64,6 +64,7 @@ __all__ = [
     "FIGURE_FORMATS",
     "RESOLUTIONS",
     "PANEL_SIZES",
+    "MAX_FIGURE_PIXELS",
     "VIEWS",
     "FigureOptions",
     "build_export_panel",
@@ -87,6 +88,7 @@ FIGURE_FORMATS: dict[str, str] = {"PNG": "png", "PDF": "pdf", "SVG": "svg"}  # t
 RESOLUTIONS: dict[str, int] = {"150 dpi": 150, "300 dpi": 300}
 PANEL_SIZES: tuple[int, ...] = tuple(range(120, 481, 40))  # the Panel size slider's values, screen pixels
 SCREEN_DPI = 100  # the panel size is in pixels at this many per inch
+MAX_FIGURE_PIXELS = 64_000_000  # bounds an export's memory (the canvas alone is 4 bytes a pixel)
 _SUPERSAMPLE_UP_TO_PX = 480  # larger cloud panels are sharp enough without supersampling (and 4x cheaper)
 VIEWS: dict[str, tuple[float, float] | None] = {
     "the browser's camera": None,
@@ -218,6 +220,13 @@ def paper_figure(
     width = columns or grid_layout(len(cells), thumbnails=image_row, lead=lead is not None).columns
     scale = dpi / SCREEN_DPI
     pixels = int(round(panel_size * scale))
+    grid_rows, grid_columns = math.ceil(len(samples) / min(width, len(samples))) * depth, min(width, len(samples))
+    grid_columns += lead is not None
+    if grid_rows * grid_columns * pixels * pixels > MAX_FIGURE_PIXELS:  # the panels alone, before any text
+        raise InputError(
+            f"figure: {grid_rows} x {grid_columns} panels of {pixels} px would exceed "
+            f"{MAX_FIGURE_PIXELS / 1e6:.0f} megapixels; choose a smaller panel size or resolution"
+        )
     return render_columns(
         samples,
         row_titles=row_titles,
