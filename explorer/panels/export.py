@@ -61,7 +61,7 @@ from explorer.state import ExplorerState
 
 __all__ = [
     "FIGURE_STYLES",
-    "FIGURE_FORMATS",
+    "FORMAT_CHOICES",
     "RESOLUTIONS",
     "PANEL_SIZES",
     "MAX_FIGURE_PIXELS",
@@ -84,7 +84,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 FIGURE_STYLES: tuple[str, ...] = ("paper style", "browser view")
-FIGURE_FORMATS: dict[str, str] = {"PNG": "png", "PDF": "pdf", "SVG": "svg"}  # the Format dropdown -> file type
+FORMAT_CHOICES: dict[str, str] = {"PNG": "png", "PDF": "pdf", "SVG": "svg"}  # the Format dropdown -> file type
 RESOLUTIONS: dict[str, int] = {"150 dpi": 150, "300 dpi": 300}
 PANEL_SIZES: tuple[int, ...] = tuple(range(120, 481, 40))  # the Panel size slider's values, screen pixels
 SCREEN_DPI = 100  # the panel size is in pixels at this many per inch
@@ -181,12 +181,17 @@ def paper_figure(
 
     One column per copy, titled with its full label (wrapped, or its
     ``(detail)`` moved to the row label, by :mod:`iag.figure_layout`) and
-    captioned with its prediction. ``panel_size`` is a panel's side in
-    screen pixels (:data:`SCREEN_DPI`); the figure has ``dpi / SCREEN_DPI``
-    times as many pixels at ``dpi``, with the same layout. Copies with their own image (one cloud, many images) have it
-    above them; the study's one image stands left of the first band, or above
-    every cloud with ``image_beside``. ``truth_row`` adds the ground truth
+    captioned with its prediction. Copies with their own image (one cloud,
+    many images) have it above them; the study's one image stands left of
+    the first band, or above every cloud with ``image_beside``. ``truth_row`` adds the ground truth
     under each prediction that has one (ground-truth copies are then left out).
+    ``panel_size`` is a panel's side in screen pixels (:data:`SCREEN_DPI`);
+    at ``dpi`` the figure has ``dpi / SCREEN_DPI`` times the pixels, laid out
+    the same.
+
+    Raises:
+        InputError: nothing to draw, or panels of more than
+            :data:`MAX_FIGURE_PIXELS` in all.
     """
     cells = [c for c in study.cells if not (truth_row and c.shows == "ground truth")]
     if not cells:
@@ -220,8 +225,8 @@ def paper_figure(
     width = columns or grid_layout(len(cells), thumbnails=image_row, lead=lead is not None).columns
     scale = dpi / SCREEN_DPI
     pixels = int(round(panel_size * scale))
-    grid_rows, grid_columns = math.ceil(len(samples) / min(width, len(samples))) * depth, min(width, len(samples))
-    grid_columns += lead is not None
+    band = min(width, len(samples))  # samples a band, as render_columns lays them out
+    grid_rows, grid_columns = math.ceil(len(samples) / band) * depth, band + (lead is not None)
     if grid_rows * grid_columns * pixels * pixels > MAX_FIGURE_PIXELS:  # the panels alone, before any text
         raise InputError(
             f"figure: {grid_rows} x {grid_columns} panels of {pixels} px would exceed "
@@ -262,7 +267,7 @@ class FigureOptions:
     columns: int | None = None  # the study grid's columns; None: automatic
     panel_size: int = 240  # screen pixels, one of PANEL_SIZES
     dpi: int = 150  # one of RESOLUTIONS
-    fmt: str = "png"  # one of FIGURE_FORMATS' values
+    fmt: str = "png"  # one of FORMAT_CHOICES' values
 
 
 def export_figure(study: Study, options: FigureOptions) -> tuple[bytes, object]:
@@ -450,7 +455,7 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         style = gui.add_dropdown(
             "Figure", FIGURE_STYLES, hint="paper style: drawn on the server; browser view: this tab's 3D view"
         )
-        file_format = gui.add_dropdown("Format", tuple(FIGURE_FORMATS), hint="PNG, or PDF / SVG with vector text")
+        file_format = gui.add_dropdown("Format", tuple(FORMAT_CHOICES), hint="PNG, or PDF / SVG with vector text")
         resolution = gui.add_dropdown(
             "Resolution", tuple(RESOLUTIONS), hint="paper style: pixels per inch of the clouds and images (the layout stays)"
         )
@@ -478,7 +483,7 @@ def build_export_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     def figure_file() -> tuple[bytes, str, str, str]:
         study, _, _ = shown(session)
-        fmt = FIGURE_FORMATS[file_format.value]
+        fmt = FORMAT_CHOICES[file_format.value]
         if style.value == "paper style":
             studies = study_state(session)
             options = FigureOptions(
