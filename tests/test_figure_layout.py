@@ -1,4 +1,4 @@
-"""Paper-style figures laid out by iag.figure_layout, checked on the drawn figure.
+"""Paper-style figures laid out by iag.render.layout, checked on the drawn figure.
 
 Every check reads matplotlib's own text extents (``get_window_extent`` with
 the canvas renderer after a draw): no two texts intersect, no text covers a
@@ -34,18 +34,13 @@ from explorer.panels.export import (
     export_figure,
     main_view,
 )
-from explorer.panels.studies import ManyClouds, ManyImages, choose_clouds, run_study
-from explorer.state import ExplorerContext, ExplorerState
+from explorer.context import ExplorerContext
+from explorer.state import ExplorerState
+from explorer.studies import ManyClouds, ManyImages, choose_clouds, run_study
 from iag import render
 from iag.errors import InputError
-from iag.figure_layout import (
-    GridText,
-    TextMeasure,
-    figure_bytes,
-    layout_grid,
-    split_detail,
-    wrap_text,
-)
+from iag.render.layout import GridText, TextMeasure, layout_grid, split_detail, wrap_text
+from iag.render.output import figure_bytes
 from iag.inference import Grounder
 
 pytestmark = pytest.mark.usefixtures("app_threads")

@@ -32,17 +32,13 @@ panel size (the tests check this from the drawn figure's text extents).
 
 from __future__ import annotations
 
-import contextlib
-import io
 import re
-import threading
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from iag.errors import InputError
 
 __all__ = [
-    "FIGURE_FORMATS",
     "TextBox",
     "GridText",
     "GridLayout",
@@ -54,11 +50,7 @@ __all__ = [
     "panel_axes",
     "draw_texts",
     "draw_colorbar",
-    "saving_fonts",
-    "figure_bytes",
 ]
-
-FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
 
 _PAD = 0.35  # space between a text and what it labels, in font heights
 _TICK_POINTS = 3.5 + 3.5  # matplotlib's default tick length + tick label pad, in points
@@ -68,7 +60,6 @@ _TICKS = ("0.0", "0.2", "0.4", "0.6", "0.8", "1.0")
 # Break opportunities: after spaces, "_", "/" and "·"; after "-", ".", ":", "," before a letter; before "(".
 _BREAK = re.compile(r"(?<=[\s_/\u00b7])(?=\S)|(?<=[-.:,;])(?=[^\s\d])|(?<=[^\s(])(?=\()")
 _DETAIL = re.compile(r"^(?P<head>.*\S)\s*\((?P<detail>[^()]+)\)$")
-_SAVING = threading.Lock()  # serialises saving_fonts (matplotlib's settings are process-wide)
 
 
 class TextMeasure:
@@ -376,32 +367,3 @@ def draw_colorbar(figure, layout: GridLayout, cmap) -> None:
     bar.set_label(layout.colorbar_label, fontsize=layout.colorbar_points, labelpad=_LABEL_PAD_POINTS, parse_math=False)
     bar.ax.tick_params(labelsize=layout.colorbar_points * 0.88)
     bar.outline.set_linewidth(0.6)
-
-
-@contextlib.contextmanager
-def saving_fonts() -> Iterator[None]:
-    """A context in which ``savefig`` embeds fonts as :func:`figure_bytes` says (TrueType in PDFs).
-
-    matplotlib reads these from its global settings while saving, so the
-    settings are changed (and restored) by one thread at a time.
-    """
-    from matplotlib import rc_context
-
-    with _SAVING, rc_context({"pdf.fonttype": 42, "svg.fonttype": "path"}):
-        yield
-
-
-def figure_bytes(figure, fmt: str) -> bytes:
-    """``figure`` as ``"png"``, ``"pdf"`` or ``"svg"`` bytes at its own dpi (PNG: its exact pixel size).
-
-    PDFs embed their fonts as TrueType (Type 42), not matplotlib's default
-    Type 3, which publishers' PDF checks reject; SVG text is drawn as paths,
-    so it looks the same without the font installed.
-    """
-    fmt = str(fmt).lower().lstrip(".")
-    if fmt not in FIGURE_FORMATS:
-        raise InputError(f"format: {fmt!r}, expected one of {', '.join(FIGURE_FORMATS)}")
-    buffer = io.BytesIO()
-    with saving_fonts():
-        figure.savefig(buffer, format=fmt, dpi=figure.dpi, facecolor=figure.get_facecolor())
-    return buffer.getvalue()
