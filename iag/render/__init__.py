@@ -16,12 +16,17 @@ red ``(255, 0, 0)`` at 1 (``cmap="paper"``), or matplotlib's viridis.
   :class:`~matplotlib.figure.Figure` (no pyplot, so no global figure state).
 - :func:`render_columns`: samples given as columns of panels, wrapped into
   bands of at most ``cols`` samples.
-- :func:`save_figure`: PNG, PDF or SVG by suffix, written atomically.
+- :func:`save_figure`: PNG, PDF or SVG by suffix, written atomically;
+  :func:`figure_bytes`: the same as bytes.
+- :func:`wrap_text`, :class:`TextMeasure`: text wrapped to a width in pixels,
+  measured as matplotlib draws it (what the grid's titles go through).
 
 A package whose modules are its sections (every name above is importable
 from ``iag.render`` as before): colours come from :mod:`iag.colours`;
 :mod:`iag.render.clouds` (the splat rasteriser), :mod:`iag.render.images`,
-:mod:`iag.render.grids` (matplotlib layout) and :mod:`iag.render.output`.
+:mod:`iag.render.grids` (panels in a matplotlib figure), :mod:`iag.render.layout`
+(where a grid figure's text goes: the one layout engine of every paper-style
+figure) and :mod:`iag.render.output`.
 
 Views are ``(elevation, azimuth)`` in degrees with ``y`` up (PIAD's clouds
 stand on ``y``): azimuth 0 looks along ``-z`` (the camera on ``+z``),
@@ -32,11 +37,13 @@ from iag.colours import CMAPS, HEATMAP_HIGH, HEATMAP_LOW, OBJECT_COLOUR, SUBJECT
 from iag.render.clouds import DEFAULT_VIEW, estimate_normals, parse_view, render_cloud
 from iag.render.grids import CloudPanel, ImagePanel, render_columns, render_grid
 from iag.render.images import image_with_boxes
-from iag.render.output import FIGURE_SUFFIXES, figure_to_image, save_figure
+from iag.render.layout import TextMeasure, wrap_text
+from iag.render.output import FIGURE_FORMATS, FIGURE_SUFFIXES, figure_bytes, figure_to_image, save_figure
 
 __all__ = [
     "CMAPS",
     "DEFAULT_VIEW",
+    "FIGURE_FORMATS",
     "FIGURE_SUFFIXES",
     "PAPER_GREY",
     "PAPER_RED",
@@ -52,7 +59,10 @@ __all__ = [
     "render_grid",
     "render_columns",
     "save_figure",
+    "figure_bytes",
     "figure_to_image",
+    "TextMeasure",
+    "wrap_text",
 ]
 
 PAPER_GREY = HEATMAP_LOW
