@@ -55,7 +55,7 @@ from PIL import Image
 from torch.utils.data import Dataset
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
-from iag.corrupt import corrupt, corruption_rng, parse_corruption
+from iag.corrupt import corrupt, corruption_rng, labels_after, parse_corruption
 from iag.errors import DatasetError, FileFormatError, InputError
 from iag.io import (
     BoxPair,
@@ -183,7 +183,8 @@ class PiadDataset(Dataset):
         ``img [3, 224, 224]`` ImageNet-normalised; ``points [P, 3, 2048]``
         PIAD-normalised; ``labels [P, 2048]`` the column of the image's
         affordance; ``point_index [P, 2048]`` long, the original point of each
-        point (``0..2047`` without corruption); ``sub_box [4]`` / ``obj_box
+        point (``0..2047`` without corruption; ``-1`` at points a corruption
+        added, label 0; ``M`` instead of 2048 where it drops or adds points); ``sub_box [4]`` / ``obj_box
         [4]`` ``x1, y1, x2, y2`` in 224-pixel coordinates (subject zeros when
         absent); ``affordance`` long; and metadata ``index``, ``image_path``,
         ``box_path``, ``cloud_paths`` (P strings), ``object_class``,
@@ -225,8 +226,7 @@ class PiadDataset(Dataset):
             if not (isinstance(corruption, (tuple, list)) and len(corruption) == 2):
                 raise InputError(f"corruption: {corruption!r}, expected 'KIND[:LEVEL]' or (kind, level)")
             kind, level = corruption
-            corrupt(np.zeros((1, 3)), kind, level)  # validates kind and level
-            corruption = (kind, float(level))
+            corruption = parse_corruption(f"{kind}:{level}")  # validates kind and level
         self.root = Path(root).expanduser()
         self.setting = setting
         self.split = split
@@ -304,14 +304,9 @@ class PiadDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not 0 <= index < len(self._items):
             raise IndexError(f"index {index} out of range for {len(self._items)} items")
-        image_info, fixed_clouds = self._items[index]
+        image_info, _ = self._items[index]
         rng = np.random.default_rng([self.seed, _STREAM_TRAIN, self.epoch, index])
-        if self.split == "train":
-            pool = self._pool[image_info.object_class]
-            chosen = rng.choice(len(pool), size=self.pairs_per_image, replace=len(pool) < self.pairs_per_image)
-            cloud_paths = [pool[i] for i in chosen]
-        else:
-            cloud_paths = list(fixed_clouds)
+        cloud_paths = self._cloud_paths(index, rng)
 
         try:
             image = load_image(image_info.entry.path)
@@ -323,23 +318,10 @@ class PiadDataset(Dataset):
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
-        points, labels, point_index = [], [], []
-        for j, path in enumerate(cloud_paths):
-            cloud = self._clouds[path]
-            xyz, label, order = cloud.points, cloud.label(affordance), np.arange(cloud.points.shape[0])
-            if self.corruption is not None:
-                kind, level = self.corruption
-                xyz, order = corrupt(xyz, kind, level, corruption_rng(self.corruption_seed, index * self.pairs_per_image + j))
-                xyz, _, _ = normalize_cloud(xyz)  # the network expects a PIAD-normalised cloud
-                label = label[order]
-            points.append(torch.from_numpy(np.ascontiguousarray(xyz, dtype=np.float32).T))
-            labels.append(torch.from_numpy(np.ascontiguousarray(label, dtype=np.float32)))
-            point_index.append(torch.from_numpy(np.asarray(order, dtype=np.int64)))
+        clouds = self._cloud_tensors(index, cloud_paths, affordance)
         return {
             "img": image_to_tensor(image),
-            "points": torch.stack(points),
-            "labels": torch.stack(labels),
-            "point_index": torch.stack(point_index),
+            **clouds,
             "sub_box": sub_box,
             "obj_box": obj_box,
             "affordance": torch.tensor(affordance, dtype=torch.long),
@@ -350,6 +332,44 @@ class PiadDataset(Dataset):
             "object_class": image_info.object_class,
             "affordance_name": image_info.affordance,
         }
+
+    def item_clouds(self, index: int) -> dict[str, torch.Tensor]:
+        """Only the clouds of item ``index``, as ``__getitem__`` gives them (its image is not read).
+
+        Returns:
+            ``points [P, 3, M]``, ``labels [P, M]``, ``point_index [P, M]``
+            (``-1`` at points a corruption added, whose label is 0); ``M`` is
+            2048 unless the corruption drops or adds points.
+        """
+        if not 0 <= index < len(self._items):
+            raise IndexError(f"index {index} out of range for {len(self._items)} items")
+        rng = np.random.default_rng([self.seed, _STREAM_TRAIN, self.epoch, index])
+        affordance = AFFORDANCE_INDEX[self._items[index][0].affordance]
+        return self._cloud_tensors(index, self._cloud_paths(index, rng), affordance)
+
+    def _cloud_paths(self, index: int, rng: np.random.Generator) -> list[Path]:
+        """The clouds of item ``index``: drawn from the class's pool for "train" (the first use of ``rng``)."""
+        image_info, fixed_clouds = self._items[index]
+        if self.split != "train":
+            return list(fixed_clouds)
+        pool = self._pool[image_info.object_class]
+        chosen = rng.choice(len(pool), size=self.pairs_per_image, replace=len(pool) < self.pairs_per_image)
+        return [pool[i] for i in chosen]
+
+    def _cloud_tensors(self, index: int, cloud_paths: list[Path], affordance: int) -> dict[str, torch.Tensor]:
+        points, labels, point_index = [], [], []
+        for j, path in enumerate(cloud_paths):
+            cloud = self._clouds[path]
+            xyz, label, order = cloud.points, cloud.label(affordance), np.arange(cloud.points.shape[0])
+            if self.corruption is not None:
+                kind, level = self.corruption
+                xyz, order = corrupt(xyz, kind, level, corruption_rng(self.corruption_seed, index * self.pairs_per_image + j))
+                xyz, _, _ = normalize_cloud(xyz)  # the network expects a PIAD-normalised cloud
+                label = labels_after(label, order)  # dropped points leave, added ones are 0
+            points.append(torch.from_numpy(np.ascontiguousarray(xyz, dtype=np.float32).T))
+            labels.append(torch.from_numpy(np.ascontiguousarray(label, dtype=np.float32)))
+            point_index.append(torch.from_numpy(np.asarray(order, dtype=np.int64)))
+        return {"points": torch.stack(points), "labels": torch.stack(labels), "point_index": torch.stack(point_index)}
 
     # ------------------------------------------------------------ problems
 

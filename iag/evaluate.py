@@ -8,9 +8,11 @@ is the whole ``iag-eval`` command: it checks its inputs before any work, loads
 a checkpoint (the published ones or ours), evaluates the test pairs and writes
 ``RESULTS.json`` with CSVs beside it, every file atomically.
 
-With a corruption (``rotate``, ``partial``, ``jitter``, ``dropout``, see
+With a corruption (PointCloud-C's seven at levels 0..4 or our own four, see
 :mod:`iag.corrupt`) each test cloud is corrupted, seeded per pair, and the
-ground truth follows the points that were kept.
+ground truth follows the points that were kept; points a corruption adds
+have ground truth 0 and are scored. :mod:`iag.corruption_suite` runs a whole
+suite (PIAD-C) in one pass over the images.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ __all__ = [
     "run_evaluation",
     "output_paths",
     "check_writable_folder",
+    "load_evaluation_inputs",
     "pick_device",
 ]
 
@@ -373,6 +376,39 @@ class EvalRun:
     skipped: int = 0
 
 
+def load_evaluation_inputs(data: str | Path, setting: str, checkpoint: str | Path, out: str | Path, *,
+                           batch_size: int, device: str | torch.device):
+    """Check the inputs of an evaluation command before any work, and load its model.
+
+    Returns:
+        ``(data, out, checkpoint, ckpt, config, model, device)``: the three
+        paths expanded, the checkpoint dict, its :class:`IAGConfig`, the
+        :class:`IAG` with its weights in eval mode on ``device``, the device.
+
+    Raises:
+        DatasetError, CheckpointError, InputError, OutputError: bad input.
+    """
+    data = Path(data).expanduser()
+    out = Path(out).expanduser()
+    checkpoint = Path(checkpoint).expanduser()
+    if setting not in SETTINGS:
+        raise InputError(f"setting: {setting!r}, expected one of {', '.join(SETTINGS)}")
+    if not data.is_dir():
+        raise DatasetError(data, "no such folder; expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
+    if out.suffix.lower() != ".json":
+        raise InputError(f"out: {out}: expected a .json file name (the CSVs are written beside it)")
+    torch_device = pick_device(device)
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise InputError(f"batch_size: expected an int >= 1, got {batch_size!r}")
+    check_writable_folder(out.parent if str(out.parent) else Path("."))
+    ckpt = read_checkpoint(checkpoint)
+    config = checkpoint_config(ckpt, checkpoint)
+    model = IAG(config)
+    load_weights(model, ckpt["model"], checkpoint)
+    model.to(torch_device).eval()
+    return data, out, checkpoint, ckpt, config, model, torch_device
+
+
 def run_evaluation(
     data: str | Path,
     setting: str,
@@ -398,26 +434,9 @@ def run_evaluation(
         DatasetError, CheckpointError, InputError, OutputError: bad input,
             with the file and what was expected.
     """
-    data = Path(data).expanduser()
-    out = Path(out).expanduser()
-    checkpoint = Path(checkpoint).expanduser()
-    if setting not in SETTINGS:
-        raise InputError(f"setting: {setting!r}, expected one of {', '.join(SETTINGS)}")
-    if not data.is_dir():
-        raise DatasetError(data, "no such folder; expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
-    if out.suffix.lower() != ".json":
-        raise InputError(f"out: {out}: expected a .json file name (the CSVs are written beside it)")
     parsed = parse_corruption(corruption) if corruption is not None else None
-    torch_device = pick_device(device)
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise InputError(f"batch_size: expected an int >= 1, got {batch_size!r}")
-    check_writable_folder(out.parent if str(out.parent) else Path("."))
-    ckpt = read_checkpoint(checkpoint)
-
-    config = checkpoint_config(ckpt, checkpoint)
-    model = IAG(config)
-    load_weights(model, ckpt["model"], checkpoint)
-    model.to(torch_device).eval()
+    data, out, checkpoint, ckpt, config, model, torch_device = load_evaluation_inputs(
+        data, setting, checkpoint, out, batch_size=batch_size, device=device)
     started = time.perf_counter()
     dataset = PiadDataset(data, setting, "test", skip_bad=skip_bad)
     result = evaluate(

@@ -27,7 +27,7 @@ from iag.modules import (
 )
 from iag.ops import NearestNeighbours, three_nn
 
-__all__ = ["IAG", "IAGConfig", "IAGOutput", "PointEncoding"]
+__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding"]
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,18 @@ class IAGOutput(NamedTuple):
     i_align: Tensor  # [B, C, 16] image part of F_j (KL loss)
 
 
+class ImageEncoding(NamedTuple):
+    """The image branch's region features of a batch of images with their boxes (:meth:`IAG.encode_image`).
+
+    Each ``[B, C, 16]``: ``f_i`` the object box, ``f_s`` the subject box,
+    ``f_e`` the scene with both boxes masked out.
+    """
+
+    f_i: Tensor
+    f_s: Tensor
+    f_e: Tensor
+
+
 @dataclass
 class PointEncoding:
     """The image-independent part of the point branch for a batch of clouds.
@@ -158,7 +170,8 @@ class IAG(nn.Module):
 
     ``forward(img, points, sub_box, obj_box)``:
 
-    - ``img``: ``[B, 3, 224, 224]`` RGB, ImageNet-normalised.
+    - ``img``: ``[B, 3, 224, 224]`` RGB, ImageNet-normalised, or an
+      :class:`ImageEncoding` (then the boxes are not used).
     - ``points``: ``[B, 3, N]`` PIAD-normalised cloud, or a :class:`PointEncoding`.
     - ``sub_box``, ``obj_box``: ``[B, 4]`` ``x1, y1, x2, y2`` in 224-pixel
       coordinates; an absent subject is all zeros.
@@ -196,9 +209,21 @@ class IAG(nn.Module):
         skips = [d.fp3.skip_projection(f2), d.fp2.skip_projection(f1), d.fp1.skip_projection(torch.cat([xyz, xyz], -1))]
         return PointEncoding(xyz, levels, neighbours, skips, folded=not self.training)
 
+    # -- image branch -------------------------------------------------------
+
+    def encode_image(self, img: Tensor, sub_box: Tensor, obj_box: Tensor) -> ImageEncoding:
+        """Encode ``img [B, 3, 224, 224]`` with its boxes once, for grounding on many clouds.
+
+        ``forward(encoding, points, None, None)`` then skips the image branch.
+        """
+        img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
+        feature_map = self.img_encoder(img)
+        return ImageEncoding(*region_features(feature_map, img.shape[-1], sub_box, obj_box))
+
     # -- full network -------------------------------------------------------
 
-    def forward(self, img: Tensor, points: Tensor | PointEncoding, sub_box: Tensor, obj_box: Tensor) -> IAGOutput:
+    def forward(self, img: Tensor | ImageEncoding, points: Tensor | PointEncoding, sub_box: Tensor | None,
+                obj_box: Tensor | None) -> IAGOutput:
         if isinstance(points, PointEncoding):
             encoding = points
             if encoding.folded == self.training:
@@ -208,15 +233,14 @@ class IAG(nn.Module):
                 )
         else:
             encoding = self.encode_points(points)
-        img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
-        batch = max(img.shape[0], encoding.batch_size)
+        image = img if isinstance(img, ImageEncoding) else self.encode_image(img, sub_box, obj_box)
+        f_i, f_s, f_e = image
+        images = f_i.shape[0]
+        batch = max(images, encoding.batch_size)
         encoding = encoding.expand(batch)
-
-        feature_map = self.img_encoder(img)
-        f_i, f_s, f_e = region_features(feature_map, img.shape[-1], sub_box, obj_box)
-        if img.shape[0] != batch:
-            if img.shape[0] != 1:
-                raise InputError(f"img: a batch of {img.shape[0]} images cannot pair with {batch} clouds")
+        if images != batch:
+            if images != 1:
+                raise InputError(f"img: a batch of {images} images cannot pair with {batch} clouds")
             f_i, f_s, f_e = (t.expand(batch, *t.shape[1:]) for t in (f_i, f_s, f_e))
 
         f_p = encoding.features()

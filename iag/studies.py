@@ -7,7 +7,7 @@
 - :func:`one_cloud_many_images`: one cloud grounded through many images
   (Fig. 8). The point branch runs once.
 - :func:`robustness`: the heatmap under the corruptions of
-  :mod:`iag.corrupt` (rotate, partial, jitter, dropout), with ground truth
+  :mod:`iag.corrupt` (PointCloud-C's seven and our own four), with ground truth
   following the kept points (supplement C.8).
 - :func:`compare_models`: several models' heatmaps for one pair (e.g. IAG
   against the Baseline).
@@ -41,7 +41,7 @@ import torch
 from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECTS
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng
+from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng, labels_after
 from iag.errors import FileFormatError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
 from iag.io import BoxPair, LoadedCloud, PiadCloud, load_image, parse_box_string, read_cloud_with_labels, read_labelme_boxes
@@ -409,7 +409,9 @@ def robustness(
     Args:
         grounder_or_model, image, boxes: as in :func:`one_image_many_clouds`.
         cloud: an array ``[N, 3]``, a cloud file, a PreparedCloud or a PiadCloud.
-        kinds: corruptions of :mod:`iag.corrupt` (rotate, partial, jitter, dropout).
+        kinds: corruptions of :mod:`iag.corrupt` (PointCloud-C's seven at
+            integer levels 0..4, and rotate_so3, partial, jitter_relative,
+            dropout).
         levels: None (each kind's default level); a number or a list of
             numbers used for every kind; or a mapping ``kind -> level(s)``.
         labels: ground truth ``[N]`` or ``[N, 17]`` (a PIAD file brings its own).
@@ -422,8 +424,10 @@ def robustness(
     Returns:
         ``include_clean + len(conditions)`` cells named ``"KIND LEVEL"``; each
         cell's ``points`` are the corrupted points, ``point_index`` says which
-        original point each is, and ``ground_truth`` is the truth at those
-        points (``truth[point_index]``).
+        original point each is (``-1``: added), and ``ground_truth`` is the
+        truth at those points (:func:`iag.corrupt.labels_after`: 0 at added
+        points). The network sees each cloud resampled to 2048 points, as any
+        cloud of another size; the heatmap is spread back to every point.
     """
     grounder = as_grounder(grounder_or_model)
     conditions = _levels(kinds, levels)
@@ -449,7 +453,7 @@ def robustness(
     results = grounder.ground_many_clouds(prepared_image, prepared)
     cells = []
     for (name, corrupted, index), result in zip(variants, results):
-        cell_truth = None if truth is None else np.ascontiguousarray(truth[index])
+        cell_truth = None if truth is None else np.ascontiguousarray(labels_after(truth, index))
         cells.append(_cell(name, corrupted, result, source.object_class, cell_truth, point_index=index))
     return cells
 

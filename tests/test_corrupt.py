@@ -31,7 +31,7 @@ def test_rotation_is_proper_orthonormal():
 
 def test_rotate_preserves_norms_and_order():
     points = cloud()
-    out, index = corrupt(points, "rotate", 1.0, np.random.default_rng(2))
+    out, index = corrupt(points, "rotate_so3", 1.0, np.random.default_rng(2))
     np.testing.assert_array_equal(index, np.arange(len(points)))
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), np.linalg.norm(points, axis=1), rtol=1e-12)
     # Pairwise distances too: a rigid motion, not a reflection of single points.
@@ -83,12 +83,12 @@ def test_refill_uses_kept_points_evenly_and_first_block_is_kept_in_order():
 def test_labels_follow_points():
     points = cloud(500)
     labels = np.arange(500) * 0.001  # a label that identifies each point
-    for kind in ("partial", "dropout", "rotate", "jitter"):
+    for kind in ("partial", "dropout", "rotate_so3", "jitter_relative"):
         out, index = corrupt(points, kind, None, 6)
         source = points[np.round(labels[index] * 1000).astype(int)]
         if kind in ("partial", "dropout"):
             np.testing.assert_array_equal(out, source)
-        elif kind == "rotate":
+        elif kind == "rotate_so3":
             np.testing.assert_allclose(np.linalg.norm(out, axis=1), np.linalg.norm(source, axis=1), rtol=1e-12)
         else:
             assert np.abs(out - source).max() < 0.2
@@ -97,17 +97,17 @@ def test_labels_follow_points():
 def test_jitter_scale_and_clip():
     points = cloud()
     scale = np.max(np.linalg.norm(points - points.mean(0), axis=1))
-    out, index = corrupt(points, "jitter", 0.02, 7)
+    out, index = corrupt(points, "jitter_relative", 0.02, 7)
     noise = out - points
     assert noise.std() == pytest.approx(0.02 * scale, rel=0.05)
     assert np.abs(noise).max() <= 5 * 0.02 * scale + 1e-12
     np.testing.assert_array_equal(index, np.arange(len(points)))
     # Scale-free: the same corruption of a scaled cloud is the scaled result.
-    scaled, _ = corrupt(points * 3.0, "jitter", 0.02, 7)
+    scaled, _ = corrupt(points * 3.0, "jitter_relative", 0.02, 7)
     np.testing.assert_allclose(scaled, out * 3.0, rtol=1e-10)
 
 
-@pytest.mark.parametrize("kind", ["rotate", "partial", "jitter", "dropout"])
+@pytest.mark.parametrize("kind", ["rotate_so3", "partial", "jitter_relative", "dropout"])
 def test_deterministic_per_seed(kind):
     points = cloud(256)
     a = corrupt(points, kind, None, np.random.default_rng(9))
@@ -123,7 +123,7 @@ def test_deterministic_per_seed(kind):
 
 def test_zero_levels_are_identity():
     points = cloud(128)
-    for kind in ("rotate", "partial", "jitter", "dropout"):
+    for kind in ("rotate_so3", "partial", "jitter_relative", "dropout"):
         out, index = corrupt(points, kind, 0.0, 1)
         np.testing.assert_allclose(out, points, atol=1e-12)
         np.testing.assert_array_equal(index, np.arange(128))
@@ -133,10 +133,10 @@ def test_zero_levels_are_identity():
     "text, expected",
     [
         ("partial:0.3", ("partial", 0.3)),
-        ("rotate", ("rotate", DEFAULT_LEVELS["rotate"])),
-        ("Jitter:0.05", ("jitter", 0.05)),
+        ("rotate_so3", ("rotate_so3", DEFAULT_LEVELS["rotate_so3"])),
+        ("Jitter_Relative:0.05", ("jitter_relative", 0.05)),
         (" dropout : 0.5 ", ("dropout", 0.5)),
-        ("rotate:0.25", ("rotate", 0.25)),
+        ("rotate_so3:0.25", ("rotate_so3", 0.25)),
     ],
 )
 def test_parse(text, expected):
@@ -151,8 +151,8 @@ def test_parse(text, expected):
         ("partial:", "empty level"),
         ("partial:abc", "not a number"),
         ("partial:1.0", r"partial expects a level in \[0, 1\)"),
-        ("rotate:1.5", r"rotate expects a level in \[0, 1\]"),
-        ("jitter:-0.1", "out of range"),
+        ("rotate_so3:1.5", r"rotate_so3 expects a level in \[0, 1\]"),
+        ("jitter_relative:-0.1", "out of range"),
         ("dropout:nan", "out of range"),
     ],
 )
@@ -163,7 +163,7 @@ def test_parse_bad(text, match):
 
 def test_corrupt_bad_input():
     with pytest.raises(InputError, match=r"\[N, 3\]"):
-        corrupt(np.zeros((10, 2)), "rotate")
+        corrupt(np.zeros((10, 2)), "rotate_so3")
     with pytest.raises(InputError, match="unknown kind"):
         corrupt(np.zeros((10, 3)), "twist")
     with pytest.raises(InputError, match="out of range"):

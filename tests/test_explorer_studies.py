@@ -83,8 +83,8 @@ def build_study_tree(root: Path) -> Path:
     build_tiny_tree(root)
     seen = root / "Seen"
     bag = read_piad_points(SAMPLES / "Point_Test_Bag_1.txt")
-    for n, cls, kind, level in ((2, "Bag", "rotate", 0.15), (3, "Bag", "rotate", 0.3), (4, "Bag", "rotate", 0.45),
-                                (1, "Mug", "jitter", 0.01), (2, "Mug", "jitter", 0.02)):
+    for n, cls, kind, level in ((2, "Bag", "rotate_so3", 0.15), (3, "Bag", "rotate_so3", 0.3), (4, "Bag", "rotate_so3", 0.45),
+                                (1, "Mug", "jitter_relative", 0.01), (2, "Mug", "jitter_relative", 0.02)):
         points, index = corrupt(bag.points.astype(np.float64), kind, level, corruption_rng(n, len(cls)))
         path = seen / "Point" / "Train" / cls / f"Point_Train_{cls}_{n}.txt"
         path.parent.mkdir(parents=True, exist_ok=True)

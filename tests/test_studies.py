@@ -222,7 +222,7 @@ def test_robustness_conditions_points_and_truth(model, image):
     cloud = make_cloud(3)
     truth = np.clip(cloud[:, 0] - cloud[:, 0].mean(), 0, None).astype(np.float32)
     truth /= truth.max()
-    levels = {"rotate": 0.5, "partial": 0.2, "jitter": 0.02, "dropout": 0.4}
+    levels = {"rotate_so3": 0.5, "partial": 0.2, "jitter_relative": 0.02, "dropout": 0.4}
     cells = studies.robustness(model, image, BOXES, cloud, tuple(levels), levels=levels, labels=truth, seed=3)
     assert len(cells) == 1 + len(levels)
     assert [c.name for c in cells] == ["clean"] + [f"{k} {v:g}" for k, v in levels.items()]
@@ -250,8 +250,8 @@ def test_robustness_levels_lists_defaults_and_repeatability(model, image):
     again = studies.robustness(model, image, BOXES, cloud, "dropout", levels=0.1, include_clean=False, seed=2)
     np.testing.assert_array_equal(again[0].point_index, cells[0].point_index)
     np.testing.assert_allclose(again[0].heatmap, cells[0].heatmap, atol=1e-6)
-    default = studies.robustness(model, image, BOXES, cloud, ("jitter",))
-    assert [c.name for c in default] == ["clean", "jitter 0.01"]
+    default = studies.robustness(model, image, BOXES, cloud, ("jitter_relative",))
+    assert [c.name for c in default] == ["clean", "jitter_relative 0.01"]
     assert default[0].ground_truth is None and default[1].metrics is None
 
 
@@ -262,7 +262,7 @@ def test_robustness_rejects_unknown_kinds_and_levels(model, image):
     with pytest.raises(InputError, match="partial"):
         studies.robustness(model, image, BOXES, cloud, ("partial",), levels=1.5)
     with pytest.raises(InputError, match="not a number"):
-        studies.robustness(model, image, BOXES, cloud, ("jitter",), levels=["x"])
+        studies.robustness(model, image, BOXES, cloud, ("jitter_relative",), levels=["x"])
 
 
 # --------------------------------------------------------------------- model comparison
