@@ -247,3 +247,22 @@ def corrupt(points, kind: str, level: float | None = None, rng: np.random.Genera
         kept = np.sort(rng.choice(n, size=n - n_remove, replace=False))
     index = _refill(kept, n, rng)
     return Corrupted(array[index], index)
+
+
+def corrupt_in_own_frame(points, kind: str, level: float | None = None, rng: np.random.Generator | int | None = None) -> Corrupted:
+    """:func:`corrupt` for a cloud in any frame (raw file or upload coordinates).
+
+    PointCloud-C kinds run in the cloud's PIAD-normalised frame (the unit
+    sphere their parameters are for) and the result is mapped back to the
+    cloud's frame; our own kinds are scale-free and run as they are.
+    """
+    if kind not in POINTCLOUD_C:
+        return corrupt(points, kind, level, rng)
+    array = np.asarray(points.detach().cpu().numpy() if hasattr(points, "detach") else points, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
+        raise InputError(f"corrupt: points must be [N, 3] with N >= 1, got {list(array.shape)}")
+    from iag.io import normalize_cloud  # io imports torch and trimesh; only this path needs it
+
+    _, centre, scale = normalize_cloud(array)
+    moved, index = corrupt((array - centre) / scale, kind, level, rng)
+    return Corrupted(moved * scale + centre, index)

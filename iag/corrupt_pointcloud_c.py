@@ -118,6 +118,7 @@ def removed_or_added(kind: str, level: int, num_points: int) -> int:
 
 
 def _unit_sphere(points: np.ndarray) -> np.ndarray:
+    """PIAD normalisation in float64 (:func:`iag.io.normalize_cloud` returns float32 and refuses a zero extent)."""
     centred = points - points.mean(axis=0)
     radius = float(np.sqrt((centred * centred).sum(axis=1)).max())
     return centred / radius if radius > 0 else centred

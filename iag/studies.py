@@ -41,7 +41,7 @@ import torch
 from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECTS
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng, labels_after
+from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt_in_own_frame, corruption_rng, labels_after
 from iag.errors import FileFormatError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
 from iag.io import BoxPair, LoadedCloud, PiadCloud, load_image, parse_box_string, read_cloud_with_labels, read_labelme_boxes
@@ -442,7 +442,7 @@ def robustness(
     if include_clean:
         variants.append(("clean", points, np.arange(len(points), dtype=np.int64)))
     for j, (kind, level) in enumerate(conditions):
-        corrupted, index = corrupt(points, kind, level, corruption_rng(seed, j))
+        corrupted, index = corrupt_in_own_frame(points, kind, level, corruption_rng(seed, j))
         variants.append((f"{kind} {level:g}", corrupted, index))
     prepared = []
     for name, corrupted, _ in variants:

@@ -459,3 +459,42 @@ def test_piad_c_records_of_arrays_and_plain_containers_load(tmp_path):
     path.write_bytes(pickle.dumps([{"point": np.zeros((5, 3)), "mask": np.zeros(4), "class": "Mug", "affordance": "grasp"}]))
     with pytest.raises(FileFormatError, match="record 0: mask must be numeric with one value per point"):
         read_piad_c_file(path)
+
+
+# --------------------------------------------------------------------- the explorer's robustness view
+
+
+def test_robustness_study_offers_a_kind_at_its_five_levels(model):
+    from iag import studies
+    from iag.io import read_piad_points
+
+    seen = DATA / "Seen"
+    image = seen / "Img/Test/Vase/wrapgrasp/Img_Test_Vase_wrapgrasp_1.jpg"
+    boxes = seen / "Box/Test/Vase/wrapgrasp/Img_Test_Vase_wrapgrasp_1.json"
+    cloud = seen / "Point/Test/Vase/Point_Test_Vase_1.txt"
+    truth = read_piad_points(cloud).labels[:, 7]  # wrapgrasp's column
+    assert truth.max() > 0
+    cells = studies.robustness(model, image, boxes, cloud, ("add_local",), {"add_local": LEVELS}, seed=5)
+    assert [c.name for c in cells] == ["clean"] + [f"add_local {level}" for level in LEVELS]
+    for j, cell in enumerate(cells[1:]):
+        raw = np.asarray(cells[0].points, dtype=np.float64)
+        centre = raw.mean(0)
+        radius = np.linalg.norm(raw - centre, axis=1).max()
+        expected = corrupt((raw - centre) / radius, "add_local", j, corruption_rng(5, j))
+        # The study keeps the cloud's own frame: corrupted in the unit sphere, mapped back.
+        np.testing.assert_allclose(cell.points, expected.points * radius + centre, atol=1e-5)
+        assert len(cell.points) == len(cell.heatmap) == 2048 + LOCAL_COUNT[j]
+        np.testing.assert_array_equal(cell.point_index, expected.index)
+        added = cell.point_index < 0
+        assert added.sum() == LOCAL_COUNT[j]
+        assert (cell.ground_truth[added] == 0).all()
+        np.testing.assert_allclose(cell.ground_truth[~added], truth[cell.point_index[~added]])
+        assert np.isfinite(cell.metrics["SIM"])
+
+
+def test_robustness_panel_levels_cover_every_kind():
+    from explorer.panels.robustness import _HINTS, LEVEL_RANGES
+
+    assert set(LEVEL_RANGES) == set(CORRUPTIONS) == set(_HINTS)
+    for kind in POINTCLOUD_C:
+        assert LEVEL_RANGES[kind] == (0.0, 4.0, 1.0)
