@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from iag.corrupt import CORRUPTIONS, Corrupted, corrupt, corruption_rng, labels_after, parse_corruption
 from iag.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
