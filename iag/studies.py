@@ -41,11 +41,14 @@ import torch
 from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECTS
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt_in_own_frame, corruption_rng, labels_after
+from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, POINTCLOUD_C, Corrupted, corrupt, corruption_rng, labels_after
 from iag.errors import FileFormatError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
-from iag.io import BoxPair, LoadedCloud, PiadCloud, load_image, parse_box_string, read_cloud_with_labels, read_labelme_boxes
+from iag.io import (
+    BoxPair, LoadedCloud, PiadCloud, load_image, normalize_cloud, parse_box_string, read_cloud_with_labels, read_labelme_boxes,
+)
 from iag.metrics import per_sample_metrics
+from iag.piad_files import cloud_class_in_file, cloud_name_class, image_affordance
 from iag.model import IAG
 
 __all__ = [
@@ -146,14 +149,6 @@ def _prepare_image(grounder: Grounder, image: Any, boxes: BoxesInput, name: str 
     if boxes is None:
         raise InputError(f"{name}: boxes are needed (a BoxPair, a box string or a LabelMe JSON)")
     return grounder.prepare_image(image, _read_boxes(boxes, f"{name} boxes"), name=f"{name} boxes"), affordance
-
-
-def image_affordance(path: str | Path) -> str | None:
-    """The affordance of a PIAD image name (``Img_Test_Bag_lift_1.jpg`` -> ``lift``), else None."""
-    fields = Path(path).stem.split("_")
-    if len(fields) >= 3 and fields[-3] in OBJECTS and fields[-2] in AFFORDANCE_INDEX:
-        return fields[-2]
-    return None
 
 
 def _read_cloud(cloud: CloudInput, index: int) -> _Cloud:
@@ -363,6 +358,23 @@ def one_cloud_many_images(
     return cells
 
 
+def corrupt_in_own_frame(points, kind: str, level: float | None = None, rng: np.random.Generator | int | None = None) -> Corrupted:
+    """:func:`corrupt` for a cloud in any frame (raw file or upload coordinates).
+
+    PointCloud-C kinds run in the cloud's PIAD-normalised frame (the unit
+    sphere their parameters are for) and the result is mapped back to the
+    cloud's frame; our own kinds are scale-free and run as they are.
+    """
+    if kind not in POINTCLOUD_C:
+        return corrupt(points, kind, level, rng)
+    array = np.asarray(points.detach().cpu().numpy() if hasattr(points, "detach") else points, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
+        raise InputError(f"corrupt: points must be [N, 3] with N >= 1, got {list(array.shape)}")
+    _, centre, scale = normalize_cloud(array)
+    moved, index = corrupt((array - centre) / scale, kind, level, rng)
+    return Corrupted(moved * scale + centre, index)
+
+
 def _levels(kinds: Sequence[str], levels: Any) -> list[tuple[str, float]]:
     """The (kind, level) conditions of a robustness study, in order."""
     kinds = [kinds] if isinstance(kinds, str) else list(kinds)
@@ -522,17 +534,13 @@ def compare_models(
 
 def _class_of_file(path: Path) -> str | None:
     """The object class a cloud file states: its PIAD name, else its first line's CLASS token."""
-    fields = path.stem.split("_")
-    if len(fields) >= 3 and fields[-2] in OBJECTS:
-        return fields[-2]
-    if path.suffix.lower() != ".txt":
-        return None
+    named = cloud_name_class(path)
+    if named is not None or path.suffix.lower() != ".txt":
+        return named
     try:
-        with open(path, encoding="utf-8", errors="replace") as handle:
-            tokens = handle.readline().split()
+        return cloud_class_in_file(path)
     except OSError as exc:
         raise FileFormatError(path, f"cannot be read ({exc.strerror or exc})") from None
-    return tokens[1] if len(tokens) >= 2 and tokens[1] in OBJECTS else None
 
 
 def list_clouds(source: Any) -> list[CloudEntry]:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from iag.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
+from explorer.studies import study_state
 from test_explorer_browser import choose, open_explorer
 from test_explorer_studies_browser import app, run_and_wait  # noqa: F401  (app is a fixture)
 
@@ -14,7 +15,7 @@ pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytes
 
 def test_pointcloud_c_kind_at_five_levels_and_seven_at_one(app, page):  # noqa: F811
     session = open_explorer(app, page)
-    studies = session.panel_data["studies"]
+    studies = study_state(session)
     page.get_by_role("tab", name="Studies").click()
     page.get_by_text("Robustness", exact=True).click()
     choose(page, "Corruption", "add_local")

@@ -50,7 +50,10 @@ from PIL import Image, ImageFile
 
 import iag
 import iag.io as iag_io
+import iag.io.clouds as clouds_io
 import iag.train
+import iag.train.loop
+import iag.train.run_files
 from iag.checkpoint import read_checkpoint
 from iag.errors import CheckpointError, FileFormatError, InputError
 from iag.inference import Grounder
@@ -413,11 +416,11 @@ MESH = trimesh.creation.icosphere(subdivisions=2)  # 162 vertices, 320 faces
 def test_meshes_over_the_element_cap_are_refused_before_loading(suffix, monkeypatch):
     data = MESH.export(file_type=suffix[1:])
     data = data.encode() if isinstance(data, str) else data
-    monkeypatch.setattr(iag_io, "MAX_MESH_ELEMENTS", 100)
+    monkeypatch.setattr(clouds_io, "MAX_MESH_ELEMENTS", 100)
     with mock.patch.object(trimesh, "load", side_effect=AssertionError("loaded despite the cap")):
         with pytest.raises(FileFormatError, match=rf"sphere{suffix}: has \d+ vertices and \d+ faces, more than the 100 accepted"):
             read_cloud((data, f"sphere{suffix}"))
-    monkeypatch.setattr(iag_io, "MAX_MESH_ELEMENTS", 5_000_000)
+    monkeypatch.setattr(clouds_io, "MAX_MESH_ELEMENTS", 5_000_000)
     assert read_cloud((data, f"sphere{suffix}")).shape == (2048, 3)  # the same file, under the cap
 
 
@@ -648,7 +651,7 @@ def test_every_load_in_the_code_is_safe():
                 value = keywords.get("allow_pickle")
                 assert isinstance(value, ast.Constant) and value.value is False, f"{where}: np.load without allow_pickle=False"
             assert name not in ("pickle.load", "pickle.loads", "eval", "exec", "marshal.loads", "yaml.load", "dill.load"), where
-    assert torch_loads >= 2  # checkpoint.read_checkpoint and train.load_image_weights
+    assert torch_loads >= 1  # the one reader, iag.checkpoint._load_file (checkpoints and trunk weights alike)
 
 
 def test_torch_load_is_called_weights_only(checkpoint, monkeypatch, tmp_path):
@@ -761,7 +764,7 @@ TRAVERSALS = [
     "/etc/passwd",
     "/proc/self/environ",
     "/%2fproc%2fself%2fenviron",
-    "/../../iag/io.py",
+    "/../../iag/io/__init__.py",
     "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/%2e%2e/pyproject.toml",
     "/../_viser.py",
     "/.%2e/.%2e/.%2e/.%2e/etc/passwd",
@@ -778,7 +781,7 @@ def test_the_http_server_returns_only_its_own_static_files(served):
     status, index = http_get(served.port, "/")
     assert status == 200 and hashlib.sha256(index).hexdigest() in own and b"<html" in index.lower()  # the probe is real
     secrets = [Path("/etc/passwd").read_bytes()[:64]] if Path("/etc/passwd").is_file() else []
-    secrets += [(REPO / "iag" / "io.py").read_bytes()[:64], (REPO / "pyproject.toml").read_bytes()[:64]]
+    secrets += [(REPO / "iag" / "io" / "__init__.py").read_bytes()[:64], (REPO / "pyproject.toml").read_bytes()[:64]]
     for path in TRAVERSALS:
         status, body = http_get(served.port, path)
         if status == 200:
@@ -825,7 +828,7 @@ def fill_disk_after_first_checkpoint(monkeypatch, folder: Path, leave: int, simu
     checkpoint write under ``folder`` stops part-way with ENOSPC instead.
     """
     saved: list[str] = []
-    real_save, real_torch_save = iag.train.save_checkpoint, torch.save
+    real_save, real_torch_save = iag.train.loop.save_checkpoint, torch.save
 
     def torch_save_on_a_full_disk(obj, f, *args, **kwargs):
         if str(getattr(f, "name", f)).startswith(str(folder)):
@@ -847,7 +850,7 @@ def fill_disk_after_first_checkpoint(monkeypatch, folder: Path, leave: int, simu
                 while remaining > 0:
                     remaining -= ballast.write(b"\0" * min(remaining, 1 << 20))
 
-    monkeypatch.setattr(iag.train, "save_checkpoint", save_then_fill)
+    monkeypatch.setattr(iag.train.loop, "save_checkpoint", save_then_fill)
     return saved
 
 
@@ -888,9 +891,9 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_the_run_resumes(disk, tiny_pi
             saved = fill_disk_after_first_checkpoint(patch, folder, 0 if "nothing" in disk else 100_000, disk.startswith("simulated"))
             if disk == "simulated, log write fails":  # the next log line, before the next checkpoint, finds the disk full
                 full = [False]
-                real_save = iag.train.save_checkpoint
-                patch.setattr(iag.train, "save_checkpoint", lambda *a, **k: (real_save(*a, **k), full.__setitem__(0, True)))
-                patch.setattr(iag.train, "open", lambda path, *a, **k: FullDiskLog(path, full), raising=False)
+                real_save = iag.train.loop.save_checkpoint
+                patch.setattr(iag.train.loop, "save_checkpoint", lambda *a, **k: (real_save(*a, **k), full.__setitem__(0, True)))
+                patch.setattr(iag.train.run_files, "open", lambda path, *a, **k: FullDiskLog(path, full), raising=False)
             status = train_main(small_run(tiny_piad, run_dir, "--save-every", "1"))
             err = capsys.readouterr().err
         assert saved == ["last.pt"]  # one checkpoint written, then the disk was full
@@ -931,7 +934,7 @@ def test_an_unwritable_run_folder_is_refused_before_any_work(how, tiny_piad, tmp
             (tmp_path / "blocker").write_text("a file, not a folder")
             out = tmp_path / "blocker" / "run"
         no_work = mock.Mock(side_effect=AssertionError("work started before the output was checked"))
-        monkeypatch.setattr(iag.train, "PiadDataset", no_work)
+        monkeypatch.setattr(iag.train.loop, "PiadDataset", no_work)
         monkeypatch.setattr("iag.evaluate.PiadDataset", no_work)
         started = time.perf_counter()
         assert train_main(small_run(tiny_piad, out)) == 2

@@ -20,12 +20,10 @@ import math
 
 import viser
 
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, OWN_CORRUPTIONS
-from iag.corrupt_pointcloud_c import LEVELS as POINTCLOUD_C_LEVELS
-from iag.corrupt_pointcloud_c import POINTCLOUD_C
+from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, OWN_CORRUPTIONS, POINTCLOUD_C, POINTCLOUD_C_LEVELS
 
 from explorer.panels import user_event
-from explorer.panels.studies import Corruptions, follow_study_table, format_seconds, study_state
+from explorer.studies import Corruptions, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
 __all__ = ["build_robustness_panel", "LEVEL_RANGES", "metrics_table"]
