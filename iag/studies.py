@@ -7,7 +7,7 @@
 - :func:`one_cloud_many_images`: one cloud grounded through many images
   (Fig. 8). The point branch runs once.
 - :func:`robustness`: the heatmap under the corruptions of
-  :mod:`iag.corrupt` (rotate, partial, jitter, dropout), with ground truth
+  :mod:`iag.corrupt` (PointCloud-C's seven and our own four), with ground truth
   following the kept points (supplement C.8).
 - :func:`compare_models`: several models' heatmaps for one pair (e.g. IAG
   against the Baseline).
@@ -41,10 +41,12 @@ import torch
 from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECTS
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng
+from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, POINTCLOUD_C, Corrupted, corrupt, corruption_rng, labels_after
 from iag.errors import FileFormatError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
-from iag.io import BoxPair, LoadedCloud, PiadCloud, load_image, parse_box_string, read_cloud_with_labels, read_labelme_boxes
+from iag.io import (
+    BoxPair, LoadedCloud, PiadCloud, load_image, normalize_cloud, parse_box_string, read_cloud_with_labels, read_labelme_boxes,
+)
 from iag.metrics import per_sample_metrics
 from iag.piad_files import cloud_class_in_file, cloud_name_class, image_affordance
 from iag.model import IAG
@@ -356,6 +358,23 @@ def one_cloud_many_images(
     return cells
 
 
+def corrupt_in_own_frame(points, kind: str, level: float | None = None, rng: np.random.Generator | int | None = None) -> Corrupted:
+    """:func:`corrupt` for a cloud in any frame (raw file or upload coordinates).
+
+    PointCloud-C kinds run in the cloud's PIAD-normalised frame (the unit
+    sphere their parameters are for) and the result is mapped back to the
+    cloud's frame; our own kinds are scale-free and run as they are.
+    """
+    if kind not in POINTCLOUD_C:
+        return corrupt(points, kind, level, rng)
+    array = np.asarray(points.detach().cpu().numpy() if hasattr(points, "detach") else points, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
+        raise InputError(f"corrupt: points must be [N, 3] with N >= 1, got {list(array.shape)}")
+    _, centre, scale = normalize_cloud(array)
+    moved, index = corrupt((array - centre) / scale, kind, level, rng)
+    return Corrupted(moved * scale + centre, index)
+
+
 def _levels(kinds: Sequence[str], levels: Any) -> list[tuple[str, float]]:
     """The (kind, level) conditions of a robustness study, in order."""
     kinds = [kinds] if isinstance(kinds, str) else list(kinds)
@@ -402,7 +421,9 @@ def robustness(
     Args:
         grounder_or_model, image, boxes: as in :func:`one_image_many_clouds`.
         cloud: an array ``[N, 3]``, a cloud file, a PreparedCloud or a PiadCloud.
-        kinds: corruptions of :mod:`iag.corrupt` (rotate, partial, jitter, dropout).
+        kinds: corruptions of :mod:`iag.corrupt` (PointCloud-C's seven at
+            integer levels 0..4, and rotate_so3, partial, jitter_relative,
+            dropout).
         levels: None (each kind's default level); a number or a list of
             numbers used for every kind; or a mapping ``kind -> level(s)``.
         labels: ground truth ``[N]`` or ``[N, 17]`` (a PIAD file brings its own).
@@ -415,8 +436,10 @@ def robustness(
     Returns:
         ``include_clean + len(conditions)`` cells named ``"KIND LEVEL"``; each
         cell's ``points`` are the corrupted points, ``point_index`` says which
-        original point each is, and ``ground_truth`` is the truth at those
-        points (``truth[point_index]``).
+        original point each is (``-1``: added), and ``ground_truth`` is the
+        truth at those points (:func:`iag.corrupt.labels_after`: 0 at added
+        points). The network sees each cloud resampled to 2048 points, as any
+        cloud of another size; the heatmap is spread back to every point.
     """
     grounder = as_grounder(grounder_or_model)
     conditions = _levels(kinds, levels)
@@ -431,7 +454,7 @@ def robustness(
     if include_clean:
         variants.append(("clean", points, np.arange(len(points), dtype=np.int64)))
     for j, (kind, level) in enumerate(conditions):
-        corrupted, index = corrupt(points, kind, level, corruption_rng(seed, j))
+        corrupted, index = corrupt_in_own_frame(points, kind, level, corruption_rng(seed, j))
         variants.append((f"{kind} {level:g}", corrupted, index))
     prepared = []
     for name, corrupted, _ in variants:
@@ -442,7 +465,7 @@ def robustness(
     results = grounder.ground_many_clouds(prepared_image, prepared)
     cells = []
     for (name, corrupted, index), result in zip(variants, results):
-        cell_truth = None if truth is None else np.ascontiguousarray(truth[index])
+        cell_truth = None if truth is None else np.ascontiguousarray(labels_after(truth, index))
         cells.append(_cell(name, corrupted, result, source.object_class, cell_truth, point_index=index))
     return cells
 

@@ -17,14 +17,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Layers of iag, lowest first (a module may import from its layer and those before it).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iag.errors", "iag.constants", "iag.atomic", "iag.colours", "iag.corrupt", "iag.metrics", "iag.piad_files",
-     "iag.augment", "iag.orientation"),
+    ("iag.errors", "iag.constants", "iag.atomic", "iag.colours", "iag.corrupt", "iag.corrupt_pointcloud_c", "iag.metrics",
+     "iag.piad_files", "iag.augment", "iag.orientation"),
     ("iag.ops",),
     ("iag.backbones", "iag.modules", "iag.model", "iag.losses"),
     ("iag.checkpoint",),
-    ("iag.io", "iag.data", "iag.synth", "iag.render"),
+    ("iag.io", "iag.data", "iag.piad_c", "iag.synth", "iag.render"),
     ("iag.inference",),
-    ("iag.studies", "iag.evaluate", "iag.train"),
+    ("iag.studies", "iag.evaluate", "iag.corruption_suite", "iag.train"),
     ("iag.cli",),
 )
 LAYER_OF = {module: level for level, modules in enumerate(LAYERS) for module in modules}

@@ -67,10 +67,10 @@ class ManyImages:
 
 @dataclass(frozen=True)
 class Corruptions:
-    """The current pair with the cloud corrupted: one level per kind (None: each kind's default)."""
+    """The current pair with the cloud corrupted: one level, or a tuple of levels, per kind (None: each kind's default)."""
 
     kinds: tuple[str, ...]
-    levels: tuple[float, ...] | None = None
+    levels: tuple[float | tuple[float, ...], ...] | None = None
     seed: int = 0
 
 
