@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
+import weakref
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -47,7 +50,7 @@ from iag.io import (
     spread_to_points,
     spread_weights,
 )
-from iag.model import IAG, PointEncoding
+from iag.model import IAG, ImageEncoding, PointEncoding
 from iag.modules import OBJECT_ROI_PAD_CELLS
 
 __all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "FEATURE_GRID"]
@@ -163,11 +166,18 @@ class Grounder:
         batch_size: most pairs per forward pass in :meth:`ground_many` and
             :meth:`ground_many_clouds`.
 
+        feature_cache: how many images' trunk feature maps to keep (0: none).
+            They are keyed by the :attr:`PreparedImage.tensor` object, so
+            images prepared from the same tensor (:meth:`prepare_tensor`, new
+            boxes on the same picture) share one; changing the tensor's values
+            in place is not noticed.
+
     Every forward runs under :func:`torch.inference_mode`. A
     :class:`PreparedCloud` is tied to this grounder's model and device.
     """
 
-    def __init__(self, model: IAG, device: str | torch.device = "cpu", *, top_k: int = 3, batch_size: int = 16):
+    def __init__(self, model: IAG, device: str | torch.device = "cpu", *, top_k: int = 3, batch_size: int = 16,
+                 feature_cache: int = 8):
         if not isinstance(model, IAG):
             raise InputError(f"model: expected an iag.IAG, got {type(model).__name__}")
         if not 1 <= top_k <= len(AFFORDANCES):
@@ -179,6 +189,11 @@ class Grounder:
         self.top_k = top_k
         self.batch_size = batch_size
         self.num_points = NUM_POINTS
+        # The image trunk's feature map of the last few image tensors: a new box on the same
+        # image runs only ROI-Align onward. Keyed by the tensor object (held weakly).
+        self._features: OrderedDict[int, tuple[weakref.ref, Tensor]] = OrderedDict()
+        self._features_size = max(0, int(feature_cache))
+        self._features_lock = threading.Lock()
 
     # -- preparation ---------------------------------------------------------
 
@@ -251,9 +266,8 @@ class Grounder:
         results: list[Grounding] = []
         for start in range(0, len(images), self.batch_size):
             batch = list(images[start : start + self.batch_size])
-            img, sub, obj = self._stack_images(batch)
             with torch.inference_mode():
-                out = self.model(img, cloud.encoding, sub, obj)
+                out = self.model(self._encode_images(batch), cloud.encoding, None, None)
             results.extend(self._results(out, [cloud] * len(batch)))
         return results
 
@@ -268,10 +282,9 @@ class Grounder:
         results: list[Grounding] = []
         for start in range(0, len(clouds), self.batch_size):
             batch = list(clouds[start : start + self.batch_size])
-            img, sub, obj = self._stack_images([image])
             with torch.inference_mode():
                 encoding = _cat_encodings([c.encoding for c in batch])
-                out = self.model(img, encoding, sub, obj)
+                out = self.model(self._encode_images([image]), encoding, None, None)
             results.extend(self._results(out, batch))
         return results
 
@@ -293,6 +306,35 @@ class Grounder:
         sub = torch.stack([i.sub_box for i in images]).to(self.device)
         obj = torch.stack([i.obj_box for i in images]).to(self.device)
         return img, sub, obj
+
+    def _encode_images(self, images: Sequence[PreparedImage]) -> ImageEncoding:
+        """The region features of ``images``; trunk feature maps come from the cache where they can."""
+        img, sub, obj = self._stack_images(images)
+        maps: list[Tensor | None] = [self._cached_features(i.tensor) for i in images]
+        missing = [k for k, m in enumerate(maps) if m is None]
+        if missing:
+            computed = self.model.image_feature_map(img[missing])
+            for row, k in enumerate(missing):
+                maps[k] = computed[row : row + 1]
+                self._keep_features(images[k].tensor, maps[k])
+        return self.model.encode_regions(torch.cat(maps), sub, obj, img.shape[-1])
+
+    def _cached_features(self, tensor: Tensor) -> Tensor | None:
+        with self._features_lock:
+            entry = self._features.get(id(tensor))
+            if entry is None or entry[0]() is not tensor:
+                return None
+            self._features.move_to_end(id(tensor))
+            return entry[1]
+
+    def _keep_features(self, tensor: Tensor, feature_map: Tensor) -> None:
+        if self._features_size == 0:
+            return
+        with self._features_lock:
+            self._features[id(tensor)] = (weakref.ref(tensor), feature_map)
+            self._features.move_to_end(id(tensor))
+            while len(self._features) > self._features_size:
+                self._features.popitem(last=False)
 
     def _results(self, out: Any, clouds: Sequence[PreparedCloud]) -> list[Grounding]:
         heatmaps = out.heatmap.float().cpu().numpy()

@@ -218,8 +218,18 @@ class IAG(nn.Module):
         ``forward(encoding, points, None, None)`` then skips the image branch.
         """
         img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
-        feature_map = self.img_encoder(img)
-        return ImageEncoding(*region_features(feature_map, img.shape[-1], sub_box, obj_box))
+        return self.encode_regions(self.img_encoder(img), sub_box, obj_box, img.shape[-1])
+
+    def image_feature_map(self, img: Tensor) -> Tensor:
+        """``F_I [B, C, 7, 7]`` of ``img [B, 3, 224, 224]``: the box-independent part of the image branch.
+
+        Cache it per image and pass it to :meth:`encode_regions` when only the boxes change.
+        """
+        return self.img_encoder(_check_image(img))
+
+    def encode_regions(self, feature_map: Tensor, sub_box: Tensor, obj_box: Tensor, image_size: int = IMAGE_SIZE) -> ImageEncoding:
+        """The region features of boxes ``[B, 4]`` (224-pixel coordinates) on a cached ``feature_map``."""
+        return ImageEncoding(*region_features(feature_map, image_size, sub_box, obj_box))
 
     # -- full network -------------------------------------------------------
 
@@ -278,7 +288,7 @@ def _check_points(points: Tensor) -> Tensor:
     return points
 
 
-def _check_image_and_boxes(img: Tensor, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def _check_image(img: Tensor) -> Tensor:
     if not isinstance(img, Tensor) or img.dim() != 4 or img.shape[1] != 3:
         shape = list(img.shape) if isinstance(img, Tensor) else type(img).__name__
         raise InputError(f"img: expected a tensor [B, 3, {IMAGE_SIZE}, {IMAGE_SIZE}], got {shape}")
@@ -286,6 +296,11 @@ def _check_image_and_boxes(img: Tensor, sub_box: Tensor, obj_box: Tensor) -> tup
         raise InputError(f"img: expected a floating-point tensor, got {img.dtype}")
     if img.shape[2] < 32 or img.shape[3] < 32:
         raise InputError(f"img: expected at least 32x32 pixels ({IMAGE_SIZE}x{IMAGE_SIZE} published), got {list(img.shape)}")
+    return img
+
+
+def _check_image_and_boxes(img: Tensor, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    _check_image(img)
     size = img.shape[-1]
     for name, box in (("sub_box", sub_box), ("obj_box", obj_box)):
         if not isinstance(box, Tensor) or box.dim() != 2 or box.shape[1] != 4 or box.shape[0] != img.shape[0]:

@@ -77,3 +77,70 @@ def test_object_regions_follow_the_networks_roi(picture):
     # Clipped to the image on the right.
     wide = object_regions((300.0, 0.0, 399.0, 10.0), picture.size)
     assert wide[:, 2].max() == 400.0
+
+
+# ---------------------------------------------------------------- the trunk's feature map, cached per image
+
+
+class _TrunkCalls:
+    """Counts forward passes of the image trunk (``model.img_encoder``)."""
+
+    def __init__(self, model):
+        self.calls = 0
+        self.handle = model.img_encoder.register_forward_hook(lambda *_: setattr(self, "calls", self.calls + 1))
+
+    def close(self):
+        self.handle.remove()
+
+
+def test_new_boxes_on_the_same_image_reuse_the_trunk_and_give_the_uncached_result():
+    from iag.inference import image_tensor
+
+    from pathlib import Path
+
+    model = iag.load_model(Path(__file__).resolve().parents[1] / "assets" / "demo_model.pt")  # trained: boxes matter
+    cached, uncached = Grounder(model), Grounder(model, feature_cache=0)
+    rng = np.random.default_rng(0)
+    picture = Image.fromarray(rng.integers(0, 255, (180, 240, 3), dtype=np.uint8))
+    cloud = rng.normal(size=(2048, 3)).astype(np.float32)
+    prepared_cloud = cached.prepare_cloud(cloud)
+    tensor = image_tensor(picture)
+    calls = _TrunkCalls(model)
+    try:
+        results = []
+        for boxes in ("30,40,200,170;10,10,90,120", "35,40,210,175;12,14,95,120", "60,60,220,160"):
+            image = Grounder.prepare_tensor(tensor, picture.size, boxes)
+            results.append((cached.ground(image, prepared_cloud), uncached.ground(image, prepared_cloud)))
+        trunk_runs = calls.calls
+    finally:
+        calls.close()
+    assert trunk_runs == 1 + 3  # the cached grounder ran its trunk once; the uncached one each time
+    for fast, slow in results:
+        np.testing.assert_allclose(fast.heatmap, slow.heatmap, atol=1e-5)
+        np.testing.assert_allclose(fast.logits, slow.logits, atol=1e-4)
+    assert np.abs(results[0][0].logits - results[2][0].logits).max() > 1e-2  # the boxes do matter
+
+
+def test_the_feature_cache_is_bounded_and_keyed_by_the_tensor_object():
+    from iag.inference import image_tensor
+
+    torch.manual_seed(1)
+    model = iag.IAG(iag.IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)).eval()
+    grounder = Grounder(model, feature_cache=2)
+    rng = np.random.default_rng(1)
+    cloud = grounder.prepare_cloud(rng.normal(size=(2048, 3)).astype(np.float32))
+    pictures = [Image.fromarray(rng.integers(0, 255, (100, 120, 3), dtype=np.uint8)) for _ in range(3)]
+    tensors = [image_tensor(p) for p in pictures]
+    calls = _TrunkCalls(model)
+    try:
+        for t in tensors:  # three images into a cache of two: the first is evicted
+            grounder.ground(Grounder.prepare_tensor(t, (120, 100), "10,10,80,80"), cloud)
+        assert calls.calls == 3 and len(grounder._features) == 2
+        grounder.ground(Grounder.prepare_tensor(tensors[2], (120, 100), "5,5,60,70"), cloud)
+        assert calls.calls == 3  # still cached
+        grounder.ground(Grounder.prepare_tensor(tensors[0], (120, 100), "5,5,60,70"), cloud)
+        assert calls.calls == 4  # evicted, computed again
+        grounder.ground(Grounder.prepare_tensor(tensors[0].clone(), (120, 100), "5,5,60,70"), cloud)
+        assert calls.calls == 5  # equal values, another tensor: not the same image to the cache
+    finally:
+        calls.close()

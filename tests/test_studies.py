@@ -126,7 +126,7 @@ def test_prepared_clouds_are_reused_and_small_batches_agree(model, image, clouds
         image_calls.close()
         point_calls.close()
     assert point_calls.calls == 0  # the cached encodings are used
-    assert image_calls.calls == 2  # batches of 2 and 1
+    assert image_calls.calls == 1  # batches of 2 and 1; the trunk's feature map is kept from the first
     for a, b in zip(cells, study[0]):
         np.testing.assert_allclose(a.heatmap, b.heatmap, atol=1e-4)
 
