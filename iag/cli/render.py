@@ -6,6 +6,8 @@
         --clouds C1 C2 ... [--affordance A] --out fig.png
     iag-render cloud-images --checkpoint CKPT --cloud C --images I1 I2 ... \\
         [--boxes B1 B2 ...] --out fig.pdf
+    iag-render page --data PIAD --setting Seen --checkpoint CKPT \\
+        [--pairs N | --indices 0,5,9 | --image IMG --points CLOUD] --out page/
 
 - ``pairs``: test pairs of a PIAD tree (line k of the test lists), as
   columns of image (subject box yellow, object box red) / ground truth /
@@ -15,6 +17,8 @@
   the clouds are PIAD point files and the affordance is known).
 - ``cloud-images``: one cloud grounded through many images (Fig. 8): each
   image above the cloud's prediction for it.
+- ``page``: an interactive 3D page (a folder of static files, viewed with
+  no Python) of one pair or a grid of test pairs: see :mod:`iag.cli.page`.
 
 Boxes are LabelMe JSONs or ``x1,y1,x2,y2[;x1,y1,x2,y2]`` (object, then
 subject) in image pixels; by default the JSON beside each image (or in the
@@ -80,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     cloud_images.add_argument("--images", type=Path, nargs="+", required=True, help="interaction images")
     cloud_images.add_argument("--boxes", nargs="+", help="one LabelMe JSON or box string per image (default: each image's .json)")
     common(cloud_images)
+
+    from iag.cli.page import add_page_parser
+
+    add_page_parser(modes)
     return parser
 
 
@@ -199,9 +207,23 @@ def _layout(args: argparse.Namespace, checked: dict[str, Any]) -> dict[str, Any]
 # --------------------------------------------------------------------- modes
 
 
+def _pair_predictions(batch, models, device) -> list[tuple[Any, Any]]:
+    """``[(heatmaps [B, N], probabilities [B, 17])]`` numpy, one per model, for a collated batch of test pairs."""
+    import torch
+
+    predictions = []
+    for model in models:
+        with torch.inference_mode():
+            out = model(
+                batch["img"].to(device), batch["points"][:, 0].to(device),
+                batch["sub_box"].to(device), batch["obj_box"].to(device),
+            )
+        predictions.append((out.heatmap.float().cpu().numpy(), torch.softmax(out.logits.float(), 1).cpu().numpy()))
+    return predictions
+
+
 def _pairs(args: argparse.Namespace, checked: dict[str, Any]):
     import numpy as np
-    import torch
 
     from iag.data import PiadDataset, collate
     from iag.errors import InputError
@@ -218,18 +240,9 @@ def _pairs(args: argparse.Namespace, checked: dict[str, Any]):
             raise InputError(f"--count: expected a positive number, got {count}")
         indices = _spread(count, len(dataset))
     items = [dataset[i] for i in indices]
-    batch = collate(items)
     device = checked["device"]
     models = _models(args.checkpoint, device)
-
-    predictions = []
-    for _, model in models:
-        with torch.inference_mode():
-            out = model(
-                batch["img"].to(device), batch["points"][:, 0].to(device),
-                batch["sub_box"].to(device), batch["obj_box"].to(device),
-            )
-        predictions.append((out.heatmap.float().cpu().numpy(), torch.softmax(out.logits.float(), 1).cpu().numpy()))
+    predictions = _pair_predictions(collate(items), [model for _, model in models], device)
 
     from iag.constants import AFFORDANCES
 
@@ -317,6 +330,10 @@ def run(args: argparse.Namespace) -> list[str]:
     """Do the work; return the lines to print. Raises IagError on bad input."""
     from iag.render import save_figure
 
+    if args.mode == "page":
+        from iag.cli.page import run_page
+
+        return run_page(args)
     checked = _check_common(args)
     build = {"pairs": _pairs, "image-clouds": _image_clouds, "cloud-images": _cloud_images}[args.mode]
     figure = build(args, checked)
@@ -328,7 +345,8 @@ def run(args: argparse.Namespace) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``iag-render``; returns the exit status (2 on bad input)."""
     args = build_parser().parse_args(argv)
-    return run_command(lambda: run(args), verbose=args.verbose, interrupted="interrupted (no figure written)")
+    nothing = "no page written" if args.mode == "page" else "no figure written"
+    return run_command(lambda: run(args), verbose=args.verbose, interrupted=f"interrupted ({nothing})")
 
 
 if __name__ == "__main__":
