@@ -63,6 +63,7 @@ from explorer.panels.many_clouds import build_many_clouds_panel
 from explorer.panels.many_images import build_many_images_panel
 from explorer.panels.models import build_models_panel
 from explorer.panels.robustness import build_robustness_panel
+from explorer.panels.share import build_share_panel
 from explorer.panels.similarity import build_similarity_panel
 from explorer.panels.studies import build_studies_panel
 from explorer.panels.uploads import build_uploads_panel
@@ -90,7 +91,7 @@ TABS: tuple[tuple[str, viser.IconName, tuple[PanelBuilder, ...]], ...] = (
         viser.Icon.LAYOUT_GRID,
         (build_studies_panel, build_many_clouds_panel, build_many_images_panel, build_robustness_panel, build_models_panel),
     ),
-    ("Export", viser.Icon.DOWNLOAD, (build_export_panel,)),
+    ("Export", viser.Icon.DOWNLOAD, (build_export_panel, build_share_panel)),
 )
 
 

@@ -62,6 +62,8 @@ __all__ = [
     "STEPS",
     "STEP_SECONDS",
     "PAGE_FILES",
+    "PAIR_VIEW",
+    "GRID_VIEW",
     "PageCloud",
     "PageImage",
     "PageCamera",
@@ -104,6 +106,8 @@ _JPEG_QUALITY = 85
 _DEFAULT_FOV = math.radians(50.0)
 _DEFAULT_ASPECT = 1.7  # the page's 3D view is wider than tall
 _NO_TRUTH = "no ground truth"
+PAIR_VIEW = (8.0, -15.0)  # one pair: a little from above and the left, the image still square on
+GRID_VIEW = (0.0, 0.0)  # a grid: straight on, so rows and columns stay lined up
 
 
 # --------------------------------------------------------------------- what a page shows
@@ -214,7 +218,7 @@ class SharePage:
     subtitle: str = ""  # a line under the title (the model, the data)
     cmap: str = "paper"  # "paper" (grey to red) or "viridis"
     camera: PageCamera | None = None
-    view: tuple[float, float] = (12.0, -20.0)  # (elevation, azimuth) in degrees, iag.render's convention
+    view: tuple[float, float] = PAIR_VIEW  # (elevation, azimuth) in degrees, iag.render's convention
     point_size: float = 0.03
     metadata: Mapping[str, object] = field(default_factory=dict)  # copied into page.json
 

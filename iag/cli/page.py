@@ -39,7 +39,9 @@ def add_page_parser(modes) -> argparse.ArgumentParser:
     page.add_argument("--affordance", help="with --image: the affordance of the truth (default: from the image's name)")
     page.add_argument("--cols", type=int, help="pairs per row of a grid (default: one row up to 4, else about 4:3)")
     page.add_argument("--cmap", default="paper", choices=("paper", "viridis"), help="grey-to-red (default) or viridis")
-    page.add_argument("--view", default="12,-20", help="ELEV,AZIM of the starting camera in degrees, y up (default: 12,-20)")
+    page.add_argument(
+        "--view", help="ELEV,AZIM of the starting camera in degrees, y up (default: 8,-15 for one pair, 0,0 for a grid)"
+    )
     page.add_argument("--point-size", type=float, default=0.03, help="point size in scene units (default: 0.03)")
     page.add_argument("--device", default="cpu", help="where the network runs: cpu, cuda or cuda:K (default: cpu)")
     page.add_argument("-v", "--verbose", action="store_true", help="log progress")
@@ -82,7 +84,7 @@ def _check(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError(f"--device: {args.device!r} is not a device (expected cpu, cuda or cuda:K)") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"--device {args.device}: no CUDA device is available here (use --device cpu)")
-    return {"device": device, "view": parse_view(args.view), "own": own}
+    return {"device": device, "view": None if args.view is None else parse_view(args.view), "own": own}
 
 
 def _metrics_text(metrics) -> str:
@@ -174,7 +176,7 @@ def _own_pair(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[st
 
 def build_page(args: argparse.Namespace, checked: dict[str, Any]):
     """The :class:`~iag.share_page.SharePage` of the chosen pairs."""
-    from iag.share_page import PageCloud, PageImage, SharePage, grid_layout, pair_layout, thumbnail
+    from iag.share_page import GRID_VIEW, PAIR_VIEW, PageCloud, PageImage, SharePage, grid_layout, pair_layout, thumbnail
 
     pairs = _own_pair(args, checked) if checked["own"] else _test_pairs(args, checked)
     model = args.checkpoint.stem
@@ -201,7 +203,8 @@ def build_page(args: argparse.Namespace, checked: dict[str, Any]):
             {name: _nanmean([m[name] for m in known]) for name in ("AUC", "aIOU", "SIM", "MAE")}) if known else ""
     metadata = {"checkpoint": str(args.checkpoint), "setting": args.setting if not checked["own"] else None,
                 "test_indices": [p["index"] for p in pairs] if not checked["own"] else None}
-    return SharePage(title, clouds, images, subtitle=subtitle, cmap=args.cmap, view=checked["view"],
+    view = checked["view"] or (PAIR_VIEW if len(pairs) == 1 else GRID_VIEW)
+    return SharePage(title, clouds, images, subtitle=subtitle, cmap=args.cmap, view=view,
                      point_size=args.point_size, metadata=metadata)
 
 
