@@ -59,30 +59,33 @@ from iag.io import BoxPair
 from iag.render import CMAPS, colour_map, image_with_boxes
 
 __all__ = [
-    "STEPS",
-    "STEP_SECONDS",
+    "GRID_VIEW",
+    "METRICS",
     "PAGE_FILES",
     "PAIR_VIEW",
-    "GRID_VIEW",
+    "STEPS",
+    "STEP_SECONDS",
+    "PageCamera",
     "PageCloud",
     "PageImage",
-    "PageCamera",
-    "SharePage",
     "PageLayout",
-    "pair_layout",
-    "grid_layout",
-    "grid_columns",
-    "thumbnail",
-    "fit_camera",
+    "SharePage",
     "camera_from_view",
-    "page_steps",
-    "step_time",
-    "colour_bar_image",
-    "record_scene",
     "check_page_folder",
-    "write_page",
+    "colour_bar_image",
+    "fit_camera",
+    "format_metric",
+    "grid_columns",
+    "grid_layout",
+    "metrics_line",
+    "page_steps",
     "page_zip",
+    "pair_layout",
+    "record_scene",
+    "step_time",
+    "thumbnail",
     "viser_client_path",
+    "write_page",
 ]
 
 log = logging.getLogger(__name__)
@@ -409,7 +412,7 @@ def record_scene(page: SharePage) -> bytes:
             caption = scene.add_label(f"/clouds/caption_{i:02d}", cloud.caption or " ", position=tuple(bottom),
                                       anchor="top-center")
             nodes.append((node, caption))
-        step = scene.add_label("/step", _step_label(steps, 0), position=((low[0] + high[0]) / 2, high[1] + 0.25, 0.0),
+        step = scene.add_label("/step", _step_label(steps, 0), position=((low[0] + high[0]) / 2, high[1] + 0.4, 0.0),
                                anchor="bottom-center", font_screen_scale=1.3)
         for index in range(1, len(steps)):
             serializer.insert_sleep(STEP_SECONDS)
@@ -468,23 +471,29 @@ def _viewer_query(camera: PageCamera) -> str:
     )
 
 
-def _format_metric(name: str, value: float | None) -> str:
+def format_metric(name: str, value: float | None) -> str:
+    """A metric as pages show it: AUC and aIOU (percent) to 0.1, SIM and MAE to 0.001, ``n/a`` when undefined."""
     if value is None or not math.isfinite(float(value)):
         return "n/a"
     return f"{value:.1f}" if name in ("AUC", "aIOU") else f"{value:.3f}"
 
 
-_METRICS = ("AUC", "aIOU", "SIM", "MAE")
+METRICS: tuple[str, ...] = ("AUC", "aIOU", "SIM", "MAE")
+
+
+def metrics_line(metrics: Mapping[str, float]) -> str:
+    """``AUC 86.3 · aIOU 36.4 · SIM 0.614 · MAE 0.286``."""
+    return " · ".join(f"{name} {format_metric(name, metrics.get(name))}" for name in METRICS)
 
 
 def _metrics_table(page: SharePage) -> str:
     rows = [c for c in page.clouds if c.metrics is not None]
     if not rows:
         return ""
-    head = "".join(f"<th>{m}</th>" for m in _METRICS)
+    head = "".join(f"<th>{m}</th>" for m in METRICS)
     body = []
     for cloud in rows:
-        cells = "".join(f"<td>{_format_metric(m, cloud.metrics.get(m))}</td>" for m in _METRICS)
+        cells = "".join(f"<td>{format_metric(m, cloud.metrics.get(m))}</td>" for m in METRICS)
         body.append(f"<tr><th scope=row>{html.escape(cloud.name or cloud.title)}</th><td>{html.escape(cloud.caption)}</td>{cells}</tr>")
     return (
         f"<details{' open' if len(rows) <= 6 else ''}><summary>Metrics of {'this pair' if len(rows) == 1 else f'the {len(rows)} pairs'}"

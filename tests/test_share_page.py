@@ -292,13 +292,14 @@ def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
     code, stdout, stderr = run_cli(["page", "--data", ASSETS, "--setting", "Seen", "--checkpoint", DEMO_MODEL,
                                     "--out", one], capsys)
     assert code == 0, stderr
+    assert f"wrote {one}/" in stdout and "python -m http.server" in stdout
     one_size = sum(p.stat().st_size for p in one.iterdir())
     record = json.loads((one / "page.json").read_text())
     assert len(record["clouds"]) == 1 and record["test_indices"] == [0]
     assert record["clouds"][0]["metrics"]["SIM"] > 0 and "Img_Test_" in record["title"] and "demo_model" in record["title"]
     grid = tmp_path / "grid"
-    code, stdout, stderr = run_cli(["page", "--data", ASSETS, "--setting", "Seen", "--checkpoint", DEMO_MODEL,
-                                    "--pairs", "24", "--out", grid], capsys)
+    code, _, stderr = run_cli(["page", "--data", ASSETS, "--setting", "Seen", "--checkpoint", DEMO_MODEL,
+                               "--pairs", "24", "--out", grid], capsys)
     assert code == 0, stderr
     grid_size = sum(p.stat().st_size for p in grid.iterdir())
     record = json.loads((grid / "page.json").read_text())
@@ -353,7 +354,7 @@ def open_page(page, server: StaticServer) -> list[str]:
 
     def route(request_route):
         url = request_route.request.url
-        if url.startswith(server.url) or url.startswith("data:") or url.startswith("blob:"):
+        if url.startswith((server.url, "data:", "blob:")):
             request_route.continue_()
         else:
             refused.append(url)
@@ -368,8 +369,12 @@ def open_page(page, server: StaticServer) -> list[str]:
 
 
 def view_pixels(page, name: str) -> np.ndarray:
+    """The 3D view's canvas (the player's bar under it left out), as RGB ``[H, W, 3]`` int."""
     SHOTS.mkdir(parents=True, exist_ok=True)
-    png = page.locator("#view").screenshot(path=str(SHOTS / f"{name}.png"))
+    canvases = page.frame_locator("#view").locator("canvas")
+    sizes = [(c.bounding_box() or {"width": 0, "height": 0}) for c in canvases.all()]
+    largest = max(range(len(sizes)), key=lambda i: sizes[i]["width"] * sizes[i]["height"])
+    png = canvases.nth(largest).screenshot(path=str(SHOTS / f"{name}.png"))
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
 
 
@@ -379,6 +384,19 @@ def red_and_grey(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     red = (r > 150) & (g < 90) & (b < 90)
     grey = (np.abs(r - g) < 10) & (np.abs(g - b) < 10) & (r > 110) & (r < 215)
     return red, grey
+
+
+def on_paper_map(pixels: np.ndarray) -> np.ndarray:
+    """Pixels on the grey-to-red line of the paper map, shaded or not: green equals blue, red at least that."""
+    r, g, b = pixels[..., 0], pixels[..., 1], pixels[..., 2]
+    return (np.abs(g - b) < 14) & (r >= g - 6) & (r > 90) & ~((r > 245) & (g > 245))
+
+
+def changed_between(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Pixels that differ between two screenshots of the view and are neither background (white) nor
+    text (dark) in either: the clouds' (the images stay; the step label's text is left out)."""
+    inked = [(shot.max(axis=2) >= 90) & (shot.min(axis=2) <= 240) for shot in (first, second)]
+    return (np.abs(first - second).max(axis=2) > 40) & inked[0] & inked[1]
 
 
 def choose_step(page, step: str) -> None:
@@ -451,8 +469,10 @@ def test_cli_page_in_chromium_has_heatmap_colours_and_a_truth_step(page, tmp_pat
         assert red.sum() > 300 and grey.sum() > 300  # the cloud, in the paper's grey to red
         choose_step(page, "ground truth")
         truth = view_pixels(page, "cli_ground_truth")
-        changed = np.abs(truth - prediction).max(axis=2) > 40
+        changed = changed_between(prediction, truth)
         assert changed.sum() > 200  # the cloud's colours changed to the truth's
+        # What changed is the cloud, drawn in the paper's map in both steps.
+        assert on_paper_map(prediction)[changed].mean() > 0.9 and on_paper_map(truth)[changed].mean() > 0.9
         assert refused == []
     finally:
         server.stop()

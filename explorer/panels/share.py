@@ -26,19 +26,23 @@ import time
 import numpy as np
 import viser
 
-from iag.errors import IagError
-from iag.share_page import PageCamera, PageCloud, PageImage, SharePage, page_zip, pair_layout, thumbnail
-
 from explorer.panels.export import export_name, main_view
 from explorer.panels.studies import Study, format_seconds, grid_layout, study_state
 from explorer.session import ClientSession
+from iag.errors import IagError
+from iag.share_page import (
+    PageCamera,
+    PageCloud,
+    PageImage,
+    SharePage,
+    metrics_line,
+    page_zip,
+    pair_layout,
+)
 
-__all__ = ["build_share_panel", "page_of_view", "browser_camera"]
+__all__ = ["browser_camera", "build_share_panel", "page_of_view"]
 
 log = logging.getLogger(__name__)
-
-_METRICS = ("AUC", "aIOU", "SIM", "MAE")
-
 
 def _page_cmap(colormap: str) -> str:
     return "paper" if colormap == "grey-red" else colormap
@@ -47,12 +51,7 @@ def _page_cmap(colormap: str) -> str:
 def _metrics_line(metrics, against: str | None) -> str:
     if metrics is None:
         return "no ground truth for this cloud"
-    parts = []
-    for name in _METRICS:
-        value = metrics[name]
-        parts.append(f"{name} n/a" if not np.isfinite(value) else
-                     f"{name} {value:.1f}" if name in ("AUC", "aIOU") else f"{name} {value:.3f}")
-    return (f"against {against}: " if against else "") + " · ".join(parts)
+    return (f"against {against}: " if against else "") + metrics_line(metrics)
 
 
 def _truth_of(cell) -> np.ndarray | None:
@@ -84,16 +83,24 @@ def _main_page(session: ClientSession, camera: PageCamera | None) -> SharePage:
 def _study_page(session: ClientSession, study: Study, columns: int | None, camera: PageCamera | None) -> SharePage:
     state = session.state
     layout = grid_layout(len(study.cells), columns=columns, thumbnails=study.thumbnails, lead=study.lead is not None)
+    # The labels as the tab's scene shows them (titles shortened to fit), when its grid is this study's.
+    drawn = study_state(session).scene
+    labels = [(c.title, c.caption) for c in study.cells]
+    if len(drawn.cells) == len(study.cells):
+        labels = [(nodes.title.text, nodes.caption.text) for nodes in drawn.cells]
     clouds, images = [], []
-    for cell, centre in zip(study.cells, layout.positions):
+    for cell, centre, (title, caption) in zip(study.cells, layout.positions, labels):
         truth = _truth_of(cell) if cell.shows == "prediction" else None
         metrics = cell.cell.metrics if truth is not None else None
-        clouds.append(PageCloud(cell.points, tuple(centre), cell.values, truth, title=cell.title, caption=cell.caption,
+        clouds.append(PageCloud(cell.points, tuple(centre), cell.values, truth, title=title, caption=caption,
                                 name=cell.name, metrics=metrics, same_in_every_step=cell.shows != "prediction"))
         if cell.image is not None:
-            images.append(thumbnail(cell.image.image, cell.boxes, tuple(centre + layout.thumb_offset)))
+            width, height = layout.thumb_size
+            images.append(PageImage(cell.image.image, cell.boxes, tuple(centre + layout.thumb_offset), height, width,
+                                    texture_px=256))
     if study.lead is not None:
-        images.append(PageImage(study.lead.image, study.lead_boxes, tuple(layout.lead), title=study.lead.name))
+        lead_label = drawn.lead_label.text if drawn.lead_label is not None else study.lead.name
+        images.append(PageImage(study.lead.image, study.lead_boxes, tuple(layout.lead), title=lead_label))
     title = study.title + (f" · model {study.model}" if study.model else "")
     return SharePage(title, clouds, images, subtitle=f"{study.kind}, {len(study.cells)} copies",
                      cmap=_page_cmap(state.colormap), camera=camera, point_size=float(state.point_size),

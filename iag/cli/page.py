@@ -87,12 +87,6 @@ def _check(args: argparse.Namespace) -> dict[str, Any]:
     return {"device": device, "view": None if args.view is None else parse_view(args.view), "own": own}
 
 
-def _metrics_text(metrics) -> str:
-    from iag.share_page import _format_metric
-
-    return " · ".join(f"{name} {_format_metric(name, metrics[name])}" for name in ("AUC", "aIOU", "SIM", "MAE"))
-
-
 def _caption(affordance: str, probability: float, metrics) -> str:
     text = f"{affordance} {100 * probability:.0f}%"
     if metrics is not None:
@@ -176,7 +170,18 @@ def _own_pair(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[st
 
 def build_page(args: argparse.Namespace, checked: dict[str, Any]):
     """The :class:`~iag.share_page.SharePage` of the chosen pairs."""
-    from iag.share_page import GRID_VIEW, PAIR_VIEW, PageCloud, PageImage, SharePage, grid_layout, pair_layout, thumbnail
+    from iag.share_page import (
+        GRID_VIEW,
+        METRICS,
+        PAIR_VIEW,
+        PageCloud,
+        PageImage,
+        SharePage,
+        grid_layout,
+        metrics_line,
+        pair_layout,
+        thumbnail,
+    )
 
     pairs = _own_pair(args, checked) if checked["own"] else _test_pairs(args, checked)
     model = args.checkpoint.stem
@@ -188,7 +193,7 @@ def build_page(args: argparse.Namespace, checked: dict[str, Any]):
                             name=f"{pair['image_name']} on {pair['cloud_name']}", metrics=pair["metrics"])]
         images = [PageImage(pair["image"], pair["boxes"], tuple(layout.images[0]), title=pair["image_name"])]
         title = f"{pair['image_name']} on {pair['cloud_name']} · model {model}"
-        subtitle = _metrics_text(pair["metrics"]) if pair["metrics"] is not None else "no ground truth for this cloud"
+        subtitle = metrics_line(pair["metrics"]) if pair["metrics"] is not None else "no ground truth for this cloud"
     else:
         layout = grid_layout(len(pairs), args.cols)
         clouds, images = [], []
@@ -199,8 +204,8 @@ def build_page(args: argparse.Namespace, checked: dict[str, Any]):
             images.append(thumbnail(pair["image"], pair["boxes"], image_centre))
         title = f"{len(pairs)} {args.setting} test pairs of {args.data.name} · model {model}"
         known = [p["metrics"] for p in pairs if p["metrics"] is not None]
-        subtitle = "mean over the pairs: " + _metrics_text(
-            {name: _nanmean([m[name] for m in known]) for name in ("AUC", "aIOU", "SIM", "MAE")}) if known else ""
+        subtitle = "mean over the pairs: " + metrics_line(
+            {name: _nanmean([m[name] for m in known]) for name in METRICS}) if known else ""
     metadata = {"checkpoint": str(args.checkpoint), "setting": args.setting if not checked["own"] else None,
                 "test_indices": [p["index"] for p in pairs] if not checked["own"] else None}
     view = checked["view"] or (PAIR_VIEW if len(pairs) == 1 else GRID_VIEW)
