@@ -109,6 +109,7 @@ _JPEG_QUALITY = 85
 _DEFAULT_FOV = math.radians(50.0)
 _DEFAULT_ASPECT = 1.7  # the page's 3D view is wider than tall
 _NO_TRUTH = "no ground truth"
+_STEP_LABEL_LIFT = 0.35  # the step label's height above the scene
 PAIR_VIEW = (8.0, -15.0)  # one pair: a little from above and the left, the image still square on
 GRID_VIEW = (0.0, 0.0)  # a grid: straight on, so rows and columns stay lined up
 
@@ -320,6 +321,7 @@ def _bounds(page: SharePage) -> tuple[np.ndarray, np.ndarray]:
 def fit_camera(page: SharePage, aspect: float = _DEFAULT_ASPECT) -> PageCamera:
     """A camera from ``page.view`` that sees the whole scene in a view ``aspect`` times wider than tall."""
     low, high = _bounds(page)
+    high = high + (0.0, _STEP_LABEL_LIFT, 0.0)  # room for the step label above everything
     centre = (low + high) / 2.0
     half = math.tan(_DEFAULT_FOV / 2.0)
     width, height, depth = high - low
@@ -412,7 +414,7 @@ def record_scene(page: SharePage) -> bytes:
             caption = scene.add_label(f"/clouds/caption_{i:02d}", cloud.caption or " ", position=tuple(bottom),
                                       anchor="top-center")
             nodes.append((node, caption))
-        step = scene.add_label("/step", _step_label(steps, 0), position=((low[0] + high[0]) / 2, high[1] + 0.4, 0.0),
+        step = scene.add_label("/step", _step_label(steps, 0), position=((low[0] + high[0]) / 2, high[1] + _STEP_LABEL_LIFT, 0.0),
                                anchor="bottom-center", font_screen_scale=1.3)
         for index in range(1, len(steps)):
             serializer.insert_sleep(STEP_SECONDS)
