@@ -60,6 +60,7 @@ from iag.render import CMAPS, colour_map, image_with_boxes
 
 __all__ = [
     "GRID_VIEW",
+    "MAX_PAGE_POINTS",
     "METRICS",
     "PAGE_FILES",
     "PAIR_VIEW",
@@ -73,6 +74,7 @@ __all__ = [
     "camera_from_view",
     "check_page_folder",
     "colour_bar_image",
+    "drawn_points",
     "fit_camera",
     "format_metric",
     "grid_columns",
@@ -109,6 +111,7 @@ _JPEG_QUALITY = 85
 _DEFAULT_FOV = math.radians(50.0)
 _DEFAULT_ASPECT = 1.7  # the page's 3D view is wider than tall
 _NO_TRUTH = "no ground truth"
+MAX_PAGE_POINTS = 40_000  # a bigger cloud (an upload) is drawn from this many of its points, evenly spread
 _STEP_LABEL_LIFT = 0.35  # the step label's height above the scene
 PAIR_VIEW = (8.0, -15.0)  # one pair: a little from above and the left, the image still square on
 GRID_VIEW = (0.0, 0.0)  # a grid: straight on, so rows and columns stay lined up
@@ -224,7 +227,7 @@ class SharePage:
     camera: PageCamera | None = None
     view: tuple[float, float] = PAIR_VIEW  # (elevation, azimuth) in degrees, iag.render's convention
     point_size: float = 0.03
-    metadata: Mapping[str, object] = field(default_factory=dict)  # copied into page.json
+    metadata: Mapping[str, object] = field(default_factory=dict)  # page.json's "source": what made the page
 
     def __post_init__(self):
         if not self.clouds:
@@ -372,6 +375,14 @@ def _step_label(steps: Sequence[str], index: int) -> str:
     return f"step {index + 1}/{len(steps)}: {name}"
 
 
+def drawn_points(count: int) -> np.ndarray:
+    """Indices of the points a page draws of a cloud of ``count``: all, or :data:`MAX_PAGE_POINTS` evenly
+    spread over the file's order (so one upload cannot make a page of hundreds of megabytes)."""
+    if count <= MAX_PAGE_POINTS:
+        return np.arange(count)
+    return np.unique(np.linspace(0, count - 1, MAX_PAGE_POINTS).round().astype(np.int64))
+
+
 def record_scene(page: SharePage) -> bytes:
     """The page's scene as a ``.viser`` recording (viser's scene serializer): images, clouds, labels, camera;
     one step of :func:`page_steps` every :data:`STEP_SECONDS` (a static scene for one step)."""
@@ -401,11 +412,12 @@ def record_scene(page: SharePage) -> bytes:
                 scene.add_label(f"/images/title_{i:02d}", picture.title, position=tuple(at), anchor="bottom-center")
         nodes = []
         for i, cloud in enumerate(page.clouds):
+            keep = drawn_points(cloud.points.shape[0])
             values = cloud.values(steps[0])
             centre = np.asarray(cloud.centre)
             node = scene.add_point_cloud(
-                f"/clouds/cloud_{i:02d}", cloud.points, colour_map(values, page.cmap), point_size=page.point_size,
-                point_shape="circle", position=cloud.centre,
+                f"/clouds/cloud_{i:02d}", cloud.points[keep], colour_map(values[keep], page.cmap),
+                point_size=page.point_size, point_shape="circle", position=cloud.centre,
             )
             top = centre + (0.0, float(cloud.points[:, 1].max()) + 0.12, 0.0)
             bottom = centre + (0.0, float(cloud.points[:, 1].min()) - 0.1, 0.0)
@@ -413,18 +425,18 @@ def record_scene(page: SharePage) -> bytes:
                 scene.add_label(f"/clouds/title_{i:02d}", cloud.title, position=tuple(top), anchor="bottom-center")
             caption = scene.add_label(f"/clouds/caption_{i:02d}", cloud.caption or " ", position=tuple(bottom),
                                       anchor="top-center")
-            nodes.append((node, caption))
+            nodes.append((node, caption, keep))
         step = scene.add_label("/step", _step_label(steps, 0), position=((low[0] + high[0]) / 2, high[1] + _STEP_LABEL_LIFT, 0.0),
                                anchor="bottom-center", font_screen_scale=1.3)
         for index in range(1, len(steps)):
             serializer.insert_sleep(STEP_SECONDS)
-            for cloud, (node, caption) in zip(page.clouds, nodes):
+            for cloud, (node, caption, keep) in zip(page.clouds, nodes):
                 values = cloud.values(steps[index])
                 if values is None:
                     node.visible = False
                     caption.text = _NO_TRUTH
                 else:
-                    node.colors = colour_map(values, page.cmap)
+                    node.colors = colour_map(values[keep], page.cmap)
                     node.visible = True
                     caption.text = cloud.caption or " "
             step.text = _step_label(steps, index)
@@ -606,6 +618,7 @@ def _page_json(page: SharePage, steps: Sequence[str], camera: PageCamera) -> str
         "clouds": [
             {
                 "name": c.name, "title": c.title, "caption": c.caption, "centre": c.centre, "points": int(c.points.shape[0]),
+                "points_drawn": int(drawn_points(c.points.shape[0]).shape[0]),
                 "has_ground_truth": c.ground_truth is not None,
                 "metrics": None if c.metrics is None else {k: (float(v) if math.isfinite(float(v)) else None)
                                                            for k, v in c.metrics.items()},
@@ -614,7 +627,7 @@ def _page_json(page: SharePage, steps: Sequence[str], camera: PageCamera) -> str
         ],
         "images": [{"title": i.title, "centre": i.centre, "size_px": list(i.image.size)} for i in page.images],
         "viser_version": viser.__version__,
-        **{str(k): v for k, v in page.metadata.items()},
+        "source": {str(k): v for k, v in page.metadata.items()},
     }
     return json.dumps(record, indent=1, default=str)
 

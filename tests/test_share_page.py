@@ -149,6 +149,22 @@ def test_clouds_without_truth_hide_in_the_truth_steps_and_a_page_without_any_has
     assert duration == 0.0  # a static scene: the player shows no timeline
 
 
+def test_a_big_cloud_is_drawn_from_an_even_subset_of_its_points():
+    count = share_page.MAX_PAGE_POINTS * 2 + 7
+    points = sphere(count, seed=1)
+    prediction = np.linspace(0.0, 1.0, count)
+    page = SharePage("big", [PageCloud(points, (0, 0, 0), prediction, 1.0 - prediction)])
+    _, messages = read_recording(share_page.record_scene(page))
+    keep = share_page.drawn_points(count)
+    assert keep.shape == (share_page.MAX_PAGE_POINTS,) and keep[0] == 0 and keep[-1] == count - 1
+    assert np.all(np.diff(keep) >= 2)  # spread over the whole file, not its first points
+    [added] = [m for _, m in messages if m["type"] == "PointCloudMessage"]
+    np.testing.assert_allclose(added["props"]["points"].reshape(-1, 3).astype(np.float32), points[keep], atol=1e-3)
+    np.testing.assert_array_equal(colours_at(messages, "/clouds/cloud_00", share_page.step_time(1)),
+                                  colour_map(1.0 - prediction[keep]))
+    np.testing.assert_array_equal(share_page.drawn_points(10), np.arange(10))
+
+
 def test_page_inputs_are_checked():
     points = sphere(64)
     with pytest.raises(InputError, match=r"prediction expected \[64\]"):
@@ -295,7 +311,7 @@ def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
     assert f"wrote {one}/" in stdout and "python -m http.server" in stdout
     one_size = sum(p.stat().st_size for p in one.iterdir())
     record = json.loads((one / "page.json").read_text())
-    assert len(record["clouds"]) == 1 and record["test_indices"] == [0]
+    assert len(record["clouds"]) == 1 and record["source"]["test_indices"] == [0]
     assert record["clouds"][0]["metrics"]["SIM"] > 0 and "Img_Test_" in record["title"] and "demo_model" in record["title"]
     grid = tmp_path / "grid"
     code, _, stderr = run_cli(["page", "--data", ASSETS, "--setting", "Seen", "--checkpoint", DEMO_MODEL,
@@ -304,11 +320,35 @@ def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
     grid_size = sum(p.stat().st_size for p in grid.iterdir())
     record = json.loads((grid / "page.json").read_text())
     total = len(PiadDataset(ASSETS, "Seen", "test"))
-    assert record["test_indices"] == _spread(24, total)  # as iag-render pairs --count 24 chooses them
+    assert record["source"]["test_indices"] == _spread(24, total)  # as iag-render pairs --count 24 chooses them
     assert len(record["clouds"]) == 24 and len(record["images"]) == 24
     assert len({c["centre"][1] for c in record["clouds"]}) == 4  # a 4x6 grid
     print(f"page sizes: one pair {one_size / MB:.2f} MB, 24 pairs {grid_size / MB:.2f} MB")
     assert one_size <= 5 * MB and grid_size <= 25 * MB
+
+
+@needs_assets
+@pytest.mark.slow
+def test_cli_a_pair_of_your_own_with_and_without_ground_truth(tmp_path, capsys):
+    image = ASSETS / "Seen" / "Img" / "Test" / "Bag" / "grasp" / "Img_Test_Bag_grasp_141.jpg"
+    boxes = ASSETS / "Seen" / "Box" / "Test" / "Bag" / "grasp" / "Img_Test_Bag_grasp_141.json"
+    cloud = ASSETS / "Seen" / "Point" / "Test" / "Bag" / "Point_Test_Bag_57.txt"
+    code, _, stderr = run_cli(["page", "--checkpoint", DEMO_MODEL, "--image", image, "--boxes", boxes,
+                               "--points", cloud, "--out", tmp_path / "labelled"], capsys)
+    assert code == 0, stderr
+    record = json.loads((tmp_path / "labelled" / "page.json").read_text())
+    assert [s["name"] for s in record["steps"]] == list(share_page.STEPS)
+    assert record["title"] == "Img_Test_Bag_grasp_141 on Point_Test_Bag_57 · model demo_model"
+    # The same points without labels (.npy): no truth, so the prediction alone.
+    from iag.io import read_piad_points
+
+    np.save(tmp_path / "bag.npy", read_piad_points(cloud).points)
+    code, _, stderr = run_cli(["page", "--checkpoint", DEMO_MODEL, "--image", image, "--boxes", boxes,
+                               "--points", tmp_path / "bag.npy", "--out", tmp_path / "plain"], capsys)
+    assert code == 0, stderr
+    record = json.loads((tmp_path / "plain" / "page.json").read_text())
+    assert [s["name"] for s in record["steps"]] == ["prediction"] and record["clouds"][0]["metrics"] is None
+    assert record["subtitle"] == "no ground truth for this cloud"
 
 
 # --------------------------------------------------------------------- in the browser

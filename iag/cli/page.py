@@ -206,7 +206,7 @@ def build_page(args: argparse.Namespace, checked: dict[str, Any]):
         known = [p["metrics"] for p in pairs if p["metrics"] is not None]
         subtitle = "mean over the pairs: " + metrics_line(
             {name: _nanmean([m[name] for m in known]) for name in METRICS}) if known else ""
-    metadata = {"checkpoint": str(args.checkpoint), "setting": args.setting if not checked["own"] else None,
+    metadata = {"checkpoint": args.checkpoint.name,  # the name only: a page is published, local paths are not "setting": args.setting if not checked["own"] else None,
                 "test_indices": [p["index"] for p in pairs] if not checked["own"] else None}
     view = checked["view"] or (PAIR_VIEW if len(pairs) == 1 else GRID_VIEW)
     return SharePage(title, clouds, images, subtitle=subtitle, cmap=args.cmap, view=view,
