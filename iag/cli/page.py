@@ -31,7 +31,7 @@ def add_page_parser(modes) -> argparse.ArgumentParser:
     page.add_argument("--data", type=Path, help="PIAD root (holding Seen/ and Unseen/) or a setting folder")
     page.add_argument("--setting", default="Seen", choices=("Seen", "Unseen"), help="PIAD partition (default: Seen)")
     which = page.add_mutually_exclusive_group()
-    which.add_argument("--pairs", type=int, help="this many test pairs spread evenly over the test set (default: 1)")
+    which.add_argument("--pairs", type=int, help="this many test pairs (1..96) spread evenly over the test set (default: 1)")
     which.add_argument("--indices", help="comma-separated test pair indices, e.g. 0,5,9")
     page.add_argument("--image", type=Path, help="one pair of your own: the interaction image (with --points)")
     page.add_argument("--boxes", help="its LabelMe JSON or box string (default: the image's .json beside it)")
