@@ -51,12 +51,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+from PIL import Image
 
 from iag.atomic import atomic_directory
+from iag.colours import CMAPS, colour_bar_image, colour_map
 from iag.errors import FileFormatError, InputError, OutputError
 from iag.io import BoxPair
-from iag.render import CMAPS, colour_map, image_with_boxes
+from iag.render.images import image_with_boxes
 
 __all__ = [
     "GRID_VIEW",
@@ -73,7 +74,6 @@ __all__ = [
     "SharePage",
     "camera_from_view",
     "check_page_folder",
-    "colour_bar_image",
     "drawn_points",
     "fit_camera",
     "format_metric",
@@ -333,23 +333,6 @@ def fit_camera(page: SharePage, aspect: float = _DEFAULT_ASPECT) -> PageCamera:
 
 
 # --------------------------------------------------------------------- pictures
-
-
-def colour_bar_image(cmap: str = "paper", *, width: int = 320, height: int = 44) -> np.ndarray:
-    """``[height, width, 3]`` uint8: the colour map from 0 to 1 on white, ticks at 0, 0.5 and 1 (via :func:`iag.render.colour_map`)."""
-    margin, top, bottom = 14, 4, 22
-    canvas = Image.new("RGB", (width, height), (255, 255, 255))
-    ramp = colour_map(np.linspace(0.0, 1.0, width - 2 * margin), cmap)
-    canvas.paste(Image.fromarray(np.repeat(ramp[None], bottom - top, axis=0)), (margin, top))
-    draw = ImageDraw.Draw(canvas)
-    font = ImageFont.load_default(size=12)
-    for value in (0.0, 0.5, 1.0):
-        x = margin + value * (width - 2 * margin - 1)
-        draw.line([(x, bottom), (x, bottom + 4)], fill=(60, 60, 60))
-        label = f"{value:g}"
-        text_w = draw.textlength(label, font=font)
-        draw.text((min(max(x - text_w / 2, 0), width - text_w), bottom + 6), label, fill=(40, 40, 40), font=font)
-    return np.asarray(canvas)
 
 
 def _png(pixels: np.ndarray) -> bytes:
@@ -637,7 +620,7 @@ def _fill_folder(page: SharePage, folder: Path) -> None:
     camera = page.camera or fit_camera(page)
     shutil.copyfile(viser_client_path(), folder / "viewer.html")
     (folder / "scene.viser").write_bytes(record_scene(page))
-    (folder / "colorbar.png").write_bytes(_png(colour_bar_image(page.cmap)))
+    (folder / "colorbar.png").write_bytes(_png(colour_bar_image(page.cmap, ticks=(0.0, 0.5, 1.0), width=320, height=44)))
     (folder / "page.json").write_text(_page_json(page, steps, camera), encoding="utf-8")
     (folder / "index.html").write_text(_index_html(page, steps, camera), encoding="utf-8")
 

@@ -26,9 +26,9 @@ import zstandard
 from PIL import Image
 
 from iag import share_page
+from iag.colours import COLOUR_BAR_MARGIN, colour_map
 from iag.errors import InputError, OutputError
 from iag.io import BoxPair
-from iag.render import colour_map
 from iag.share_page import STEP_SECONDS, PageCamera, PageCloud, PageImage, SharePage
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,7 +210,8 @@ def test_written_folder_has_every_file_and_opens_the_scene(tmp_path):
     assert [s["name"] for s in record["steps"]] == list(share_page.STEPS)
     assert record["clouds"][0]["metrics"]["SIM"] == 0.5
     bar = np.asarray(Image.open(out / "colorbar.png").convert("RGB"))
-    assert tuple(bar[12, 14]) == (190, 190, 190) and tuple(bar[12, -15]) == (255, 0, 0)  # grey at 0, red at 1
+    ends = bar[12, COLOUR_BAR_MARGIN], bar[12, -1 - COLOUR_BAR_MARGIN]
+    assert tuple(ends[0]) == (190, 190, 190) and tuple(ends[1]) == (255, 0, 0)  # grey at 0, red at 1
     # No file of the page points off the folder (the client, index.html): nothing to fetch at view time.
     for name in ("index.html", "page.json"):
         assert "http://" not in (out / name).read_text() and "https://" not in (out / name).read_text()

@@ -30,6 +30,7 @@ from test_share_page import (
 )
 
 from explorer.app import create_app
+from explorer.studies.controller import study_state
 from iag import share_page
 
 pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(240)]
@@ -93,7 +94,7 @@ def test_main_view_and_study_pages_from_the_export_tab(app, page, browser, tmp_p
         server.stop()
 
     # The study on show: its grid, its labels as the scene shows them.
-    studies = session.panel_data["studies"]
+    studies = study_state(session)
     page.get_by_role("tab", name="Studies").click()
     run_and_wait(page, session, studies, "Ground on these clouds")
     page.get_by_role("tab", name="Export").click()

@@ -27,8 +27,12 @@ import numpy as np
 import viser
 
 from explorer.panels.export import export_name, main_view
-from explorer.panels.studies import Study, format_seconds, grid_layout, study_state
 from explorer.session import ClientSession
+from explorer.studies.controller import study_state
+from explorer.studies.layout import grid_layout
+from explorer.studies.requests import Study
+from explorer.studies.titles import format_seconds
+from iag.colours import canonical_cmap
 from iag.errors import IagError
 from iag.share_page import (
     PageCamera,
@@ -43,10 +47,6 @@ from iag.share_page import (
 __all__ = ["browser_camera", "build_share_panel", "page_of_view"]
 
 log = logging.getLogger(__name__)
-
-def _page_cmap(colormap: str) -> str:
-    return "paper" if colormap == "grey-red" else colormap
-
 
 def _metrics_line(metrics, against: str | None) -> str:
     if metrics is None:
@@ -76,7 +76,7 @@ def _main_page(session: ClientSession, camera: PageCamera | None) -> SharePage:
     images = [PageImage(study.lead.image, study.lead_boxes, tuple(layout.images[0]), title=study.lead.name)]
     title = study.title + (f" · model {study.model}" if study.model else "")
     return SharePage(title, clouds, images, subtitle=_metrics_line(metrics, state.gt_affordance()),
-                     cmap=_page_cmap(state.colormap), camera=camera, point_size=float(state.point_size),
+                     cmap=canonical_cmap(state.colormap), camera=camera, point_size=float(state.point_size),
                      metadata={"exported_from": "iag-explore main view"})
 
 
@@ -103,7 +103,7 @@ def _study_page(session: ClientSession, study: Study, columns: int | None, camer
         images.append(PageImage(study.lead.image, study.lead_boxes, tuple(layout.lead), title=lead_label))
     title = study.title + (f" · model {study.model}" if study.model else "")
     return SharePage(title, clouds, images, subtitle=f"{study.kind}, {len(study.cells)} copies",
-                     cmap=_page_cmap(state.colormap), camera=camera, point_size=float(state.point_size),
+                     cmap=canonical_cmap(state.colormap), camera=camera, point_size=float(state.point_size),
                      metadata={"exported_from": f"iag-explore study: {study.kind}"})
 
 

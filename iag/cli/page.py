@@ -50,8 +50,7 @@ def add_page_parser(modes) -> argparse.ArgumentParser:
 
 def _check(args: argparse.Namespace) -> dict[str, Any]:
     """Everything that can be checked before any work (the output folder first)."""
-    import torch
-
+    from iag.cli.render import _check_device
     from iag.errors import InputError
     from iag.render import parse_view
     from iag.share_page import check_page_folder
@@ -78,12 +77,7 @@ def _check(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError(f"--point-size: expected 0 < size <= 1, got {args.point_size}")
     if not args.checkpoint.is_file():
         raise InputError(f"--checkpoint {args.checkpoint}: no such file")
-    try:
-        device = torch.device(args.device)
-    except RuntimeError:
-        raise InputError(f"--device: {args.device!r} is not a device (expected cpu, cuda or cuda:K)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"--device {args.device}: no CUDA device is available here (use --device cpu)")
+    device = _check_device(args.device)
     return {"device": device, "view": None if args.view is None else parse_view(args.view), "own": own}
 
 
@@ -141,7 +135,8 @@ def _own_pair(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[st
     from iag.cli.render import _default_boxes, _read_boxes
     from iag.inference import Grounder
     from iag.io import load_image, read_cloud_with_labels
-    from iag.studies import image_affordance, one_image_many_clouds, parse_affordance
+    from iag.piad_files import image_affordance
+    from iag.studies import one_image_many_clouds, parse_affordance
 
     boxes = _read_boxes(args.boxes) if args.boxes else _read_boxes(_default_boxes(args.image, "--boxes"))
     image = load_image(args.image)
@@ -206,7 +201,8 @@ def build_page(args: argparse.Namespace, checked: dict[str, Any]):
         known = [p["metrics"] for p in pairs if p["metrics"] is not None]
         subtitle = "mean over the pairs: " + metrics_line(
             {name: _nanmean([m[name] for m in known]) for name in METRICS}) if known else ""
-    metadata = {"checkpoint": args.checkpoint.name,  # the name only: a page is published, local paths are not "setting": args.setting if not checked["own"] else None,
+    metadata = {"checkpoint": args.checkpoint.name,  # the name only: a page is published, local paths are not
+                "setting": args.setting if not checked["own"] else None,
                 "test_indices": [p["index"] for p in pairs] if not checked["own"] else None}
     view = checked["view"] or (PAIR_VIEW if len(pairs) == 1 else GRID_VIEW)
     return SharePage(title, clouds, images, subtitle=subtitle, cmap=args.cmap, view=view,

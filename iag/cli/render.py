@@ -169,8 +169,6 @@ def _prediction_title(cell) -> str:
 
 
 def _check_common(args: argparse.Namespace) -> dict[str, Any]:
-    import torch
-
     from iag.errors import InputError
     from iag.render import FIGURE_SUFFIXES, parse_view
 
@@ -185,16 +183,26 @@ def _check_common(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError(f"--panel-size: expected 16..4096 pixels, got {args.panel_size}")
     if not 10 <= args.dpi <= 1200:
         raise InputError(f"--dpi: expected 10..1200, got {args.dpi}")
-    try:
-        device = torch.device(args.device)
-    except RuntimeError:
-        raise InputError(f"--device: {args.device!r} is not a device (expected cpu, cuda or cuda:K)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"--device {args.device}: no CUDA device is available here (use --device cpu)")
+    device = _check_device(args.device)
     for path in args.checkpoint:
         if not path.is_file():
             raise InputError(f"--checkpoint {path}: no such file")
     return {"device": device, "view": parse_view(args.view)}
+
+
+def _check_device(name: str):
+    """``--device`` as a torch device. Raises InputError: not a device, or CUDA asked for where there is none."""
+    import torch
+
+    from iag.errors import InputError
+
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise InputError(f"--device: {name!r} is not a device (expected cpu, cuda or cuda:K)") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"--device {name}: no CUDA device is available here (use --device cpu)")
+    return device
 
 
 def _layout(args: argparse.Namespace, checked: dict[str, Any]) -> dict[str, Any]:
