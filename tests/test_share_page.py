@@ -313,6 +313,7 @@ def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
     one_size = sum(p.stat().st_size for p in one.iterdir())
     record = json.loads((one / "page.json").read_text())
     assert len(record["clouds"]) == 1 and record["source"]["test_indices"] == [0]
+    assert record["source"]["setting"] == "Seen" and record["source"]["checkpoint"] == Path(DEMO_MODEL).name
     assert record["clouds"][0]["metrics"]["SIM"] > 0 and "Img_Test_" in record["title"] and "demo_model" in record["title"]
     grid = tmp_path / "grid"
     code, _, stderr = run_cli(["page", "--data", ASSETS, "--setting", "Seen", "--checkpoint", DEMO_MODEL,
