@@ -11,6 +11,8 @@ the browser's view show the same colours.
   colour-blind viewers.
 - Boxes: the subject in yellow :data:`SUBJECT_COLOUR`, the object in red
   :data:`OBJECT_COLOUR`, as in the paper's figures.
+- :func:`colour_bar_image`: a map's colour bar as pixels (the explorer's
+  sidebar, the interactive pages' ``colorbar.png``).
 """
 
 from __future__ import annotations
@@ -22,11 +24,13 @@ from iag.errors import InputError
 __all__ = [
     "CMAPS",
     "CMAP_ALIASES",
+    "COLOUR_BAR_MARGIN",
     "HEATMAP_LOW",
     "HEATMAP_HIGH",
     "SUBJECT_COLOUR",
     "OBJECT_COLOUR",
     "canonical_cmap",
+    "colour_bar_image",
     "colour_map",
     "mask_colours",
     "matplotlib_cmap",
@@ -89,3 +93,41 @@ def matplotlib_cmap(cmap: str):
         low, high = (np.array(c) / 255.0 for c in (HEATMAP_LOW, HEATMAP_HIGH))
         return LinearSegmentedColormap.from_list("iag_paper", [low, high])
     return colormaps["viridis"]
+
+
+COLOUR_BAR_MARGIN = 12  # pixels left and right of the ramp, room for the end labels
+
+
+def colour_bar_image(cmap: str = "paper", *, ticks=(0.0, 0.25, 0.5, 0.75, 1.0), threshold: float | None = None,
+                     width: int = 300, height: int = 46) -> np.ndarray:
+    """``[height, width, 3]`` uint8: the map from 0 to 1 on white, labelled ticks, a black mark at ``threshold``.
+
+    The ramp spans columns ``COLOUR_BAR_MARGIN .. width - COLOUR_BAR_MARGIN - 1``
+    (value 0 at the first, 1 at the last, colours of :func:`colour_map`) and
+    rows 4..21; ticks and their labels sit below it.
+
+    Raises:
+        InputError: an unknown map, or a bar too small to draw.
+    """
+    from PIL import Image, ImageDraw, ImageFont
+
+    name = canonical_cmap(cmap)
+    if width < 2 * COLOUR_BAR_MARGIN + 2 or height < 24:
+        raise InputError(f"colour bar: {width}x{height} pixels, expected at least {2 * COLOUR_BAR_MARGIN + 2}x24")
+    bar_top, bar_bottom = 4, 22
+    span = width - 2 * COLOUR_BAR_MARGIN
+    canvas = Image.new("RGB", (width, height), (255, 255, 255))
+    ramp = colour_map(np.linspace(0.0, 1.0, span), name)
+    canvas.paste(Image.fromarray(np.repeat(ramp[None], bar_bottom - bar_top, axis=0)), (COLOUR_BAR_MARGIN, bar_top))
+    draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default(size=12)
+    for value in ticks:
+        x = COLOUR_BAR_MARGIN + float(value) * (span - 1)
+        draw.line([(x, bar_bottom), (x, bar_bottom + 4)], fill=(60, 60, 60))
+        label = f"{value:g}"
+        text_width = draw.textlength(label, font=font)
+        draw.text((min(max(x - text_width / 2, 0), width - text_width), bar_bottom + 6), label, fill=(40, 40, 40), font=font)
+    if threshold is not None:
+        x = COLOUR_BAR_MARGIN + float(np.clip(threshold, 0.0, 1.0)) * (span - 1)
+        draw.rectangle([x - 1, bar_top - 3, x + 1, bar_bottom + 2], fill=(0, 0, 0))
+    return np.asarray(canvas)

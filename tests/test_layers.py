@@ -24,14 +24,14 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("iag.checkpoint",),
     ("iag.io", "iag.data", "iag.piad_c", "iag.synth", "iag.render"),
     ("iag.inference",),
-    ("iag.studies", "iag.evaluate", "iag.corruption_suite", "iag.train"),
+    ("iag.studies", "iag.evaluate", "iag.corruption_suite", "iag.train", "iag.share_page"),
     ("iag.cli",),
 )
 LAYER_OF = {module: level for level, modules in enumerate(LAYERS) for module in modules}
 # What the explorer may import: the door (Grounder and its types) and the public readers, renders and studies.
 EXPLORER_MAY_USE = frozenset({
     "iag", "iag.constants", "iag.errors", "iag.inference", "iag.io", "iag.colours", "iag.render", "iag.studies",
-    "iag.corrupt", "iag.metrics", "iag.piad_files", "iag.orientation",
+    "iag.corrupt", "iag.metrics", "iag.piad_files", "iag.orientation", "iag.share_page",
 })
 
 

@@ -63,6 +63,30 @@ def test_boxes_have_one_yellow_and_one_red_in_the_browser_and_the_exports():
     assert tuple(browser[20, 150]) == tuple(export[20, 150]) == (255, 0, 0)  # the object's top edge
 
 
+def test_the_explorer_and_the_pages_draw_one_colour_bar(tmp_path):
+    from explorer.colors import colorbar_image
+    from iag import share_page
+
+    margin = colours.COLOUR_BAR_MARGIN
+    for name, explorer_name in (("paper", "grey-red"), ("viridis", "viridis")):
+        bar = colours.colour_bar_image(name, threshold=0.5)
+        np.testing.assert_array_equal(colorbar_image(explorer_name, threshold=0.5), bar)
+        # Independent: the ramp's ends are the map's colours at 0 and 1, white around it.
+        ends = colours.colour_map(np.array([0.0, 1.0]), name)
+        np.testing.assert_array_equal(bar[12, [margin, bar.shape[1] - 1 - margin]], ends)
+        assert tuple(bar[12, margin - 2]) == (255, 255, 255)
+        middle = margin + round(0.5 * (bar.shape[1] - 2 * margin - 1))
+        assert tuple(bar[12, middle]) == (0, 0, 0)  # the threshold's mark
+    page = share_page.SharePage("t", [share_page.PageCloud(np.eye(3, dtype=np.float32), (0.0, 0.0, 0.0),
+                                                           np.zeros(3, np.float32))], [], cmap="viridis")
+    share_page.write_page(page, tmp_path / "page")
+    written = np.asarray(Image.open(tmp_path / "page" / "colorbar.png").convert("RGB"))
+    np.testing.assert_array_equal(written, colours.colour_bar_image("viridis", ticks=(0.0, 0.5, 1.0), width=320, height=44))
+    sources = [p for p in [*REPO.joinpath("iag").rglob("*.py"), *REPO.joinpath("explorer").rglob("*.py")]
+               if "ImageDraw" in p.read_text() and "linspace(0.0, 1.0" in p.read_text()]
+    assert [p.relative_to(REPO).as_posix() for p in sources] == ["iag/colours.py"]
+
+
 def test_no_second_colour_map_in_the_code():
     """Only iag/colours.py spells the grey and red of the heatmap as numbers."""
     offenders = []
