@@ -42,6 +42,7 @@ from iag.data import PiadDataset, collate
 from iag.errors import DatasetError, InputError, OutputError
 from iag.metrics import METRIC_NAMES, format_table, grouped_metrics, per_sample_metrics, summarize
 from iag.model import IAG
+from iag.results import file_sha256
 
 __all__ = [
     "EvalResult",
@@ -426,6 +427,7 @@ def run_evaluation(
     )
     info = {
         "checkpoint": str(checkpoint.resolve()),
+        "checkpoint_sha256": file_sha256(checkpoint),  # names the weights, so results can be matched to a model
         "checkpoint_epoch": ckpt.get("Epoch"),
         "model_config": config.to_dict(),
         "published_architecture": config.is_published,

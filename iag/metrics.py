@@ -238,7 +238,8 @@ def grouped_metrics(
     return groups
 
 
-def _format_value(metric: str, value: float) -> str:
+def format_metric(metric: str, value: float) -> str:
+    """``value`` with the decimals of the paper's tables (:data:`TABLE_DECIMALS`); NaN prints as ``-``."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
     return f"{value:.{TABLE_DECIMALS.get(metric, 3)}f}"
@@ -264,7 +265,7 @@ def format_table(
     header = ["Metric", *names]
     rows = [header]
     for metric in metrics:
-        rows.append([metric, *(_format_value(metric, columns[name].get(metric, math.nan)) for name in names)])
+        rows.append([metric, *(format_metric(metric, columns[name].get(metric, math.nan)) for name in names)])
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = [] if title is None else [title]
     for i, row in enumerate(rows):
