@@ -20,6 +20,10 @@ on the points, without writing code. Features:
 - studies: one image against many clouds, one cloud through many images,
   robustness to rotation / partialness / jitter / dropout, several models
   side by side (repeat ``--checkpoint``);
+- results: a whole test split evaluated as ``iag-eval`` does (or its saved
+  results loaded), charts per affordance / object, the confusion matrix,
+  pairs ranked worst first and opened in the main view, two models and
+  corruptions compared;
 - export: a paper-style PNG (or the browser's view), ``.ply`` with colours
   and ``.npz`` heatmaps of what is shown, sent as downloads;
 - every browser tab has its own state, GUI and scene.
@@ -28,7 +32,7 @@ on the points, without writing code. Features:
 from ``assets/``::
 
     iag-explore [--data DIR] [--setting Seen|Unseen] [--checkpoint CKPT]
-                [--host 127.0.0.1] [--port 8080] [--device cpu|cuda] [--threads N]
+                [--host 127.0.0.1] [--port 8080] [--device cpu|cuda] [--threads N] [--cache-dir DIR]
 """
 
 from __future__ import annotations
@@ -62,6 +66,7 @@ from explorer.panels.grounding import build_grounding_panel, build_summary_panel
 from explorer.panels.many_clouds import build_many_clouds_panel
 from explorer.panels.many_images import build_many_images_panel
 from explorer.panels.models import build_models_panel
+from explorer.panels.results import ResultsSources, build_results_panel
 from explorer.panels.robustness import build_robustness_panel
 from explorer.panels.similarity import build_similarity_panel
 from explorer.panels.studies import build_studies_panel
@@ -90,6 +95,7 @@ TABS: tuple[tuple[str, viser.IconName, tuple[PanelBuilder, ...]], ...] = (
         viser.Icon.LAYOUT_GRID,
         (build_studies_panel, build_many_clouds_panel, build_many_images_panel, build_robustness_panel, build_models_panel),
     ),
+    ("Results", viser.Icon.CHART_BAR, (build_results_panel,)),
     ("Export", viser.Icon.DOWNLOAD, (build_export_panel,)),
 )
 
@@ -197,6 +203,7 @@ def open_context(
     device: str = "cpu",
     *,
     warm_up: bool = True,
+    cache_dir: Path | None = None,
 ) -> ExplorerContext:
     """Load the models and index the dataset (files are read later, when picked).
 
@@ -219,6 +226,7 @@ def open_context(
         log.info("loaded %s in %.1f s", path, time.perf_counter() - started)
     catalog = DatasetCatalog.scan(data, setting) if data is not None else None
     context = ExplorerContext(grounders, catalog)
+    context.results_sources = ResultsSources.open(grounders, checkpoints, cache_dir)  # the Results tab's files and cache
     if warm_up:
         image, cloud = _first_sample(context)
         context.warm_up(image, cloud)
@@ -248,9 +256,10 @@ def create_app(
     port: int = 8080,
     device: str = "cpu",
     warm_up: bool = True,
+    cache_dir: Path | None = None,
 ) -> ExplorerApp:
     """Open the models and dataset, then start serving (in background threads)."""
-    context = open_context(data, setting, checkpoints, device, warm_up=warm_up)
+    context = open_context(data, setting, checkpoints, device, warm_up=warm_up, cache_dir=cache_dir)
     return ExplorerApp(context, host=host, port=port)
 
 
@@ -300,6 +309,7 @@ def serve(
     port: int = 8080,
     device: str = "cpu",
     threads: int | None = None,
+    cache_dir: Path | None = None,
 ) -> None:
     """Serve the explorer until interrupted; the parameters are the command line's options."""
     if threads is not None and threads < 1:
@@ -312,7 +322,7 @@ def serve(
             "can use the explorer and upload files to it (use --host 127.0.0.1 to keep it local)",
             file=sys.stderr,
         )
-    app = create_app(data, setting, checkpoints, host=host, port=port, device=device)
+    app = create_app(data, setting, checkpoints, host=host, port=port, device=device, cache_dir=cache_dir)
     if port and app.port != port:
         print(f"iag-explore: port {port} is taken, serving on {app.port} instead", file=sys.stderr)
     print(
@@ -350,6 +360,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--port", type=int, default=8080, help="port (default: 8080; the next free one when taken)")
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the network runs (default: cpu)")
     parser.add_argument("--threads", type=int, default=None, help="CPU threads for the network (default: half the cores)")
+    parser.add_argument(
+        "--cache-dir", type=Path, default=None,
+        help="where the Results tab keeps evaluated splits (default: $XDG_CACHE_HOME/iag-explore or ~/.cache/iag-explore)",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log what is loaded and how long it takes")
     return parser
 
@@ -365,7 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"iag-explore: error: --port {args.port}: expected 0..65535", file=sys.stderr)
         return 2
     try:
-        serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device, args.threads)
+        serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device, args.threads, args.cache_dir)
     except IagError as exc:
         print(f"iag-explore: error: {exc}", file=sys.stderr)
         return 2

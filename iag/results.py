@@ -596,7 +596,7 @@ def evaluate_split(
         if found is not None:
             if progress is not None:
                 progress(len(found), len(found))
-            return replace(found, model=model_name or found.model) if model_name else found
+            return replace(found, model=model_name or found.model, source="cache")
     dataset = PiadDataset(key.data, key.setting, key.split, skip_bad=skip_bad)
     run = SplitEvaluation(model, dataset, key, model_name=model_name, batch_size=batch_size, device=device)
     results = run.run(progress, cancelled)

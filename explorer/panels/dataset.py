@@ -59,8 +59,8 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         syncing = [False]  # True while the server rewrites the lists (their callbacks then do nothing)
         clouds_shown: dict[str, CloudItem] = {}
 
-        def refill_images() -> None:
-            """Options of the lists after a filter change; then the (maybe new) image is chosen."""
+        def refill_lists() -> None:
+            """Options of the lists for the current filters (their callbacks do nothing meanwhile)."""
             syncing[0] = True
             try:
                 classes = catalog.object_classes(split.value)
@@ -73,7 +73,44 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                 listed.content = f"{len(found)} image(s) match{more}"
             finally:
                 syncing[0] = False
+
+        def refill_images() -> None:
+            """Options of the lists after a filter change; then the (maybe new) image is chosen."""
+            refill_lists()
             choose_image(image_list.value)
+
+        def open_pair(image: ImageItem, cloud: CloudItem | None = None) -> None:
+            """Choose ``image`` (and ``cloud``) as a user would here: the filters narrow to its split, class and affordance."""
+            syncing[0] = True
+            try:
+                split.value = image.split
+                object_class.options = (ALL, *catalog.object_classes(image.split))
+                object_class.value = image.object_class
+                affordance.options = (ALL, *catalog.affordances(image.split, image.object_class))
+                affordance.value = image.affordance
+            finally:
+                syncing[0] = False
+            refill_lists()
+            syncing[0] = True
+            try:
+                if image.name in image_list.options:
+                    image_list.value = image.name
+            finally:
+                syncing[0] = False
+            choose_image(image.name)
+            if cloud is not None and (state.cloud is None or state.cloud.key != ("cloud", cloud.path)):
+                shown = [label for label, item in clouds_shown.items() if item.path == cloud.path]
+                if shown:
+                    syncing[0] = True
+                    try:
+                        cloud_list.value = shown[0]
+                    finally:
+                        syncing[0] = False
+                if choose_cloud(cloud):
+                    session.changed("cloud")
+
+        # Other panels (Results) open a pair through the same path as the lists.
+        session.panel_data["dataset.open_pair"] = open_pair
 
         def refill_clouds(item: ImageItem) -> CloudItem | None:
             syncing[0] = True

@@ -1,0 +1,265 @@
+"""The Results tab without a browser: its figures equal iag-eval's JSON; ranking, opening, cancel, files, two models.
+
+The tab's GUI is built on a viser server's global GUI through a stand-in
+client (its notifications and downloads recorded); the panel's methods are
+what its buttons call. The browser test (test_explorer_results_browser.py)
+clicks the same buttons.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+from PIL import Image
+
+from iag.evaluate import run_evaluation
+from iag.metrics import METRIC_NAMES
+
+from explorer.app import build_client_gui, open_context
+from explorer.panels.results import CHARTS, ResultsPanel, results_panel
+from explorer.session import ClientSession
+
+from test_explorer_state import build_small_checkpoint
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+DATA, MODEL = ASSETS / "synthpiad", ASSETS / "demo_model.pt"
+
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.timeout(300)]
+
+
+class StandInClient:
+    """What a :class:`ClientSession` uses of a viser client, on the server's global GUI and scene."""
+
+    client_id = 0
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.gui = server.gui
+        self.scene = server.scene
+        self.notes: list[tuple[str, str]] = []
+        self.downloads: list[tuple[str, bytes]] = []
+
+    def atomic(self):
+        return self.server.atomic()
+
+    def add_notification(self, title, body, **kwargs):
+        self.notes.append((title, body))
+
+    def send_file_download(self, filename, content, **kwargs):
+        self.downloads.append((filename, content))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """iag-eval's JSON for the bundled Seen test split and demo model."""
+    if not (DATA.is_dir() and MODEL.is_file()):
+        pytest.skip("the bundled SynthPIAD or demo model is missing")
+    out = tmp_path_factory.mktemp("eval") / "seen.json"
+    run_evaluation(DATA, "Seen", MODEL, out, device="cpu", progress=False)
+    return out, json.loads(out.read_text())
+
+
+@pytest.fixture(scope="module")
+def tab(reference, tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    small = build_small_checkpoint(root / "small.pt")
+    context = open_context(DATA, "Seen", [MODEL, small], "cpu", warm_up=False, cache_dir=root / "cache")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    client = StandInClient(server)
+    session = ClientSession(client, context)
+    build_client_gui(session)
+    session.start()
+    assert session.wait_idle(60)
+    try:
+        yield session, results_panel(session), client
+    finally:
+        session.close()
+        server.stop()
+
+
+def digits(metric: str, value: float | None) -> str:
+    return "-" if value is None else f"{value:.{2 if metric in ('AUC', 'aIOU') else 3}f}"
+
+
+def evaluate(panel: ResultsPanel) -> None:
+    before = panel.evaluations
+    job = panel.start_evaluation()
+    assert job is not None
+    assert panel.wait(240) and panel.evaluations == before + 1
+
+
+def test_evaluate_shows_iag_eval_figures(tab, reference):
+    session, panel, client = tab
+    _, document = reference
+    evaluate(panel)
+    results = panel.shown.results
+    line = " · ".join(f"{m} {digits(m, document['overall'][m])}" for m in METRIC_NAMES)
+    assert line == "AUC 90.35 · aIOU 53.89 · SIM 0.714 · MAE 0.154"
+    assert panel.overall.content.startswith(f"**{line}**") and "106 pairs" in panel.overall.content
+    for table, groups in (("per_affordance", results.per_affordance), ("per_object", results.per_object)):
+        assert list(groups) == list(document[table])
+        for name, figures in document[table].items():
+            for m in METRIC_NAMES:
+                assert figures[m] is None and math.isnan(groups[name][m]) or groups[name][m] == pytest.approx(figures[m], rel=1e-12)
+    for i, sample in enumerate(document["samples"]):
+        for m in METRIC_NAMES:
+            assert results.values[m][i] == pytest.approx(sample[m], rel=1e-12)
+    # The ranked table's first rows are the JSON's lowest aIOU pairs, in order.
+    samples = document["samples"]
+    lowest = sorted(range(len(samples)), key=lambda i: (samples[i]["aIOU"], i))[:3]
+    rows = [line for line in panel.table.content.splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |") or line.startswith("| 3 |")]
+    for row, i in zip(rows, lowest):
+        assert Path(samples[i]["image"]).stem.replace("_", "\\_") in row and digits("aIOU", samples[i]["aIOU"]) in row
+    assert panel.confusion.label.endswith(f"{100 * results.confusion.accuracy:.1f}%")
+    assert panel.bars_object.image.shape[1] > 400  # drawn, not the blank placeholder
+    # A second Evaluate comes from the cache, instantly, with the same figures.
+    started = time.perf_counter()
+    evaluate(panel)
+    assert panel.shown.results.source == "cache" and "From the cache" in panel.progress_text.content
+    assert time.perf_counter() - started < 5.0 and panel.overall.content.startswith(f"**{line}**")
+
+
+def test_ranking_filters_and_csv(tab, reference):
+    session, panel, client = tab
+    _, document = reference
+    samples = document["samples"]
+    if panel.shown is None:
+        evaluate(panel)
+    panel.metric.value, panel.order.value = "MAE", "worst first"
+    panel.object_filter.value, panel.affordance_filter.value = "Bag", "all"
+    panel._redraw()
+    bags = [i for i, s in enumerate(samples) if s["object"] == "Bag"]
+    expected = sorted(bags, key=lambda i: (-samples[i]["MAE"], i))
+    assert panel.ranked().tolist() == expected
+    assert f"{len(bags)} pair(s), worst first by MAE" in panel.table.content
+    assert panel.rank.max == len(bags)
+    assert panel.download_csv()
+    name, content = client.downloads[-1]
+    rows = list(csv.DictReader(io.StringIO(content.decode())))
+    assert name.endswith(".csv") and [r["image"] for r in rows] == [Path(samples[i]["image"]).stem for i in expected]
+    assert float(rows[0]["MAE"]) == pytest.approx(samples[expected[0]]["MAE"])
+    panel.order.value = "best first"
+    panel.object_filter.value = "all"
+    panel.affordance_filter.value = "grasp"
+    panel._redraw()
+    grasp = [i for i, s in enumerate(samples) if s["affordance"] == "grasp"]
+    assert panel.ranked().tolist() == sorted(grasp, key=lambda i: (samples[i]["MAE"], i))
+    panel.affordance_filter.value = "all"
+    panel.metric.value = "aIOU"
+    panel.order.value = "worst first"
+    panel._redraw(charts=True)
+
+
+def test_open_worst_pair_as_the_input_tab_does(tab, reference):
+    session, panel, client = tab
+    _, document = reference
+    samples = document["samples"]
+    if panel.shown is None:
+        evaluate(panel)
+    panel.metric.value = "AUC"
+    panel._redraw()
+    worst = min(range(len(samples)), key=lambda i: (samples[i]["AUC"], i))
+    assert panel.open_worst()
+    state = session.state
+    assert session.wait_idle(60)
+    assert state.image.name == Path(samples[worst]["image"]).stem and state.cloud.name == Path(samples[worst]["cloud"]).stem
+    assert state.is_current and state.result is not None
+    # The live grounding of the opened pair gives the figures the evaluation recorded.
+    live = state.metrics()
+    for m in METRIC_NAMES:
+        assert live[m] == pytest.approx(samples[worst][m], rel=1e-3, abs=1e-3), m
+    assert state.image.name in panel.opened_text.content and panel.back_button.visible
+    assert not panel.charts_folder.visible
+    panel.back()
+    assert panel.charts_folder.visible and not panel.back_button.visible
+    # Rank 2 of the same list is the second-lowest AUC.
+    second = sorted(range(len(samples)), key=lambda i: (samples[i]["AUC"], i))[1]
+    assert panel.open_rank(2)
+    assert session.wait_idle(60) and state.image.name == Path(samples[second]["image"]).stem
+    assert not panel.open_rank(10_000) and client.notes[-1][0] == "No such rank"
+
+
+def test_cancel_keeps_the_panel_consistent_and_a_second_evaluate_works(tab):
+    session, panel, client = tab
+    if panel.shown is None:
+        evaluate(panel)
+    shown, overall = panel.shown, panel.overall.content
+    panel.corruption.value = "jitter"
+    panel.level.value = 0.02
+    assert panel.start_evaluation() is not None
+    deadline = time.monotonic() + 120
+    while panel.progress.value <= 0 and time.monotonic() < deadline:  # the corrupted run has begun
+        time.sleep(0.05)
+    panel.cancel()
+    assert panel.wait(120)
+    assert panel.shown is shown and panel.overall.content == overall
+    assert "Cancelled" in panel.progress_text.content
+    assert not panel.evaluate_button.disabled and not panel.cancel_button.visible and not panel.progress.visible
+    evaluate(panel)
+    results = panel.shown.results
+    assert results.key.corruption == "jitter:0.02" and panel.shown.clean is not None
+    clean = panel.shown.clean.overall
+    assert f"(-{abs(results.overall['AUC'] - clean['AUC']):.2f})" in panel.overall.content or "(+" in panel.overall.content
+    panel.corruption.value = "none (clean)"
+    evaluate(panel)
+    assert panel.shown.results.key.corruption is None
+
+
+def test_damaged_or_mismatched_files_notify_and_change_nothing(tab, reference, tmp_path):
+    session, panel, client = tab
+    out, document = reference
+    if panel.shown is None:
+        evaluate(panel)
+    shown, overall = panel.shown, panel.overall.content
+    bad = {
+        "damaged.json": out.read_text()[:3000],
+        "dataset.json": json.dumps(dict(document, eval=dict(document["eval"], data=str(tmp_path)))),
+        "checkpoint.json": json.dumps(dict(document, checkpoint_sha256="f" * 64)),
+        "setting.json": json.dumps(dict(document, eval=dict(document["eval"], setting="Unseen"))),
+    }
+    for name, text in bad.items():
+        path = tmp_path / name
+        path.write_text(text)
+        assert not panel.load_path(str(path))
+        title, body = client.notes[-1]
+        assert title == "Results not loaded" and str(path) in body, body
+        which = name.split(".")[0]
+        if which != "damaged":
+            assert f"{which}:" in body
+        assert panel.shown is shown and panel.overall.content == overall
+    assert not panel.load_upload(b"\xff\x00", "x.json") and client.notes[-1][0] == "Results not loaded"
+    # The good file loads, with the same figures as the evaluation.
+    assert panel.load_path(str(out))
+    assert panel.shown.results.source == str(out) and panel.overall.content.split("**")[1] == overall.split("**")[1]
+    assert panel.load_upload(out.read_bytes(), "seen.json")
+
+
+def test_two_models_and_chart_downloads(tab, reference):
+    session, panel, client = tab
+    if panel.shown is None or panel.shown.results.key.corruption is not None:
+        evaluate(panel)
+    job = panel.start_comparison("small")
+    assert job is not None and panel.wait(240)
+    shown = panel.shown
+    assert shown.other is not None and shown.other.model == "small"
+    metric = panel.metric.value
+    first, second = shown.results.values[metric], shown.other.values[metric]
+    gap = np.abs(second - first)
+    largest = int(np.nanargmax(gap))
+    assert panel.differences.most_different()[0] == largest
+    assert panel.scatter.visible and "differ most" in panel.different.content
+    assert panel.open_different(1)
+    assert session.wait_idle(60) and session.state.image.name == shown.results.image_names[largest]
+    for name in CHARTS:
+        content = panel.chart_png(name)
+        with Image.open(io.BytesIO(content)) as image:
+            assert image.format == "PNG" and image.width >= 800, name
+    assert panel.download_chart("confusion matrix") and client.downloads[-1][0].endswith(".png")
