@@ -1,7 +1,8 @@
 """Charts of a split's results (:class:`iag.results.SplitResults`), drawn headless with matplotlib.
 
 - :func:`group_bars`: a metric per affordance or per object (the paper's
-  Tab. C.2 as a chart), the split's figure as a dashed line, optionally the
+  Tab. C.2 as a chart, one bar a row, the value beside it), the split's
+  figure as a dashed line, optionally the
   clean figures behind a corrupted run's bars;
 - :func:`value_histogram`: the per-pair values of a metric;
 - :func:`confusion_chart`: the predicted top-1 affordance against the true
@@ -58,7 +59,7 @@ def group_bars(
     clean: Mapping[str, Mapping[str, float]] | None = None,
     scale: float = 1.0,
 ) -> Figure:
-    """Bars of ``metric`` per group, in the groups' order; pair counts under the names.
+    """Horizontal bars of ``metric`` per group, in the groups' order, top down; pair counts beside the names.
 
     Args:
         groups: ``{name: figures}`` as :func:`iag.metrics.grouped_metrics` gives.
@@ -69,30 +70,34 @@ def group_bars(
     """
     names = list(groups)
     values = np.array([groups[n].get(metric, math.nan) for n in names], dtype=np.float64)
-    width = max(4.0, 0.32 * len(names) + 1.2)
-    figure = _figure(width, 3.0, scale)
-    axes = figure.add_axes((0.1, 0.33, 0.87, 0.55))
-    x = np.arange(len(names))
+    height = 0.19 * len(names) + 0.9
+    figure = _figure(4.0, height, scale)
+    # Horizontal bars, one row per group: the names stay readable in a narrow sidebar.
+    axes = figure.add_axes((0.36, 0.55 / height, 0.5, 1.0 - 0.95 / height))
+    y = np.arange(len(names))
     if clean is not None:
         behind = np.array([clean.get(n, {}).get(metric, math.nan) for n in names], dtype=np.float64)
-        axes.bar(x, np.nan_to_num(behind), width=0.8, color=_CLEAN, label="clean", zorder=1)
-    axes.bar(x, np.nan_to_num(values), width=0.6 if clean is not None else 0.75, color=_BAR, zorder=2,
-             label="corrupted" if clean is not None else None)
+        axes.barh(y, np.nan_to_num(behind), height=0.8, color=_CLEAN, label="clean", zorder=1)
+    axes.barh(y, np.nan_to_num(values), height=0.55 if clean is not None else 0.72, color=_BAR, zorder=2,
+              label="corrupted" if clean is not None else None)
+    low, high = _limits(metric, values)
+    for row, value in zip(y, values):
+        axes.text(high, row, format_metric(metric, value), va="center", ha="left", fontsize=6.5)
     if overall is not None and math.isfinite(overall):
-        axes.axhline(overall, color="black", linestyle="--", linewidth=0.8, zorder=3)
-        axes.text(len(names) - 0.5, overall, f" {format_metric(metric, overall)}", va="bottom", ha="right", fontsize=7)
-    axes.set_ylim(*_limits(metric, values))
-    axes.set_xlim(-0.6, len(names) - 0.4)
-    axes.set_xticks(x)
+        axes.axvline(overall, color="black", linestyle="--", linewidth=0.8, zorder=3)
+    axes.set_xlim(low, high)
+    axes.set_ylim(len(names) - 0.5, -0.5)  # the first group on top
+    axes.set_yticks(y)
     counts = [int(groups[n].get("pairs", 0)) for n in names]
-    axes.set_xticklabels([f"{n} ({c})" for n, c in zip(names, counts)], rotation=60, ha="right", fontsize=7)
-    axes.tick_params(axis="y", labelsize=7)
-    axes.set_ylabel(METRIC_LABELS[metric], fontsize=8)
-    axes.set_title(title, fontsize=9)
+    axes.set_yticklabels([f"{n} ({c})" for n, c in zip(names, counts)], fontsize=7)
+    axes.tick_params(axis="x", labelsize=7)
+    axes.set_xlabel(METRIC_LABELS[metric], fontsize=8)
+    shown = f" (all: {format_metric(metric, overall)}, dashed)" if overall is not None and math.isfinite(overall) else ""
+    figure.text(0.02, 1.0 - 0.12 / height, title + shown, fontsize=8.5, va="top")
     axes.spines[["top", "right"]].set_visible(False)
-    axes.grid(axis="y", linewidth=0.3, zorder=0)
+    axes.grid(axis="x", linewidth=0.3, zorder=0)
     if clean is not None:
-        axes.legend(fontsize=7, frameon=False, loc="upper right", ncols=2)
+        axes.legend(fontsize=6.5, frameon=False, loc="lower right", bbox_to_anchor=(1.25, 1.0), ncols=2, borderaxespad=0.0)
     return figure
 
 
@@ -107,7 +112,9 @@ def value_histogram(values: np.ndarray, metric: str, *, title: str, bins: int = 
     if defined.size:
         mean = float(defined.mean())
         axes.axvline(mean, color="black", linestyle="--", linewidth=0.8)
-        axes.text(mean, axes.get_ylim()[1] * 0.95, f" mean {mean:.{TABLE_DECIMALS[metric]}f}", fontsize=7, va="top")
+        right = mean > low + 0.6 * (high - low)  # the label goes where there is room
+        axes.text(mean, axes.get_ylim()[1] * 0.95, f" mean {mean:.{TABLE_DECIMALS[metric]}f} " , fontsize=7, va="top",
+                  ha="right" if right else "left")
     undefined = values.size - defined.size
     axes.set_title(title + (f" ({undefined} undefined)" if undefined else ""), fontsize=9)
     axes.set_xlabel(METRIC_LABELS[metric], fontsize=8)

@@ -1,7 +1,7 @@
 """The Results tab without a browser: its figures equal iag-eval's JSON; ranking, opening, cancel, files, two models.
 
-The tab's GUI is built on a viser server's global GUI through a stand-in
-client (its notifications and downloads recorded); the panel's methods are
+The tab's GUI is built on a viser server's global GUI through
+:class:`explorer.headless.HeadlessClient` (notifications and downloads recorded); the panel's methods are
 what its buttons call. The browser test (test_explorer_results_browser.py)
 clicks the same buttons.
 """
@@ -17,15 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import viser
 from PIL import Image
 
 from iag.evaluate import run_evaluation
 from iag.metrics import METRIC_NAMES
 
-from explorer.app import build_client_gui, open_context
+from explorer.app import open_context
+from explorer.headless import headless_session
 from explorer.panels.results import CHARTS, ResultsPanel, results_panel
-from explorer.session import ClientSession
 
 from test_explorer_state import build_small_checkpoint
 
@@ -33,28 +32,6 @@ ASSETS = Path(__file__).resolve().parents[1] / "assets"
 DATA, MODEL = ASSETS / "synthpiad", ASSETS / "demo_model.pt"
 
 pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.timeout(300)]
-
-
-class StandInClient:
-    """What a :class:`ClientSession` uses of a viser client, on the server's global GUI and scene."""
-
-    client_id = 0
-
-    def __init__(self, server: viser.ViserServer):
-        self.server = server
-        self.gui = server.gui
-        self.scene = server.scene
-        self.notes: list[tuple[str, str]] = []
-        self.downloads: list[tuple[str, bytes]] = []
-
-    def atomic(self):
-        return self.server.atomic()
-
-    def add_notification(self, title, body, **kwargs):
-        self.notes.append((title, body))
-
-    def send_file_download(self, filename, content, **kwargs):
-        self.downloads.append((filename, content))
 
 
 @pytest.fixture(scope="module")
@@ -72,17 +49,8 @@ def tab(reference, tmp_path_factory):
     root = tmp_path_factory.mktemp("results")
     small = build_small_checkpoint(root / "small.pt")
     context = open_context(DATA, "Seen", [MODEL, small], "cpu", warm_up=False, cache_dir=root / "cache")
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    client = StandInClient(server)
-    session = ClientSession(client, context)
-    build_client_gui(session)
-    session.start()
-    assert session.wait_idle(60)
-    try:
-        yield session, results_panel(session), client
-    finally:
-        session.close()
-        server.stop()
+    with headless_session(context) as session:
+        yield session, results_panel(session), session.client
 
 
 def digits(metric: str, value: float | None) -> str:
@@ -97,7 +65,7 @@ def evaluate(panel: ResultsPanel) -> None:
 
 
 def test_evaluate_shows_iag_eval_figures(tab, reference):
-    session, panel, client = tab
+    _, panel, _ = tab
     _, document = reference
     evaluate(panel)
     results = panel.shown.results
@@ -112,12 +80,12 @@ def test_evaluate_shows_iag_eval_figures(tab, reference):
     for i, sample in enumerate(document["samples"]):
         for m in METRIC_NAMES:
             assert results.values[m][i] == pytest.approx(sample[m], rel=1e-12)
-    # The ranked table's first rows are the JSON's lowest aIOU pairs, in order.
+    # The ranked table's first rows are the JSON's lowest AUC pairs, in order.
     samples = document["samples"]
-    lowest = sorted(range(len(samples)), key=lambda i: (samples[i]["aIOU"], i))[:3]
-    rows = [line for line in panel.table.content.splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |") or line.startswith("| 3 |")]
+    lowest = sorted(range(len(samples)), key=lambda i: (samples[i]["AUC"], i))[:3]
+    rows = [line for line in panel.table.content.splitlines() if line.startswith(("| 1 |", "| 2 |", "| 3 |"))]
     for row, i in zip(rows, lowest):
-        assert Path(samples[i]["image"]).stem.replace("_", "\\_") in row and digits("aIOU", samples[i]["aIOU"]) in row
+        assert Path(samples[i]["image"]).stem.replace("_", "\\_") in row and digits("AUC", samples[i]["AUC"]) in row
     assert panel.confusion.label.endswith(f"{100 * results.confusion.accuracy:.1f}%")
     assert panel.bars_object.image.shape[1] > 400  # drawn, not the blank placeholder
     # A second Evaluate comes from the cache, instantly, with the same figures.
@@ -128,7 +96,7 @@ def test_evaluate_shows_iag_eval_figures(tab, reference):
 
 
 def test_ranking_filters_and_csv(tab, reference):
-    session, panel, client = tab
+    _, panel, client = tab
     _, document = reference
     samples = document["samples"]
     if panel.shown is None:
@@ -153,7 +121,7 @@ def test_ranking_filters_and_csv(tab, reference):
     grasp = [i for i, s in enumerate(samples) if s["affordance"] == "grasp"]
     assert panel.ranked().tolist() == sorted(grasp, key=lambda i: (samples[i]["MAE"], i))
     panel.affordance_filter.value = "all"
-    panel.metric.value = "aIOU"
+    panel.metric.value = "AUC"
     panel.order.value = "worst first"
     panel._redraw(charts=True)
 
@@ -188,7 +156,7 @@ def test_open_worst_pair_as_the_input_tab_does(tab, reference):
 
 
 def test_cancel_keeps_the_panel_consistent_and_a_second_evaluate_works(tab):
-    session, panel, client = tab
+    _, panel, _ = tab
     if panel.shown is None:
         evaluate(panel)
     shown, overall = panel.shown, panel.overall.content
@@ -214,7 +182,7 @@ def test_cancel_keeps_the_panel_consistent_and_a_second_evaluate_works(tab):
 
 
 def test_damaged_or_mismatched_files_notify_and_change_nothing(tab, reference, tmp_path):
-    session, panel, client = tab
+    _, panel, client = tab
     out, document = reference
     if panel.shown is None:
         evaluate(panel)

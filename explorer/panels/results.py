@@ -161,7 +161,7 @@ class ResultsPanel:
             )
             self.overall = gui.add_markdown("No results yet: **Evaluate**, or load iag-eval's results.")
         with gui.add_folder("Charts") as self.charts_folder:
-            self.metric = gui.add_dropdown("Metric", METRIC_NAMES, initial_value="aIOU", hint="of the charts and the ranking")
+            self.metric = gui.add_dropdown("Metric", METRIC_NAMES, initial_value="AUC", hint="of the charts and the ranking")
             blank = np.full((40, 160, 3), 255, dtype=np.uint8)
             self.bars_affordance = gui.add_image(blank, label="per affordance", format="png")
             self.bars_object = gui.add_image(blank, label="per object", format="png")
@@ -352,7 +352,7 @@ class ResultsPanel:
                 part = f"{what} ({step} of {len(keys)}: {'clean' if key.corruption is None else key.corruption})" if len(keys) > 1 else what
                 begun = time.perf_counter()
 
-                def progress(done_pairs: int, total: int) -> None:
+                def progress(done_pairs: int, total: int, part: str = part, begun: float = begun) -> None:
                     self.progress.animated = False
                     self.progress.value = min(100.0, 100.0 * done_pairs / max(1, total))
                     self.progress_text.content = f"{part}: {_eta(done_pairs, total, time.perf_counter() - begun)}"
@@ -478,8 +478,8 @@ class ResultsPanel:
             results, metric = shown.results, self.metric.value
             key = results.key
             state = "clean" if key is None or key.corruption is None else f"{key.corruption}, seed {key.seed}"
-            where = "evaluated" if results.source == "evaluated" else ("cache" if results.source == "cache" else "file")
-            note = f"  \n{len(results)} pairs · model `{escape_markdown(results.model)}` · {state} · from {where}"
+            where = {"evaluated": "evaluated now", "cache": "from the cache"}.get(results.source, "from iag-eval's file")
+            note = f"  \n{len(results)} pairs · model {escape_markdown(results.model)} · {state} · {where}"
             if shown.clean is not None:
                 note += "  \nin brackets: the change against the clean clouds"
             self.overall.content = f"**{self.overall_line()}**{note}"
@@ -532,7 +532,7 @@ class ResultsPanel:
         first, second = shown.results.model, shown.other.model
         summary = differences.summary()
         self.compare_text.content = (
-            f"`{escape_markdown(second)}` − `{escape_markdown(first)}` in {metric}: mean "
+            f"{escape_markdown(second)} − {escape_markdown(first)} in {metric}: mean "
             f"{format_metric(metric, summary['mean'])} · better on {summary['better']}, worse on {summary['worse']} pairs"
         )
         order = differences.most_different()
