@@ -87,12 +87,11 @@ def test_evaluate_shows_iag_eval_figures(tab, reference):
     for row, i in zip(rows, lowest):
         assert Path(samples[i]["image"]).stem.replace("_", "\\_") in row and digits("AUC", samples[i]["AUC"]) in row
     assert panel.confusion.label.endswith(f"{100 * results.confusion.accuracy:.1f}%")
-    assert panel.bars_object.image.shape[1] > 400  # drawn, not the blank placeholder
-    # A second Evaluate comes from the cache, instantly, with the same figures.
-    started = time.perf_counter()
+    assert panel.bars_object.image.shape[0] > 200  # drawn (23 objects a row each), not the blank placeholder
+    # A second Evaluate comes from the cache (nothing evaluated), with the same figures.
     evaluate(panel)
     assert panel.shown.results.source == "cache" and "From the cache" in panel.progress_text.content
-    assert time.perf_counter() - started < 5.0 and panel.overall.content.startswith(f"**{line}**")
+    assert panel.overall.content.startswith(f"**{line}**")
 
 
 def test_ranking_filters_and_csv(tab, reference):
@@ -156,7 +155,7 @@ def test_open_worst_pair_as_the_input_tab_does(tab, reference):
 
 
 def test_cancel_keeps_the_panel_consistent_and_a_second_evaluate_works(tab):
-    _, panel, _ = tab
+    session, panel, _ = tab
     if panel.shown is None:
         evaluate(panel)
     shown, overall = panel.shown, panel.overall.content
@@ -166,6 +165,13 @@ def test_cancel_keeps_the_panel_consistent_and_a_second_evaluate_works(tab):
     deadline = time.monotonic() + 120
     while panel.progress.value <= 0 and time.monotonic() < deadline:  # the corrupted run has begun
         time.sleep(0.05)
+    # The tab keeps grounding meanwhile: a new pair is grounded while the evaluation runs.
+    state = session.state
+    assert panel.open_rank(3)
+    wait = time.monotonic() + 60
+    while not (state.is_current and session.wait_idle(0.05)) and time.monotonic() < wait:
+        time.sleep(0.05)
+    assert state.is_current and panel.running
     panel.cancel()
     assert panel.wait(120)
     assert panel.shown is shown and panel.overall.content == overall
