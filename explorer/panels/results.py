@@ -488,23 +488,36 @@ class ResultsPanel:
             self._draw_table(results, metric)
             self._draw_comparison(shown, metric)
 
-    def _draw_charts(self, shown: _Shown, metric: str) -> None:
+    @staticmethod
+    def _chart(name: str, shown: _Shown, metric: str, scale: float = 1.0):
+        """The matplotlib figure of chart ``name`` (:data:`CHARTS`) for what is shown; ``scale`` 1 for the sidebar."""
         results, clean = shown.results, shown.clean
         overall = results.overall[metric]
-        confusion = results.confusion
-        figures = {
-            "per affordance": group_bars(results.per_affordance, metric, title=f"{metric} per affordance", overall=overall,
-                                         clean=clean.per_affordance if clean is not None else None),
-            "per object": group_bars(results.per_object, metric, title=f"{metric} per object", overall=overall,
-                                     clean=clean.per_object if clean is not None else None),
-            "per-pair histogram": value_histogram(results.values[metric], metric, title=f"{metric} of {len(results)} pairs"),
-            "confusion matrix": confusion_chart(confusion.labels, confusion.counts, confusion.accuracy),
-        }
-        self.bars_affordance.image = figure_to_image(figures["per affordance"])
-        self.bars_object.image = figure_to_image(figures["per object"])
-        self.histogram.image = figure_to_image(figures["per-pair histogram"])
-        self.confusion.image = figure_to_image(figures["confusion matrix"])
-        self.confusion.label = f"predicted top-1 vs true affordance: accuracy {100 * confusion.accuracy:.1f}%"
+        if name == "per affordance":
+            return group_bars(results.per_affordance, metric, title=f"{metric} per affordance", overall=overall,
+                              clean=clean.per_affordance if clean is not None else None, scale=scale)
+        if name == "per object":
+            return group_bars(results.per_object, metric, title=f"{metric} per object", overall=overall,
+                              clean=clean.per_object if clean is not None else None, scale=scale)
+        if name == "per-pair histogram":
+            return value_histogram(results.values[metric], metric, title=f"{metric} of {len(results)} pairs", scale=scale)
+        if name == "confusion matrix":
+            confusion = results.confusion
+            return confusion_chart(confusion.labels, confusion.counts, confusion.accuracy, scale=scale)
+        if name == "two models":
+            if shown.other is None:
+                raise InputError("two models: compare the models first")
+            auc = compare_results(results, shown.other, "AUC")
+            order = compare_results(results, shown.other, metric).most_different()
+            return pair_scatter(auc.first, auc.second, "AUC", names=(results.model, shown.other.model),
+                                highlight=order[:DIFFERENT_SHOWN].tolist(), scale=scale)
+        raise InputError(f"chart {name!r}: expected one of {', '.join(CHARTS)}")
+
+    def _draw_charts(self, shown: _Shown, metric: str) -> None:
+        for name, handle in (("per affordance", self.bars_affordance), ("per object", self.bars_object),
+                             ("per-pair histogram", self.histogram), ("confusion matrix", self.confusion)):
+            handle.image = figure_to_image(self._chart(name, shown, metric))
+        self.confusion.label = f"predicted top-1 vs true affordance: accuracy {100 * shown.results.confusion.accuracy:.1f}%"
 
     def _draw_table(self, results: SplitResults, metric: str) -> None:
         positions = self.ranked()
@@ -527,7 +540,6 @@ class ResultsPanel:
             self.scatter.visible = False
             return
         differences = compare_results(shown.results, shown.other, metric)
-        auc = compare_results(shown.results, shown.other, "AUC")
         self.differences = differences
         first, second = shown.results.model, shown.other.model
         summary = differences.summary()
@@ -536,8 +548,7 @@ class ResultsPanel:
             f"{format_metric(metric, summary['mean'])} · better on {summary['better']}, worse on {summary['worse']} pairs"
         )
         order = differences.most_different()
-        figure = pair_scatter(auc.first, auc.second, "AUC", names=(first, second), highlight=order[:DIFFERENT_SHOWN].tolist())
-        self.scatter.image = figure_to_image(figure)
+        self.scatter.image = figure_to_image(self._chart("two models", shown, metric))
         self.scatter.visible = True
         self.different_rank.max = max(1, len(order))
         results = shown.results
@@ -652,30 +663,7 @@ class ResultsPanel:
             shown = self.shown
         if shown is None:
             raise InputError("no results on show: evaluate or load them first")
-        metric = self.metric.value
-        results, clean = shown.results, shown.clean
-        overall = results.overall[metric]
-        if name == "per affordance":
-            figure = group_bars(results.per_affordance, metric, title=f"{metric} per affordance", overall=overall,
-                                clean=clean.per_affordance if clean else None, scale=_EXPORT_SCALE)
-        elif name == "per object":
-            figure = group_bars(results.per_object, metric, title=f"{metric} per object", overall=overall,
-                                clean=clean.per_object if clean else None, scale=_EXPORT_SCALE)
-        elif name == "per-pair histogram":
-            figure = value_histogram(results.values[metric], metric, title=f"{metric} of {len(results)} pairs", scale=_EXPORT_SCALE)
-        elif name == "confusion matrix":
-            c = results.confusion
-            figure = confusion_chart(c.labels, c.counts, c.accuracy, scale=_EXPORT_SCALE)
-        elif name == "two models":
-            if shown.other is None:
-                raise InputError("two models: compare the models first")
-            auc = compare_results(results, shown.other, "AUC")
-            order = compare_results(results, shown.other, metric).most_different()
-            figure = pair_scatter(auc.first, auc.second, "AUC", names=(results.model, shown.other.model),
-                                  highlight=order[:DIFFERENT_SHOWN].tolist(), scale=_EXPORT_SCALE)
-        else:
-            raise InputError(f"chart {name!r}: expected one of {', '.join(CHARTS)}")
-        return figure_png(figure)
+        return figure_png(self._chart(name, shown, self.metric.value, _EXPORT_SCALE))
 
     def download_chart(self, name: str) -> bool:
         try:
