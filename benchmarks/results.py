@@ -90,7 +90,7 @@ def main(argv=None) -> int:
             for i in range(len(evaluated))
         ]
         records = synthesise(real, args.pairs)
-        out = tmp / "big.json"
+        out = tmp / "cache" / "big.json"  # the "Results file" field reads only under the data, cache and start folders
         info = {"checkpoint": str(DEFAULT_CHECKPOINT.resolve()), "checkpoint_sha256": key.checkpoint_sha256,
                 "eval": {"data": key.data, "setting": "Seen", "split": "test", "corruption": None, "seed": 0}}
         write_results(EvalResult.from_samples(records), out, info)

@@ -226,7 +226,9 @@ def open_context(
         log.info("loaded %s in %.1f s", path, time.perf_counter() - started)
     catalog = DatasetCatalog.scan(data, setting) if data is not None else None
     context = ExplorerContext(grounders, catalog)
-    context.results_sources = ResultsSources.open(grounders, checkpoints, cache_dir)  # the Results tab's files and cache
+    context.results_sources = ResultsSources.open(
+        grounders, checkpoints, cache_dir, data=catalog.root if catalog is not None else None
+    )  # the Results tab's files and cache
     if warm_up:
         image, cloud = _first_sample(context)
         context.warm_up(image, cloud)

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 import viser
 
-from explorer.state import ExplorerContext
+from explorer.context import ExplorerContext
 
 __all__ = ["HeadlessClient", "headless_session"]
 

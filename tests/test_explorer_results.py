@@ -48,7 +48,10 @@ def reference(tmp_path_factory):
 def tab(reference, tmp_path_factory):
     root = tmp_path_factory.mktemp("results")
     small = build_small_checkpoint(root / "small.pt")
-    context = open_context(DATA, "Seen", [MODEL, small], "cpu", warm_up=False, cache_dir=root / "cache")
+    # Started in the folder iag-eval wrote to, as a local user would: the path field may read files there.
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(reference[0].parent)
+        context = open_context(DATA, "Seen", [MODEL, small], "cpu", warm_up=False, cache_dir=root / "cache")
     with headless_session(context) as session:
         yield session, results_panel(session), session.client
 
@@ -200,7 +203,7 @@ def test_damaged_or_mismatched_files_notify_and_change_nothing(tab, reference, t
         "setting.json": json.dumps(dict(document, eval=dict(document["eval"], setting="Unseen"))),
     }
     for name, text in bad.items():
-        path = tmp_path / name
+        path = out.parent / name  # where the path field may read
         path.write_text(text)
         assert not panel.load_path(str(path))
         title, body = client.notes[-1]
@@ -237,3 +240,25 @@ def test_two_models_and_chart_downloads(tab, reference):
         with Image.open(io.BytesIO(content)) as image:
             assert image.format == "PNG" and image.width >= 800, name
     assert panel.download_chart("confusion matrix") and client.downloads[-1][0].endswith(".png")
+
+
+def test_the_path_field_reads_only_under_the_data_cache_and_starting_folders(tab, reference, tmp_path):
+    _, panel, client = tab
+    out, _ = reference
+    shown = panel.shown
+    elsewhere = tmp_path / "seen.json"
+    elsewhere.write_bytes(out.read_bytes())  # a valid results file, but outside the folders the field may read
+    link = out.parent / "link.json"
+    link.unlink(missing_ok=True)
+    link.symlink_to(elsewhere)  # a link out of them counts as outside
+    for typed in (str(elsewhere), str(link), str(out.parent / ".." / tmp_path.name / "seen.json"), "/etc/passwd"):
+        assert not panel.load_path(typed), typed
+        title, body = client.notes[-1]
+        assert title == "Results not loaded" and "upload the file instead" in body, body
+        assert str(out.parent.resolve()) in body and str(panel.sources.cache.folder.resolve()) in body
+        assert panel.shown is shown
+    # A relative path is taken from the folder iag-explore started in, whatever the process's folder is now.
+    assert panel.load_path(out.name)
+    assert Path(panel.shown.results.source) == out.resolve()
+    # The same file as an upload loads from anywhere.
+    assert panel.load_upload(elsewhere.read_bytes(), "seen.json")

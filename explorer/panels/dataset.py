@@ -9,6 +9,8 @@ or uploaded) with the subject box in yellow and the object box in red.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import viser
@@ -20,12 +22,22 @@ from explorer.figures import object_regions, preview_image
 from explorer.panels import escape_markdown, user_event
 from explorer.session import ClientSession
 
-__all__ = ["build_dataset_panel", "MAX_LISTED"]
+__all__ = ["build_dataset_panel", "MAX_LISTED", "PairOpener"]
 
 log = logging.getLogger(__name__)
 
 MAX_LISTED = 400  # most images a list shows; narrow the filters for the rest
 PAIR_MARK = " (test pair)"
+
+
+@dataclass(frozen=True)
+class PairOpener:
+    """How another panel (Results) opens a dataset pair in the main view: ``open(image, cloud)``, as the lists do.
+
+    The Dataset panel shares it as the tab's one ``PairOpener`` (``session.panel_data.get(PairOpener)``).
+    """
+
+    open: Callable[[ImageItem, CloudItem | None], None]
 
 
 def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
@@ -110,7 +122,7 @@ def build_dataset_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                     session.changed("cloud")
 
         # Other panels (Results) open a pair through the same path as the lists.
-        session.panel_data["dataset.open_pair"] = open_pair
+        session.shared(PairOpener, lambda: PairOpener(open_pair))
 
         def refill_clouds(item: ImageItem) -> CloudItem | None:
             syncing[0] = True

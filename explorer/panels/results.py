@@ -60,10 +60,14 @@ from iag.results import (
 )
 
 from explorer.catalog import CloudItem
+from explorer.changes import Change
 from explorer.panels import escape_markdown, user_event
+from explorer.panels.dataset import PairOpener
 from explorer.panels.export import export_name, figure_png
 from explorer.panels.robustness import LEVEL_RANGES
 from explorer.session import ClientSession
+from explorer.studies.controller import study_state
+from explorer.uploads import safe_name
 
 __all__ = ["ResultsSources", "ResultsPanel", "build_results_panel", "results_panel", "ROWS_SHOWN", "CHARTS", "CLEAN"]
 
@@ -80,16 +84,43 @@ _MAX_UPLOAD_NOTE = "at most 20 MB"
 
 @dataclass
 class ResultsSources:
-    """What the Results tab shares between browser tabs: each model's checkpoint file, and the cache."""
+    """What the Results tab shares between browser tabs: each model's checkpoint file, and the cache.
+
+    ``roots`` are the folders whose files the "Results file" path field may
+    read (the data folder, the cache, the folder the server started in):
+    anyone who can reach the app types that path, so it must not open any
+    file the server can read. Other files come as uploads.
+    """
 
     checkpoints: dict[str, CheckpointFile]
     cache: ResultsCache
+    roots: tuple[Path, ...] = ()
 
     @classmethod
-    def open(cls, names, paths, cache_dir: str | Path | None = None) -> ResultsSources:
-        """``cache_dir`` None: the user's cache folder (:func:`iag.results.default_cache_dir`)."""
+    def open(cls, names, paths, cache_dir: str | Path | None = None, *, data: str | Path | None = None) -> ResultsSources:
+        """``cache_dir`` None: the user's cache folder (:func:`iag.results.default_cache_dir`); ``data`` the data folder."""
         folder = default_cache_dir() if cache_dir is None else Path(cache_dir)
-        return cls({name: CheckpointFile(path) for name, path in zip(names, paths)}, ResultsCache(folder))
+        roots = tuple(Path(p).expanduser().resolve() for p in (data, folder, Path.cwd()) if p is not None)
+        return cls({name: CheckpointFile(path) for name, path in zip(names, paths)}, ResultsCache(folder), roots)
+
+    def readable(self, text: str) -> Path:
+        """The file typed as ``text`` (relative: to the server's starting folder), if it lies under one of :attr:`roots`.
+
+        Raises:
+            InputError: the file lies elsewhere (a link out of the roots counts as elsewhere); the message says where
+                the field may read and that an upload reads any file.
+        """
+        path = Path(text.strip()).expanduser()
+        start = self.roots[-1] if self.roots else Path.cwd()
+        resolved = (path if path.is_absolute() else start / path).resolve()
+        if any(resolved.is_relative_to(root) for root in self.roots):
+            return resolved
+        where = ", ".join(f"`{root}`" for root in self.roots)
+        raise InputError(
+            f"{path}: the path field reads only files under the data folder, the results cache or the folder "
+            f"iag-explore started in ({where}), since anyone who reaches the app can type a path; "
+            "upload the file instead, or move it there"
+        )
 
 
 def _sources(session: ClientSession) -> ResultsSources | None:
@@ -154,7 +185,7 @@ class ResultsPanel:
             self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.PLAYER_STOP, color="red", visible=False)
             self.progress = gui.add_progress_bar(0.0, visible=False, animated=False)
             self.progress_text = gui.add_markdown("")
-            self.path = gui.add_text("Results file", "", hint="RESULTS.json written by iag-eval --out (a path on the server)")
+            self.path = gui.add_text("Results file", "", hint="RESULTS.json written by iag-eval --out: a path on the server, under the data folder, the results cache or the folder iag-explore started in (upload other files)")
             self.load_button = gui.add_button("Load results", icon=viser.Icon.FILE_IMPORT)
             self.upload_button = gui.add_upload_button(
                 "Upload results (.json)", icon=viser.Icon.UPLOAD, mime_type="application/json", hint=_MAX_UPLOAD_NOTE
@@ -403,13 +434,19 @@ class ResultsPanel:
         if not str(text).strip():
             self.session.notify("Results not loaded", "type the path of iag-eval's RESULTS.json first", error=True)
             return False
-        return self._load(lambda expected, checkpoint: read_eval_results(Path(text.strip()), expected, model=self.model.value,
+        if self.sources is None:
+            self.session.notify("Results not loaded", "no dataset is open (start iag-explore with --data)", error=True)
+            return False
+        try:
+            path = self.sources.readable(str(text))
+        except IagError as exc:
+            self.session.notify("Results not loaded", str(exc), error=True)
+            return False
+        return self._load(lambda expected, checkpoint: read_eval_results(path, expected, model=self.model.value,
                                                                         checkpoint=checkpoint))
 
     def load_upload(self, content: bytes, name: str) -> bool:
         """The same for an uploaded file (its name only labels it)."""
-        from explorer.state import safe_name
-
         label = safe_name(name)
         try:
             text = bytes(content).decode("utf-8")
@@ -603,8 +640,8 @@ class ResultsPanel:
         if shown is None:
             return False
         results = shown.results
-        open_pair = self.session.panel_data.get("dataset.open_pair")
-        if open_pair is None or self.catalog is None:
+        opener = self.session.panel_data.get(PairOpener)
+        if opener is None or self.catalog is None:
             self.session.notify("Cannot open the pair", "no dataset browser in this tab", error=True)
             return False
         try:
@@ -613,14 +650,14 @@ class ResultsPanel:
         except IagError as exc:
             self.session.notify("Cannot open the pair", str(exc), error=True)
             return False
-        studies = self.session.panel_data.get("studies")
-        if studies is not None and getattr(studies, "request", None) is not None:
+        studies = study_state(self.session)
+        if studies.request is not None:
             studies.close()  # a study replaces the main view; the pair is shown there
         state = self.session.state
         if results.model in self.context.model_names and state.model != results.model:
             state.set_model(results.model)
-            self.session.changed("model")
-        open_pair(image, cloud)
+            self.session.changed(Change.MODEL)
+        opener.open(image, cloud)
         values = " · ".join(f"{m} {_cell(m, results.values[m][position])}" for m in METRIC_NAMES)
         corrupted = results.key is not None and results.key.corruption is not None
         note = "  \nThe main view shows the clean cloud (Studies › Robustness corrupts it)." if corrupted else ""
@@ -690,8 +727,9 @@ class ResultsPanel:
 
 def results_panel(session: ClientSession) -> ResultsPanel | None:
     """The tab's :class:`ResultsPanel`, once built."""
-    return session.panel_data.get("results")
+    found = session.panel_data.get(ResultsPanel)
+    return found if isinstance(found, ResultsPanel) else None
 
 
 def build_results_panel(gui: viser.GuiApi, session: ClientSession) -> None:
-    session.panel_data["results"] = ResultsPanel(gui, session)
+    session.shared(ResultsPanel, lambda: ResultsPanel(gui, session))
