@@ -51,6 +51,7 @@ class ExplorerContext:
         self._files = LruCache(cache_size)
         self._encodings = LruCache(cache_size)
         self._upload_ids = itertools.count(1)
+        self.results_sources = None  # the Results tab's checkpoint files and cache (explorer.panels.results.ResultsSources)
 
     @property
     def model_names(self) -> tuple[str, ...]:
