@@ -2,6 +2,6 @@
 
 import sys
 
-from explorer.app import main
+from explorer.launch import main
 
 sys.exit(main())

@@ -33,13 +33,7 @@ from ``assets/``::
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import io
-import ipaddress
 import logging
-import os
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -50,10 +44,23 @@ import viser
 
 import iag
 from iag.constants import SETTINGS
-from iag.errors import CheckpointError, DatasetError, IagError, InputError
+from iag.errors import IagError, InputError
 from iag.inference import Grounder
 
 from explorer.catalog import DatasetCatalog
+from explorer.launch import (  # noqa: F401 (the command lives in explorer.launch, which starts without torch)
+    ASSETS,
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DATA,
+    build_parser,
+    default_threads,
+    is_loopback,
+    main,
+    open_server,
+    serve,
+    server_url,
+)
+from explorer.loading import LoadingScreen
 from explorer.panels.boxes import build_boxes_panel
 from explorer.panels.compare import build_compare_panel
 from explorer.panels.dataset import build_dataset_panel
@@ -73,10 +80,6 @@ from explorer.upload_guard import UploadGuard
 __all__ = ["ExplorerApp", "TABS", "open_context", "create_app", "serve", "main", "DEFAULT_DATA", "DEFAULT_CHECKPOINT"]
 
 log = logging.getLogger(__name__)
-
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
-DEFAULT_DATA = ASSETS / "synthpiad"
-DEFAULT_CHECKPOINT = ASSETS / "demo_model.pt"
 
 PanelBuilder = Callable[[viser.GuiApi, ClientSession], None]
 # The sidebar's tabs, in reading order: (label, icon, panels). New panels add a tab here.
@@ -101,21 +104,25 @@ class ExplorerApp:
         context: models and dataset, shared by every client.
         host / port: where to listen; viser moves to the next free port when
             ``port`` is taken (``port=0`` lets the system choose), see :attr:`port`.
+        server: serve on this running server (from :func:`~explorer.launch.open_server`)
+            instead of starting one; tabs already open get their GUI now.
+        loading: the loading screen those tabs show, removed from each once its GUI is built.
     """
 
-    def __init__(self, context: ExplorerContext, *, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(
+        self,
+        context: ExplorerContext,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        server: viser.ViserServer | None = None,
+        loading: LoadingScreen | None = None,
+    ):
         self.context = context
         self.sessions: dict[int, ClientSession] = {}
         self._lock = threading.Lock()
-        with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner; the command prints the URL itself
-            self.server = viser.ViserServer(host=host, port=port, label="iag-explore", verbose=False)
-        self.server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(200, 40, 30))
-        self.server.gui.main_panel.dock_right()  # the scene keeps the rest of the window to itself
-        self.server.scene.set_up_direction("+y")
-        # The image, the prediction and the comparison side by side, facing the camera.
-        self.server.initial_camera.up = (0.0, 1.0, 0.0)
-        self.server.initial_camera.position = (0.0, 0.3, 5.6)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self._loading = loading
+        self.server = server if server is not None else open_server(host, port)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
         # Oversized uploads are refused as they start, before viser buffers them.
@@ -128,19 +135,19 @@ class ExplorerApp:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        shown = "127.0.0.1" if host in ("", "0.0.0.0") else ("[::1]" if host == "::" else host)
-        if ":" in shown and not shown.startswith("["):
-            shown = f"[{shown}]"
-        return f"http://{shown}:{self.port}"
+        return server_url(self.server)
 
     def session(self, client_id: int) -> ClientSession:
         with self._lock:
             return self.sessions[client_id]
 
     def _connect(self, client: viser.ClientHandle) -> None:
+        started = time.perf_counter()
         session = ClientSession(client, self.context)
         build_client_gui(session)
+        log.info("tab %d: GUI built in %.2f s", client.client_id, time.perf_counter() - started)
+        if self._loading is not None:
+            self._loading.remove(client.client_id)
         with self._lock:
             self.sessions[client.client_id] = session
         session.start()
@@ -197,8 +204,11 @@ def open_context(
     device: str = "cpu",
     *,
     warm_up: bool = True,
+    progress: Callable[[str, float], None] | None = None,
 ) -> ExplorerContext:
     """Load the models and index the dataset (files are read later, when picked).
+
+    ``progress(what, fraction)``, when given, hears of each step (the loading screen shows it).
 
     Raises:
         InputError: a bad setting or device.
@@ -212,14 +222,20 @@ def open_context(
         raise InputError("--device cuda: no CUDA device is available here (use --device cpu)")
     if not checkpoints:
         raise InputError("--checkpoint: expected at least one model checkpoint")
+    say = progress or (lambda what, fraction: None)
+    steps = len(checkpoints) + 2  # each model, the dataset index, the warm-up
     grounders = {}
-    for name, path in zip(_model_names(checkpoints), checkpoints):
+    for done, (name, path) in enumerate(zip(_model_names(checkpoints), checkpoints)):
+        say(f"reading {Path(path).name}", 0.1 + 0.85 * done / steps)
         started = time.perf_counter()
         grounders[name] = Grounder(iag.load_model(path, device=device), device=device)
         log.info("loaded %s in %.1f s", path, time.perf_counter() - started)
+    if data is not None:
+        say(f"indexing {data}", 0.1 + 0.85 * len(checkpoints) / steps)
     catalog = DatasetCatalog.scan(data, setting) if data is not None else None
     context = ExplorerContext(grounders, catalog)
     if warm_up:
+        say("warming up the network on the first sample", 0.1 + 0.85 * (steps - 1) / steps)
         image, cloud = _first_sample(context)
         context.warm_up(image, cloud)
     return context
@@ -252,125 +268,3 @@ def create_app(
     """Open the models and dataset, then start serving (in background threads)."""
     context = open_context(data, setting, checkpoints, device, warm_up=warm_up)
     return ExplorerApp(context, host=host, port=port)
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def _default_paths(data: Path | None, checkpoints: Sequence[Path] | None) -> tuple[Path, list[Path]]:
-    """The bundled SynthPIAD and demo model where no path is given; clear errors when they are missing."""
-    if data is None:
-        data = DEFAULT_DATA
-        if not data.is_dir():
-            raise DatasetError(
-                data,
-                "the bundled SynthPIAD dataset is missing; generate it with "
-                f"`iag-synth --out {data} --scale small`, or open another dataset with --data DIR",
-            )
-    if not checkpoints:
-        path = DEFAULT_CHECKPOINT
-        if not path.is_file():
-            raise CheckpointError(
-                path,
-                "the bundled demo model is missing; train it on SynthPIAD as the README describes "
-                "(iag-train), or give a model with --checkpoint CKPT (e.g. the published IAG_Seen.pt)",
-            )
-        checkpoints = [path]
-    return Path(data), [Path(p) for p in checkpoints]
-
-
-def default_threads() -> int:
-    """CPU threads for the network: half the cores. Groundings are small and one at a time; on
-    a busy machine more threads than free cores make torch's threads wait on each other (on
-    the 2-core development machine, 2 threads under load took 10x longer than 1)."""
-    return max(1, (os.cpu_count() or 2) // 2)
-
-
-def serve(
-    data: Path | None = None,
-    setting: str = "Seen",
-    checkpoint: Sequence[Path] | None = None,
-    host: str = "127.0.0.1",
-    port: int = 8080,
-    device: str = "cpu",
-    threads: int | None = None,
-) -> None:
-    """Serve the explorer until interrupted; the parameters are the command line's options."""
-    if threads is not None and threads < 1:
-        raise InputError(f"--threads: {threads}, expected a positive number of CPU threads")
-    torch.set_num_threads(threads or default_threads())
-    data, checkpoints = _default_paths(data, checkpoint)
-    if not is_loopback(host):
-        print(
-            f"iag-explore: warning: listening on {host}, not on loopback: anyone who can reach this machine "
-            "can use the explorer and upload files to it (use --host 127.0.0.1 to keep it local)",
-            file=sys.stderr,
-        )
-    app = create_app(data, setting, checkpoints, host=host, port=port, device=device)
-    if port and app.port != port:
-        print(f"iag-explore: port {port} is taken, serving on {app.port} instead", file=sys.stderr)
-    print(
-        f"iag-explore: {app.context.catalog.root if app.context.catalog else 'no dataset'} ({setting}), "
-        f"model {', '.join(app.context.model_names)} on {device} ({torch.get_num_threads()} CPU threads)"
-    )
-    print(f"iag-explore: open {app.url}", flush=True)
-    try:
-        while True:
-            time.sleep(3600.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        app.stop()
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="iag-explore",
-        description=(
-            "Inspect IAG in the browser: pick or upload an image and a point cloud, "
-            "draw the boxes, see the affordance heatmap."
-        ),
-    )
-    parser.add_argument("--data", type=Path, default=None, help=f"PIAD-format dataset root (default: the bundled {DEFAULT_DATA})")
-    parser.add_argument("--setting", choices=SETTINGS, default="Seen", help="partition to browse (default: Seen)")
-    parser.add_argument(
-        "--checkpoint",
-        type=Path,
-        action="append",
-        default=None,
-        help=f"IAG checkpoint, published or ours; repeat to switch between models (default: {DEFAULT_CHECKPOINT})",
-    )
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
-    parser.add_argument("--port", type=int, default=8080, help="port (default: 8080; the next free one when taken)")
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the network runs (default: cpu)")
-    parser.add_argument("--threads", type=int, default=None, help="CPU threads for the network (default: half the cores)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log what is loaded and how long it takes")
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """The ``iag-explore`` command: parse ``argv`` (default: the process's) and :func:`serve`."""
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    if args.verbose:
-        for name in ("explorer", "iag"):
-            logging.getLogger(name).setLevel(logging.INFO)
-    if not 0 <= args.port <= 65535:
-        print(f"iag-explore: error: --port {args.port}: expected 0..65535", file=sys.stderr)
-        return 2
-    try:
-        serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device, args.threads)
-    except IagError as exc:
-        print(f"iag-explore: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -157,4 +157,6 @@ class ClientSession:
             log.exception("redraw failed")
             self.notify("Display error", f"{type(exc).__name__}: {exc}", error=True)
         self.last_pass_seconds = time.perf_counter() - started
+        if self.updates == 0:
+            log.info("tab %d: first update pass in %.2f s", self.client.client_id, self.last_pass_seconds)
         self.updates += 1

@@ -1,9 +1,21 @@
-"""iag: grounding 3D object affordance from 2D interactions in images (IAG, ICCV 2023)."""
+"""iag: grounding 3D object affordance from 2D interactions in images (IAG, ICCV 2023).
 
-from iag.checkpoint import load_model, save_checkpoint
+The names below that need torch (the model, loading and saving) are imported
+on first use, so that ``import iag.errors`` or ``iag.constants`` stays cheap:
+the explorer shows its page before torch has loaded.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from iag.constants import AFFORDANCES, OBJECTS
 from iag.errors import CheckpointError, DatasetError, FileFormatError, IagError, InputError, OutputError
-from iag.model import IAG, IAGConfig, IAGOutput, PointEncoding
+
+if TYPE_CHECKING:
+    from iag.checkpoint import load_model, save_checkpoint
+    from iag.model import IAG, IAGConfig, IAGOutput, PointEncoding
 
 __version__ = "0.1.0"
 
@@ -12,3 +24,27 @@ __all__ = [
     "load_model", "save_checkpoint",
     "IagError", "InputError", "FileFormatError", "CheckpointError", "DatasetError", "OutputError",
 ]
+
+# Public names imported on first use, and the module each comes from.
+_DEFERRED = {
+    "load_model": "iag.checkpoint",
+    "save_checkpoint": "iag.checkpoint",
+    "IAG": "iag.model",
+    "IAGConfig": "iag.model",
+    "IAGOutput": "iag.model",
+    "PointEncoding": "iag.model",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """A deferred public name, or a submodule (``iag.train``) imported on first use as before."""
+    if name in _DEFERRED:
+        return getattr(importlib.import_module(_DEFERRED[name]), name)
+    if name.startswith("__"):
+        raise AttributeError(f"module 'iag' has no attribute {name!r}")
+    try:
+        return importlib.import_module(f"iag.{name}")
+    except ModuleNotFoundError as exc:
+        if exc.name != f"iag.{name}":
+            raise
+        raise AttributeError(f"module 'iag' has no attribute {name!r}") from None

@@ -435,8 +435,10 @@ def test_command_line_errors_are_messages(tmp_path, checkpoint, capsys, monkeypa
     assert "missing.pt: no such checkpoint file" in capsys.readouterr().err
 
     # Without arguments the bundled assets are used; when absent, the message says how to make them.
-    monkeypatch.setattr(app_module, "DEFAULT_DATA", tmp_path / "assets" / "synthpiad")
-    monkeypatch.setattr(app_module, "DEFAULT_CHECKPOINT", tmp_path / "assets" / "demo_model.pt")
+    from explorer import launch
+
+    monkeypatch.setattr(launch, "DEFAULT_DATA", tmp_path / "assets" / "synthpiad")
+    monkeypatch.setattr(launch, "DEFAULT_CHECKPOINT", tmp_path / "assets" / "demo_model.pt")
     assert app_module.main([]) == 2
     err = capsys.readouterr().err
     assert "iag-synth" in err and "--data" in err

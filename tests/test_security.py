@@ -603,12 +603,10 @@ def test_every_command_line_refuses_such_a_checkpoint(malicious, tmp_path, capsy
         named = "last.pt" if "resume" in name else evil.name
         assert err.startswith("error: ") and named in err and "Traceback" not in err, (name, err)
         assert not marker.exists(), f"{name}: the pickled code ran"
-    # The explorer opens its models before serving: it refuses with the same message.
-    from explorer import app as app_module
-
-    monkeypatch.setattr(app_module, "create_app", lambda *a, **k: app_module.open_context(None, "Seen", [evil], "cpu"))
+    # The explorer serves its loading page first, then refuses the model with the same message, never serving it.
+    monkeypatch.setattr("explorer.app.ExplorerApp", mock.Mock(side_effect=AssertionError("served with a refused model")))
     (tmp_path / "data").mkdir()
-    assert explore_main(["--data", str(tmp_path / "data"), "--checkpoint", str(evil)]) == 2
+    assert explore_main(["--data", str(tmp_path / "data"), "--checkpoint", str(evil), "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "refused" in err and "Traceback" not in err and not marker.exists()
 
@@ -677,7 +675,7 @@ def test_loopback_is_the_default():
     from explorer import app as app_module
 
     assert app_module.build_parser().parse_args([]).host == "127.0.0.1"
-    for function in (app_module.serve, app_module.create_app, app_module.ExplorerApp.__init__):
+    for function in (app_module.serve, app_module.create_app, app_module.ExplorerApp.__init__, app_module.open_server):
         assert inspect.signature(function).parameters["host"].default == "127.0.0.1", function.__qualname__
 
 
@@ -691,11 +689,11 @@ def test_a_warning_when_listening_beyond_loopback(host, warned, checkpoint, tmp_
 
     hosts = []
 
-    def stop_here(*args, host, **kwargs):
+    def stop_here(host, port):
         hosts.append(host)
         raise InputError("stopped before serving (test)")
 
-    monkeypatch.setattr(app_module, "create_app", stop_here)
+    monkeypatch.setattr("explorer.launch.open_server", stop_here)
     monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # serve() would change this process's threads
     assert app_module.main(["--host", host, "--data", str(tmp_path), "--checkpoint", str(checkpoint)]) == 2
     err = capsys.readouterr().err

@@ -1,0 +1,178 @@
+"""How fast ``iag-explore`` answers: launch -> page served -> first heatmap drawn, in headless Chromium.
+
+Launches the command as a user does (``python -m explorer``, a subprocess on
+a free loopback port) with Chromium already running, then:
+
+- *served*: the first HTTP 200 for the page (polled every 20 ms);
+- *heatmap*: the page is opened at once and screenshots of the 3D view are
+  taken until the prediction cloud at its centre shows the grey-red map's
+  colours (pixels with G = B and R clearly above them, the paper's colours).
+
+Both are seconds from just before the process starts. Runs the bundled
+default (``assets/``) and a published-size checkpoint (the authors'
+architecture, ResNet-18 and full width, fresh weights, saved with
+``iag.save_checkpoint``) on the bundled data. Prints one JSON object and
+saves the last screenshot of each run to ``--shots``.
+
+    python benchmarks/startup.py [--runs 2] [--models default,published] [--timeout 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+CHROMIUM = "/usr/bin/chromium"
+# As tests/conftest.py: software WebGL, nothing in the background.
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+    "--no-first-run", "--disable-sync", "--enable-unsafe-swiftshader",
+]
+MIN_HEAT_PIXELS = 150  # grey-red pixels at the view's centre that count as a drawn heatmap
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def published_checkpoint(folder: Path) -> Path:
+    """A checkpoint the size of the authors' files: their architecture with fresh weights."""
+    import iag
+
+    path = folder / "published_size.pt"
+    iag.save_checkpoint(path, iag.load_model(None))
+    return path
+
+
+def heat_pixels(png: bytes) -> int:
+    """Pixels of the grey-red map (R above G = B) in the middle of a screenshot of the 3D view.
+
+    The middle is where the prediction cloud is drawn (the camera looks at
+    it); the interaction image and the ground truth lie to either side.
+    """
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+    height, width = rgb.shape[:2]
+    half = int(0.2 * height)
+    centre = rgb[height // 2 - half: height // 2 + half, width // 2 - half: width // 2 + half]
+    r, g, b = centre[..., 0], centre[..., 1], centre[..., 2]
+    return int(np.count_nonzero((r - g >= 30) & (np.abs(g - b) <= 6)))
+
+
+def canvas_box(page) -> dict | None:
+    boxes = [c.bounding_box() for c in page.locator("canvas").all()]
+    boxes = [b for b in boxes if b and b["width"] > 100]
+    return max(boxes, key=lambda b: b["width"] * b["height"]) if boxes else None
+
+
+def one_run(browser, argv: list[str], timeout: float, shot: Path, repo: Path = REPO) -> dict:
+    """One launch; seconds from launch to each milestone, and to each line the command printed."""
+    port = free_port()
+    env = dict(os.environ, PYTHONPATH=str(repo), PYTHONDONTWRITEBYTECODE="1")
+    context = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = context.new_page()
+    lines: list[str] = []
+    printed_at: list[float] = []
+
+    def read() -> None:
+        for line in process.stdout:
+            printed_at.append(round(time.perf_counter() - started, 2))
+            lines.append(line)
+
+    started = time.perf_counter()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "explorer", "--port", str(port), *argv],
+        cwd=repo, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    threading.Thread(target=read, daemon=True).start()
+    result: dict = {}
+    try:
+        url = f"http://127.0.0.1:{port}/"
+        while "served_s" not in result:
+            if process.poll() is not None or time.perf_counter() - started > timeout:
+                raise RuntimeError("the explorer did not serve its page:\n" + "".join(lines))
+            printed = [m.group(0) for line in lines if (m := re.search(r"http://[\d.]+:\d+", line))]
+            url = printed[0] + "/" if printed else url  # viser moves on when the port was taken meanwhile
+            try:
+                with urllib.request.urlopen(url, timeout=1.0) as response:
+                    if response.status == 200:
+                        result["served_s"] = time.perf_counter() - started
+            except OSError:
+                time.sleep(0.02)
+        page.goto(url)
+        result["page_loaded_s"] = time.perf_counter() - started
+        png = b""
+        while True:
+            if process.poll() is not None or time.perf_counter() - started > timeout:
+                raise RuntimeError("no heatmap was drawn:\n" + "".join(lines))
+            box = canvas_box(page)
+            if box is None:
+                page.wait_for_timeout(20)
+                continue
+            png = page.screenshot(clip=box)
+            if heat_pixels(png) >= MIN_HEAT_PIXELS:
+                result["heatmap_s"] = time.perf_counter() - started
+                break
+        shot.write_bytes(png)
+        result["heat_pixels"] = heat_pixels(png)
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+        context.close()
+    result["printed"] = [f"{at:6.2f} {line.rstrip()}" for at, line in zip(printed_at, lines)]
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=2)
+    parser.add_argument("--models", default="default,published", help="comma-separated: default, published")
+    parser.add_argument("--timeout", type=float, default=60.0, help="seconds a run may take")
+    parser.add_argument("--shots", type=Path, default=Path("/tmp/startup_shots"))
+    parser.add_argument("--repo", type=Path, default=REPO, help="checkout to launch (e.g. an older one, for a baseline)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="launch with -v: the stages it logs, with their times")
+    args = parser.parse_args()
+    from playwright.sync_api import sync_playwright
+
+    args.shots.mkdir(parents=True, exist_ok=True)
+    report: dict = {"cpu_count": os.cpu_count(), "load_average_before": os.getloadavg()}
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as playwright:
+        setups = {"default": []}
+        if "published" in args.models.split(","):
+            setups["published"] = ["--checkpoint", str(published_checkpoint(Path(tmp)))]
+            report["published_checkpoint_mb"] = round(Path(setups["published"][1]).stat().st_size / 1e6, 1)
+        flags = ["-v"] if args.verbose else []
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            for name in args.models.split(","):
+                shots = [args.shots / f"{name}_{i}.png" for i in range(args.runs)]
+                report[name] = [one_run(browser, [*setups[name], *flags], args.timeout, shot, args.repo) for shot in shots]
+        finally:
+            browser.close()
+    report["load_average_after"] = os.getloadavg()
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

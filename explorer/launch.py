@@ -1,0 +1,253 @@
+"""The ``iag-explore`` command: serve the page at once, load the models behind it.
+
+Importing torch, torchvision and the network takes seconds, so the command
+checks what it can without them (options, that the paths exist), starts
+viser and prints the URL first; then it imports the network code, loads the
+checkpoints and indexes the dataset while the page already shows a
+:class:`~explorer.loading.LoadingScreen`. The full GUI (:mod:`explorer.app`)
+replaces it in every open tab when ready. A loading error ends the command
+with the same message and status as a bad path does, and is shown in the
+open tabs first.
+
+This module imports nothing heavy at the top: torch arrives in
+:func:`load_app`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import ipaddress
+import logging
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import viser
+
+from iag.constants import SETTINGS
+from iag.errors import CheckpointError, DatasetError, IagError, InputError
+
+from explorer import viser_icons
+from explorer.loading import LoadingScreen
+
+if TYPE_CHECKING:
+    from explorer.app import ExplorerApp
+
+__all__ = [
+    "main", "serve", "build_parser", "open_server", "server_url", "load_app", "check_paths",
+    "is_loopback", "default_threads", "DEFAULT_DATA", "DEFAULT_CHECKPOINT",
+]
+
+log = logging.getLogger(__name__)
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+DEFAULT_DATA = ASSETS / "synthpiad"
+DEFAULT_CHECKPOINT = ASSETS / "demo_model.pt"
+ERROR_SHOWN_S = 1.0  # how long open tabs get to receive a loading error before the server stops
+
+
+def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
+    """Start viser, themed and with the explorer's camera; ``port`` moves on when taken (see ``get_port()``)."""
+    viser_icons.install()
+    with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner; the command prints the URL itself
+        server = viser.ViserServer(host=host, port=port, label="iag-explore", verbose=False)
+    server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(200, 40, 30))
+    server.gui.main_panel.dock_right()  # the scene keeps the rest of the window to itself
+    server.scene.set_up_direction("+y")
+    # The image, the prediction and the comparison side by side, facing the camera.
+    server.initial_camera.up = (0.0, 1.0, 0.0)
+    server.initial_camera.position = (0.0, 0.3, 5.6)
+    server.initial_camera.look_at = (0.0, 0.0, 0.0)
+    return server
+
+
+def server_url(server: viser.ViserServer) -> str:
+    """The address to open in a browser (loopback for a server listening on every address)."""
+    host = server.get_host()
+    shown = "127.0.0.1" if host in ("", "0.0.0.0") else ("[::1]" if host == "::" else host)
+    if ":" in shown and not shown.startswith("["):
+        shown = f"[{shown}]"
+    return f"http://{shown}:{server.get_port()}"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def default_threads() -> int:
+    """CPU threads for the network: half the cores. Groundings are small and one at a time; on
+    a busy machine more threads than free cores make torch's threads wait on each other (on
+    the 2-core development machine, 2 threads under load took 10x longer than 1)."""
+    return max(1, (os.cpu_count() or 2) // 2)
+
+
+def _default_paths(data: Path | None, checkpoints: Sequence[Path] | None) -> tuple[Path, list[Path]]:
+    """The bundled SynthPIAD and demo model where no path is given; clear errors when they are missing."""
+    if data is None:
+        data = DEFAULT_DATA
+        if not data.is_dir():
+            raise DatasetError(
+                data,
+                "the bundled SynthPIAD dataset is missing; generate it with "
+                f"`iag-synth --out {data} --scale small`, or open another dataset with --data DIR",
+            )
+    if not checkpoints:
+        path = DEFAULT_CHECKPOINT
+        if not path.is_file():
+            raise CheckpointError(
+                path,
+                "the bundled demo model is missing; train it on SynthPIAD as the README describes "
+                "(iag-train), or give a model with --checkpoint CKPT (e.g. the published IAG_Seen.pt)",
+            )
+        checkpoints = [path]
+    return Path(data), [Path(p) for p in checkpoints]
+
+
+def check_paths(data: Path | None, checkpoints: Sequence[Path]) -> None:
+    """The mistakes found without torch, so that they fail before anything is served.
+
+    The messages are those ``iag.load_model`` and the dataset catalog give for
+    the same paths (tests compare them); what needs reading the files is
+    checked while loading.
+    """
+    for path in checkpoints:
+        if not Path(path).is_file():
+            raise CheckpointError(path, "no such checkpoint file")
+    if data is not None and not Path(data).is_dir():
+        raise DatasetError(data, "no such folder, expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
+
+
+def load_app(
+    server: viser.ViserServer,
+    loading: LoadingScreen,
+    data: Path | None,
+    setting: str,
+    checkpoints: Sequence[Path],
+    device: str = "cpu",
+    threads: int | None = None,
+) -> ExplorerApp:
+    """Import the network code, open the models and dataset, and put the app's GUI on ``server``.
+
+    Tabs already open get their GUI in place of ``loading``'s screen; this
+    returns once the app is serving.
+
+    Raises:
+        InputError / CheckpointError / DatasetError: as :func:`explorer.app.open_context`.
+    """
+    started = time.perf_counter()
+    loading.step("importing torch and the network code", 0.02)
+    import torch
+
+    from explorer.app import ExplorerApp, open_context
+
+    log.info("imported the network code in %.1f s", time.perf_counter() - started)
+    torch.set_num_threads(threads or default_threads())
+    context = open_context(data, setting, checkpoints, device, progress=loading.step)
+    loading.step("building the page", 0.98)
+    loading.finish()
+    return ExplorerApp(context, server=server, loading=loading)
+
+
+def serve(
+    data: Path | None = None,
+    setting: str = "Seen",
+    checkpoint: Sequence[Path] | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    device: str = "cpu",
+    threads: int | None = None,
+) -> None:
+    """Serve the explorer until interrupted; the parameters are the command line's options."""
+    if threads is not None and threads < 1:
+        raise InputError(f"--threads: {threads}, expected a positive number of CPU threads")
+    data, checkpoints = _default_paths(data, checkpoint)
+    if not is_loopback(host):
+        print(
+            f"iag-explore: warning: listening on {host}, not on loopback: anyone who can reach this machine "
+            "can use the explorer and upload files to it (use --host 127.0.0.1 to keep it local)",
+            file=sys.stderr,
+        )
+    check_paths(data, checkpoints)
+    server = open_server(host, port)
+    try:
+        if port and server.get_port() != port:
+            print(f"iag-explore: port {port} is taken, serving on {server.get_port()} instead", file=sys.stderr)
+        print(f"iag-explore: open {server_url(server)}", flush=True)
+        loading = LoadingScreen(server, f"loading model {', '.join(path.stem for path in checkpoints)}")
+        try:
+            app = load_app(server, loading, data, setting, checkpoints, device, threads)
+        except IagError as exc:
+            loading.fail(str(exc))
+            if loading.tabs:
+                time.sleep(ERROR_SHOWN_S)
+            raise
+        import torch  # loaded by now
+
+        print(
+            f"iag-explore: ready: {app.context.catalog.root if app.context.catalog else 'no dataset'} ({setting}), "
+            f"model {', '.join(app.context.model_names)} on {device} ({torch.get_num_threads()} CPU threads)",
+            flush=True,
+        )
+        while True:
+            time.sleep(3600.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="iag-explore",
+        description=(
+            "Inspect IAG in the browser: pick or upload an image and a point cloud, "
+            "draw the boxes, see the affordance heatmap."
+        ),
+    )
+    parser.add_argument("--data", type=Path, default=None, help=f"PIAD-format dataset root (default: the bundled {DEFAULT_DATA})")
+    parser.add_argument("--setting", choices=SETTINGS, default="Seen", help="partition to browse (default: Seen)")
+    parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        action="append",
+        default=None,
+        help=f"IAG checkpoint, published or ours; repeat to switch between models (default: {DEFAULT_CHECKPOINT})",
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
+    parser.add_argument("--port", type=int, default=8080, help="port (default: 8080; the next free one when taken)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the network runs (default: cpu)")
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads for the network (default: half the cores)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log what is loaded and how long it takes")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``iag-explore`` command: parse ``argv`` (default: the process's) and :func:`serve`."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if args.verbose:
+        for name in ("explorer", "iag"):
+            logging.getLogger(name).setLevel(logging.INFO)
+    if not 0 <= args.port <= 65535:
+        print(f"iag-explore: error: --port {args.port}: expected 0..65535", file=sys.stderr)
+        return 2
+    try:
+        serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device, args.threads)
+    except IagError as exc:
+        print(f"iag-explore: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
