@@ -14,7 +14,7 @@ architecture, ResNet-18 and full width, fresh weights, saved with
 ``iag.save_checkpoint``) on the bundled data. Prints one JSON object and
 saves the last screenshot of each run to ``--shots``.
 
-    python benchmarks/startup.py [--runs 2] [--models default,published] [--timeout 60]
+    python benchmarks/startup.py [--runs 2] [--models default,published] [--baseline OLD_CHECKOUT] [-v]
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def canvas_box(page) -> dict | None:
 def one_run(browser, argv: list[str], timeout: float, shot: Path, repo: Path = REPO) -> dict:
     """One launch; seconds from launch to each milestone, and to each line the command printed."""
     port = free_port()
-    env = dict(os.environ, PYTHONPATH=str(repo), PYTHONDONTWRITEBYTECODE="1")
+    env = dict(os.environ, PYTHONPATH=str(repo))
     context = browser.new_context(viewport={"width": 1400, "height": 900})
     page = context.new_page()
     lines: list[str] = []
@@ -119,7 +119,7 @@ def one_run(browser, argv: list[str], timeout: float, shot: Path, repo: Path = R
                 time.sleep(0.02)
         page.goto(url)
         result["page_loaded_s"] = time.perf_counter() - started
-        png = b""
+        png, shot_seconds = b"", []
         while True:
             if process.poll() is not None or time.perf_counter() - started > timeout:
                 raise RuntimeError("no heatmap was drawn:\n" + "".join(lines))
@@ -127,12 +127,15 @@ def one_run(browser, argv: list[str], timeout: float, shot: Path, repo: Path = R
             if box is None:
                 page.wait_for_timeout(20)
                 continue
+            taken = time.perf_counter()
             png = page.screenshot(clip=box)
+            shot_seconds.append(time.perf_counter() - taken)
             if heat_pixels(png) >= MIN_HEAT_PIXELS:
                 result["heatmap_s"] = time.perf_counter() - started
                 break
         shot.write_bytes(png)
         result["heat_pixels"] = heat_pixels(png)
+        result["screenshot_s"] = float(np.median(shot_seconds))  # the resolution of heatmap_s
     finally:
         process.terminate()
         try:
@@ -150,7 +153,8 @@ def main() -> None:
     parser.add_argument("--models", default="default,published", help="comma-separated: default, published")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds a run may take")
     parser.add_argument("--shots", type=Path, default=Path("/tmp/startup_shots"))
-    parser.add_argument("--repo", type=Path, default=REPO, help="checkout to launch (e.g. an older one, for a baseline)")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="another checkout (e.g. `git archive` of an older commit) launched in turn with this one, for ratios")
     parser.add_argument("-v", "--verbose", action="store_true", help="launch with -v: the stages it logs, with their times")
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
@@ -166,8 +170,11 @@ def main() -> None:
         browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             for name in args.models.split(","):
-                shots = [args.shots / f"{name}_{i}.png" for i in range(args.runs)]
-                report[name] = [one_run(browser, [*setups[name], *flags], args.timeout, shot, args.repo) for shot in shots]
+                repos = {name: REPO} | ({f"{name} baseline": args.baseline} if args.baseline else {})
+                for i in range(args.runs):  # in turn, so that both see the same load
+                    for label, repo in repos.items():
+                        shot = args.shots / f"{label.replace(' ', '_')}_{i}.png"
+                        report.setdefault(label, []).append(one_run(browser, [*setups[name], *flags], args.timeout, shot, repo))
         finally:
             browser.close()
     report["load_average_after"] = os.getloadavg()

@@ -241,6 +241,19 @@ def open_context(
     return context
 
 
+def encode_first_sample(context: ExplorerContext) -> None:
+    """Read the sample every new tab starts on and encode its cloud for every model.
+
+    What a tab's first pass needs before it can ground, and no more: when a tab
+    is waiting for the models, :meth:`ExplorerContext.warm_up`'s extra
+    groundings would only delay its first heatmap (its first pass is the warm-up).
+    """
+    _, cloud = _first_sample(context)
+    if cloud is not None:
+        for name in context.model_names:
+            context.prepared_cloud(cloud, name)
+
+
 def _first_sample(context: ExplorerContext) -> tuple[ImageData | None, CloudData | None]:
     """The sample every new tab starts on, read now, so that warming up also encodes its cloud."""
     catalog = context.catalog

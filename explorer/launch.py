@@ -148,11 +148,13 @@ def load_app(
     loading.step("importing torch and the network code", 0.02)
     import torch
 
-    from explorer.app import ExplorerApp, open_context
+    from explorer.app import ExplorerApp, encode_first_sample, open_context
 
     log.info("imported the network code in %.1f s", time.perf_counter() - started)
     torch.set_num_threads(threads or default_threads())
-    context = open_context(data, setting, checkpoints, device, progress=loading.step)
+    context = open_context(data, setting, checkpoints, device, warm_up=False, progress=loading.step)
+    loading.step("encoding the first cloud", 0.9)
+    encode_first_sample(context)
     loading.step("building the page", 0.98)
     loading.finish()
     return ExplorerApp(context, server=server, loading=loading)

@@ -81,8 +81,10 @@ class LoadingScreen:
         """Show ``message`` as the reason the command stops, in every tab (and in tabs opened now)."""
         with self._lock:
             self._error = message
+            self._percent = 100.0
             for text, bar in self._shown.values():
                 text.content = self._text()
+                bar.value = self._percent
                 bar.animated = False
                 bar.color = "red"
 
