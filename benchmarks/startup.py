@@ -4,11 +4,17 @@ Launches the command as a user does (``python -m explorer``, a subprocess on
 a free loopback port) with Chromium already running, then:
 
 - *served*: the first HTTP 200 for the page (polled every 20 ms);
-- *heatmap*: the page is opened at once and screenshots of the 3D view are
-  taken until the prediction cloud at its centre shows the grey-red map's
-  colours (pixels with G = B and R clearly above them, the paper's colours).
+- *gui*: the page is opened at once; the sidebar's tabs are there (the text
+  "Heatmap", polled in the page);
+- *heatmap*: then screenshots of the 3D view are taken until the prediction
+  cloud at its centre shows the grey-red map's colours (pixels with G = B and
+  R clearly above them, the paper's colours).
 
-Both are seconds from just before the process starts. Runs the bundled
+Both are seconds from just before the process starts; beside each, the
+CPU seconds the explorer's process had used by then (``*_cpu_s``): on a
+loaded machine the wall times stretch with the load, the CPU times do not,
+and on a quiet one the two nearly agree (the start-up is one CPU-bound thread);
+and the CPU seconds Chromium (with Playwright's driver) used (``*_browser_cpu_s``). Runs the bundled
 default (``assets/``) and a published-size checkpoint (the authors'
 architecture, ResNet-18 and full width, fresh weights, saved with
 ``iag.save_checkpoint``) on the bundled data. Prints one JSON object and
@@ -35,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
+from playwright.sync_api import sync_playwright
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -77,6 +85,32 @@ def heat_pixels(png: bytes) -> int:
     return int(np.count_nonzero((r - g >= 30) & (np.abs(g - b) <= 6)))
 
 
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system) a process has used so far: on a quiet machine, about its wall time."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def browser_cpu_seconds(exclude: int) -> float:
+    """CPU time used so far by this script's other descendants (Playwright's driver and Chromium)."""
+    children: dict[int, list[tuple[int, float]]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            ticks = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            children.setdefault(int(fields[1]), []).append((int(entry), ticks))
+    total, todo = 0.0, [os.getpid()]
+    while todo:
+        for pid, seconds in children.get(todo.pop(), []):
+            if pid != exclude:
+                total += seconds
+                todo.append(pid)
+    return total
+
+
 def canvas_box(page) -> dict | None:
     boxes = [c.bounding_box() for c in page.locator("canvas").all()]
     boxes = [b for b in boxes if b and b["width"] > 100]
@@ -97,6 +131,7 @@ def one_run(browser, argv: list[str], timeout: float, shot: Path, repo: Path = R
             printed_at.append(round(time.perf_counter() - started, 2))
             lines.append(line)
 
+    browser_before = browser_cpu_seconds(exclude=-1)
     started = time.perf_counter()
     process = subprocess.Popen(
         [sys.executable, "-m", "explorer", "--port", str(port), *argv],
@@ -115,23 +150,33 @@ def one_run(browser, argv: list[str], timeout: float, shot: Path, repo: Path = R
                 with urllib.request.urlopen(url, timeout=1.0) as response:
                     if response.status == 200:
                         result["served_s"] = time.perf_counter() - started
+                        result["served_cpu_s"] = cpu_seconds(process.pid)
+                        result["served_browser_cpu_s"] = browser_cpu_seconds(exclude=process.pid) - browser_before
             except OSError:
                 time.sleep(0.02)
         page.goto(url)
         result["page_loaded_s"] = time.perf_counter() - started
+        # Screenshots cost the browser CPU that the loading needs: wait in the page for the full GUI first.
+        page.wait_for_function("document.body.innerText.includes('Heatmap')", polling=100, timeout=timeout * 1000)
+        result["gui_s"] = time.perf_counter() - started
         png, shot_seconds = b"", []
         while True:
             if process.poll() is not None or time.perf_counter() - started > timeout:
                 raise RuntimeError("no heatmap was drawn:\n" + "".join(lines))
             box = canvas_box(page)
             if box is None:
-                page.wait_for_timeout(20)
+                page.wait_for_timeout(50)
                 continue
             taken = time.perf_counter()
-            png = page.screenshot(clip=box)
+            try:
+                png = page.screenshot(clip=box, timeout=5000)
+            except PlaywrightTimeout:  # a starved browser; the run's own timeout decides
+                continue
             shot_seconds.append(time.perf_counter() - taken)
             if heat_pixels(png) >= MIN_HEAT_PIXELS:
                 result["heatmap_s"] = time.perf_counter() - started
+                result["heatmap_cpu_s"] = cpu_seconds(process.pid)
+                result["heatmap_browser_cpu_s"] = browser_cpu_seconds(exclude=process.pid) - browser_before
                 break
         shot.write_bytes(png)
         result["heat_pixels"] = heat_pixels(png)
@@ -151,13 +196,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--models", default="default,published", help="comma-separated: default, published")
-    parser.add_argument("--timeout", type=float, default=60.0, help="seconds a run may take")
+    parser.add_argument("--timeout", type=float, default=240.0, help="seconds a run may take")
     parser.add_argument("--shots", type=Path, default=Path("/tmp/startup_shots"))
     parser.add_argument("--baseline", type=Path, default=None,
                         help="another checkout (e.g. `git archive` of an older commit) launched in turn with this one, for ratios")
     parser.add_argument("-v", "--verbose", action="store_true", help="launch with -v: the stages it logs, with their times")
     args = parser.parse_args()
-    from playwright.sync_api import sync_playwright
 
     args.shots.mkdir(parents=True, exist_ok=True)
     report: dict = {"cpu_count": os.cpu_count(), "load_average_before": os.getloadavg()}

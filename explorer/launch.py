@@ -144,13 +144,13 @@ def load_app(
     Raises:
         InputError / CheckpointError / DatasetError: as :func:`explorer.app.open_context`.
     """
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     loading.step("importing torch and the network code", 0.02)
     import torch
 
     from explorer.app import ExplorerApp, encode_first_sample, open_context
 
-    log.info("imported the network code in %.1f s", time.perf_counter() - started)
+    log.info("imported the network code in %.1f s (%.1f s of CPU)", time.perf_counter() - started, time.process_time() - cpu_started)
     torch.set_num_threads(threads or default_threads())
     context = open_context(data, setting, checkpoints, device, warm_up=False, progress=loading.step)
     loading.step("encoding the first cloud", 0.9)
@@ -181,6 +181,7 @@ def serve(
         )
     check_paths(data, checkpoints)
     server = open_server(host, port)
+    app: ExplorerApp | None = None
     try:
         if port and server.get_port() != port:
             print(f"iag-explore: port {port} is taken, serving on {server.get_port()} instead", file=sys.stderr)
@@ -205,7 +206,10 @@ def serve(
     except KeyboardInterrupt:
         pass
     finally:
-        server.stop()
+        if app is not None:
+            app.stop()  # the tabs' sessions, then the server
+        else:
+            server.stop()
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -60,7 +60,8 @@ class LoadingScreen:
             if self._finished or client.client_id in self._shown:
                 return
             text = client.gui.add_markdown(self._text())
-            bar = client.gui.add_progress_bar(self._percent, animated=self._error is None, color="red" if self._error else None)
+            # Not animated: the stripes make a browser without a GPU repaint all the time, slowing the loading it waits for.
+            bar = client.gui.add_progress_bar(self._percent, animated=False, color="red" if self._error else None)
             self._shown[client.client_id] = (text, bar)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
@@ -85,7 +86,6 @@ class LoadingScreen:
             for text, bar in self._shown.values():
                 text.content = self._text()
                 bar.value = self._percent
-                bar.animated = False
                 bar.color = "red"
 
     def finish(self) -> None:
