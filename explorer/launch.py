@@ -189,8 +189,8 @@ def serve(
         loading = LoadingScreen(server, f"loading model {', '.join(path.stem for path in checkpoints)}")
         try:
             app = load_app(server, loading, data, setting, checkpoints, device, threads)
-        except IagError as exc:
-            loading.fail(str(exc))
+        except Exception as exc:  # an IagError is the user's to fix; anything else is a bug, shown as well
+            loading.fail(str(exc) if isinstance(exc, IagError) else f"{type(exc).__name__}: {exc}")
             if loading.tabs:
                 time.sleep(ERROR_SHOWN_S)
             raise
