@@ -5,7 +5,9 @@ viser 1.1.1 (pinned) opens ``tabler-icons.zip`` and parses its directory of
 on the 2-core development machine, so about 1 s for the fifteen icons of the
 explorer's first tab, on the way to the first heatmap. :func:`install` points
 viser's two GUI modules at an :class:`IconArchive` that keeps the archive open
-and reads each icon once; the SVG text is the same (tests compare).
+and reads each icon once; the SVG text is the same (tests compare). The swap
+goes through :func:`explorer.viser_private.icon_readers`, the one module that
+touches viser's private parts.
 """
 
 from __future__ import annotations
@@ -16,13 +18,12 @@ import zipfile
 from pathlib import Path
 
 import viser
-from viser import _gui_api, _gui_handles, _icons
+
+from explorer import viser_private
 
 __all__ = ["IconArchive", "install"]
 
 log = logging.getLogger(__name__)
-
-_PATCHED = (_gui_api, _gui_handles)  # the modules that call ``svg_from_icon`` (viser 1.1.1)
 
 
 class IconArchive:
@@ -46,13 +47,19 @@ class IconArchive:
 
 
 def install() -> None:
-    """Make viser read icons through one :class:`IconArchive` (once per process; idempotent)."""
-    if any(isinstance(getattr(module, "svg_from_icon", None), IconArchive) for module in _PATCHED):
-        return
-    path = _icons.ICONS_DIR / "tabler-icons.zip"
-    if viser.__version__ != "1.1.1" or not path.is_file() or not all(hasattr(m, "svg_from_icon") for m in _PATCHED):
+    """Make viser read icons through one :class:`IconArchive` (once per process; idempotent).
+
+    On a viser other than the tested one, or one lacking the parts swapped,
+    icons are left to viser's own reader: slower, never wrong.
+    """
+    if viser.__version__ != viser_private.TESTED_VISER:
         log.debug("viser %s: icons left to viser's own reader", viser.__version__)
         return
-    archive = IconArchive(path)
-    for module in _PATCHED:
-        module.svg_from_icon = archive
+    try:
+        readers = viser_private.icon_readers()
+    except RuntimeError as exc:
+        log.debug("%s", exc)
+        return
+    if any(isinstance(reader, IconArchive) for reader in readers.current):
+        return
+    readers.replace(IconArchive(readers.archive))

@@ -1,6 +1,6 @@
 """iag: grounding 3D object affordance from 2D interactions in images (IAG, ICCV 2023).
 
-The names below that need torch (the model, loading and saving) are imported
+The names below that need torch (the model, the Grounder, loading and saving) are imported
 on first use, so that ``import iag.errors`` or ``iag.constants`` stays cheap:
 the explorer shows its page before torch has loaded.
 """
@@ -15,12 +15,14 @@ from iag.errors import CheckpointError, DatasetError, FileFormatError, IagError,
 
 if TYPE_CHECKING:
     from iag.checkpoint import load_model, save_checkpoint
+    from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
     from iag.model import IAG, IAGConfig, IAGOutput, PointEncoding
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AFFORDANCES", "OBJECTS", "IAG", "IAGConfig", "IAGOutput", "PointEncoding",
+    "Grounder", "Grounding", "PreparedCloud", "PreparedImage",
     "load_model", "save_checkpoint",
     "IagError", "InputError", "FileFormatError", "CheckpointError", "DatasetError", "OutputError",
 ]
@@ -33,6 +35,10 @@ _DEFERRED = {
     "IAGConfig": "iag.model",
     "IAGOutput": "iag.model",
     "PointEncoding": "iag.model",
+    "Grounder": "iag.inference",
+    "Grounding": "iag.inference",
+    "PreparedCloud": "iag.inference",
+    "PreparedImage": "iag.inference",
 }
 
 

@@ -54,9 +54,11 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from iag.augment import photometric_jitter
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.corrupt import corrupt, corruption_rng, parse_corruption
 from iag.errors import DatasetError, FileFormatError, InputError
+from iag.piad_files import cloud_name_class, find_setting_dir, parse_image_name
 from iag.io import (
     BoxPair,
     boxes_to_network,
@@ -83,41 +85,12 @@ METADATA_KEYS = ("index", "image_path", "box_path", "cloud_paths", "object_class
 _STREAM_VAL_SPLIT, _STREAM_VAL_PAIRING, _STREAM_TRAIN = 1, 2, 3
 
 
-def parse_image_name(path: str | Path) -> tuple[str, str]:
-    """``(object_class, affordance)`` from a PIAD image (or box) file name.
-
-    ``Img_Test_Bag_lift_1.jpg`` -> ``("Bag", "lift")``: the object is the
-    third-from-last ``_`` field of the stem, the affordance the second-from-last.
-
-    Raises:
-        DatasetError: too few fields, or a name outside the 23 objects / 17 affordances.
-    """
-    stem = Path(path).stem
-    fields = stem.split("_")
-    if len(fields) < 3:
-        raise DatasetError(path, "file name does not follow PIAD's Img_{Split}_{Object}_{affordance}_{n} pattern")
-    object_class, affordance = fields[-3], fields[-2]
-    if object_class not in OBJECTS:
-        raise DatasetError(path, f"unknown object class {object_class!r} in the file name, expected one of {', '.join(OBJECTS)}")
-    if affordance not in AFFORDANCE_INDEX:
-        raise DatasetError(path, f"unknown affordance {affordance!r} in the file name, expected one of {', '.join(AFFORDANCES)}")
-    return object_class, affordance
-
-
 def _is_file(path: Path) -> bool:
     """``path.is_file()``, but False where the system refuses the name (e.g. longer than it allows)."""
     try:
         return path.is_file()
     except OSError:
         return False
-
-
-def _cloud_name_class(path: Path) -> str | None:
-    """The class a point file's name states (``Point_Train_Bag_7`` -> Bag), if any."""
-    fields = path.stem.split("_")
-    if len(fields) >= 3 and fields[-2] in OBJECTS:
-        return fields[-2]
-    return None
 
 
 @dataclass(frozen=True)
@@ -171,6 +144,9 @@ class PiadDataset(Dataset):
         split: ``"train"``, ``"val"`` (held out of the training lists) or ``"test"``.
         pairs_per_image: clouds per image in ``"train"`` (P); 1 otherwise.
         augment: random crop keeping both boxes (``"train"`` only).
+        photometric: strength of the photo-like colour, blur, noise and JPEG
+            augmentation of :func:`iag.augment.photometric_jitter` (``"train"``
+            only; 0, the published recipe, is off).
         val_fraction: share of the training images held out for ``"val"``.
         seed: seeds the validation split, its pairing and the per-epoch
             pairing and crops of ``"train"``.
@@ -203,6 +179,7 @@ class PiadDataset(Dataset):
         *,
         pairs_per_image: int = 2,
         augment: bool = True,
+        photometric: float = 0.0,
         val_fraction: float = 0.1,
         seed: int = 0,
         skip_bad: bool = False,
@@ -232,6 +209,9 @@ class PiadDataset(Dataset):
         self.split = split
         self.pairs_per_image = pairs_per_image if split == "train" else 1
         self.augment = bool(augment) and split == "train"
+        if not (isinstance(photometric, (int, float)) and 0.0 <= photometric <= 2.0):
+            raise InputError(f"photometric: {photometric!r}, expected a strength in [0, 2]")
+        self.photometric = float(photometric) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
         self.skip_bad = bool(skip_bad)
@@ -320,6 +300,8 @@ class PiadDataset(Dataset):
         boxes = image_info.boxes
         if self.augment:
             image, boxes = random_crop_keeping_boxes(image, boxes, rng)
+        if self.photometric > 0:
+            image = photometric_jitter(image, rng, self.photometric)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
@@ -363,17 +345,7 @@ class PiadDataset(Dataset):
     # ------------------------------------------------------------ finding files
 
     def _find_setting_dir(self) -> Path:
-        root = self.root
-        if not root.is_dir():
-            raise DatasetError(root, "no such folder, expected a PIAD root (holding Seen/ and Unseen/) or a setting folder")
-        if (root / self.setting).is_dir():
-            return root / self.setting
-        if root.name in SETTINGS and root.name != self.setting:
-            raise DatasetError(root, f"is the {root.name} folder, but setting {self.setting!r} was asked for")
-        others = [name for name in SETTINGS if name != self.setting and (root / name).is_dir()]
-        if others and root.name != self.setting:
-            raise DatasetError(root, f"has {others[0]}/ but no {self.setting}/ folder")
-        return root
+        return find_setting_dir(self.root, self.setting)
 
     def _bases(self, list_file: Path) -> list[Path]:
         candidates = [
@@ -494,7 +466,7 @@ class PiadDataset(Dataset):
         # Test pairs: the i-th test image of a class with the (i mod n)-th test cloud of that class.
         by_class: dict[str, list[Path]] = {}
         for path in points:
-            by_class.setdefault(_cloud_name_class(path) or "", []).append(path)
+            by_class.setdefault(cloud_name_class(path) or "", []).append(path)
         seen: Counter = Counter()
         point_entries: list = []
         for path in images:
@@ -558,7 +530,7 @@ class PiadDataset(Dataset):
         except FileFormatError as exc:
             self._bad(DatasetError(exc.path, f"{exc.problem} ({entry.where()})", line=exc.line))
             return None
-        named = _cloud_name_class(entry.path)
+        named = cloud_name_class(entry.path)
         if named is not None and named != piad.object_class:
             self._bad(DatasetError(entry.path, f"file name says {named} but the points are labelled {piad.object_class} ({entry.where()})"))
             return None

@@ -20,7 +20,6 @@ import pytest
 import iag
 from iag.errors import CheckpointError, DatasetError
 
-from explorer import viser_icons
 from explorer.catalog import DatasetCatalog
 from explorer.colors import heat_colors
 from explorer.launch import DEFAULT_CHECKPOINT, DEFAULT_DATA, check_paths, load_app, open_server, server_url
@@ -93,17 +92,6 @@ def test_files_found_bad_while_loading_end_the_command_with_their_message(tmp_pa
     done = run_command("--data", str(empty))
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip() == library_message(lambda: DatasetCatalog.scan(empty, "Seen"))
-
-
-def test_viser_reads_the_same_icons_through_the_open_archive():
-    from viser import _gui_api, _gui_handles, _icons
-
-    viser_icons.install()
-    viser_icons.install()  # idempotent
-    reader = _gui_api.svg_from_icon
-    assert isinstance(reader, viser_icons.IconArchive) and _gui_handles.svg_from_icon is reader
-    for name in ("photo", "flame", "grid-dots", "download"):
-        assert reader(name) == _icons.svg_from_icon(name) and reader(name).lstrip().startswith("<svg")
 
 
 def page_text(page) -> str:

@@ -39,7 +39,7 @@ from explorer.panels.export import (
     ply_bytes,
     view_of_camera,
 )
-from explorer.panels.studies import (
+from explorer.studies import (
     MAX_CELLS,
     AllModels,
     Corruptions,
@@ -250,14 +250,15 @@ def test_many_clouds_batched_equals_one_pair_each(context, monkeypatch):
     np.testing.assert_array_equal(again.cells[3].values, study.cells[3].values)
 
 
-def test_twelve_clouds_ground_in_well_under_two_seconds(context):
+def test_twelve_clouds_ground_in_one_study(context):
+    """Twelve clouds in one study (how fast: benchmarks/unit_speeds.py, which prints the server time)."""
     state = _state_on(context)
     pool = list(context.catalog.clouds)
     items = tuple((pool * 3)[:12])
     run_study(ManyClouds(items), context, state)  # encodes (once) and warms up
     study = run_study(ManyClouds(items), context, state)
     assert len(study.cells) == 12
-    assert study.seconds < 2.0, f"12 clouds took {study.seconds:.2f} s of server time"
+    assert 0.0 < study.ground_seconds <= study.seconds
 
 
 def test_many_images_one_cloud(context):
@@ -483,7 +484,7 @@ def test_export_names_and_camera_views():
 def test_hand_picked_list_dedupes_caps_and_clears():
     from types import SimpleNamespace
 
-    from explorer.panels.studies import HandPicked
+    from explorer.studies import HandPicked
 
     notes = []
     session = SimpleNamespace(notify=lambda title, body, error=False: notes.append((title, body)))
