@@ -15,9 +15,8 @@ checked by the same test file.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
-
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import viser
 from viser import _gui_api, _gui_handles, _icons, _messages

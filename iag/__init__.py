@@ -54,3 +54,7 @@ def __getattr__(name: str) -> Any:
         if exc.name != f"iag.{name}":
             raise
         raise AttributeError(f"module 'iag' has no attribute {name!r}") from None
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_DEFERRED))

@@ -52,6 +52,24 @@ def test_the_command_module_imports_neither_torch_nor_matplotlib():
     assert out.strip() == "[]"
 
 
+def test_import_iag_is_light_and_its_names_are_the_modules_own():
+    code = "import sys, iag; print(sorted(m for m in ('torch', 'torchvision') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    from iag import checkpoint, inference, model
+
+    homes = {"load_model": checkpoint, "save_checkpoint": checkpoint, "Grounder": inference, "Grounding": inference,
+             "PreparedCloud": inference, "PreparedImage": inference, "IAG": model, "IAGConfig": model,
+             "IAGOutput": model, "PointEncoding": model}
+    for name in iag.__all__:
+        assert name in dir(iag), name
+        if name in homes:
+            assert getattr(iag, name) is getattr(homes[name], name), name
+    with pytest.raises(AttributeError, match="no attribute 'Grounderr'"):
+        _ = iag.Grounderr
+
+
 def test_early_checks_give_the_loaders_own_messages(tmp_path):
     missing, folder = tmp_path / "missing.pt", tmp_path / "a_folder.pt"
     folder.mkdir()
