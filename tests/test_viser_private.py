@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import viser
 
-from explorer import viser_private
+from explorer import viser_icons, viser_private
 from explorer.upload_guard import UploadGuard
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,6 +40,35 @@ def test_a_missing_private_part_is_named(server, monkeypatch):
         viser_private.upload_handlers(server)
 
 
+def test_viser_reads_the_same_icons_through_the_open_archive():
+    viser_icons.install()
+    viser_icons.install()  # idempotent
+    readers = viser_private.icon_readers()
+    reader = readers.current[0]
+    assert isinstance(reader, viser_icons.IconArchive) and all(r is reader for r in readers.current), readers.current
+    assert readers.original is not reader and not isinstance(readers.original, viser_icons.IconArchive)
+    for name in ("photo", "flame", "grid-dots", "download"):
+        assert reader(name) == readers.original(name) and reader(name).lstrip().startswith("<svg")
+
+
+def test_a_gui_icon_is_read_through_the_swapped_reader(server):
+    readers = viser_private.icon_readers()
+    asked = []
+    try:
+        readers.replace(lambda name: asked.append(name) or readers.original(name))
+        server.gui.add_button("Go", icon=viser.Icon.FLAME)
+        assert asked == ["flame"]
+    finally:
+        readers.replace(readers.current[0])
+
+
+def test_a_missing_icon_part_is_named(monkeypatch):
+    monkeypatch.delattr("viser._gui_handles.svg_from_icon")
+    with pytest.raises(RuntimeError, match=r"viser\._gui_handles\.svg_from_icon.*viser 1\.1\.1"):
+        viser_private.icon_readers()
+    viser_icons.install()  # the explorer still starts, with viser's own reader
+
+
 def test_only_viser_private_touches_viser_internals():
     for path in sorted(REPO.joinpath("explorer").rglob("*.py")):
         if path.name == "viser_private.py":
@@ -50,5 +79,6 @@ def test_only_viser_private_touches_viser_internals():
                 assert not node.module.startswith("viser._") and not any(a.name.startswith("_") for a in node.names), (
                     f"{path.relative_to(REPO)}:{node.lineno} imports a private part of viser")
             if isinstance(node, ast.Attribute) and node.attr in ("_websock_interface", "_current_file_upload_states",
-                                                                 "_handle_file_transfer_start", "_handle_file_transfer_part"):
+                                                                 "_handle_file_transfer_start", "_handle_file_transfer_part",
+                                                                 "svg_from_icon", "ICONS_DIR"):
                 raise AssertionError(f"{path.relative_to(REPO)}:{node.lineno} reads viser's {node.attr}")
