@@ -18,11 +18,10 @@ from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
-import torchvision
 from torch import Tensor, nn
-from torchvision.ops import roi_align
 
 from iag.backbones import EfficientNetLite0
+from iag.image_ops import roi_align
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance
 
 # ---------------------------------------------------------------------------
@@ -263,7 +262,7 @@ IMAGE_BACKBONES = ("resnet18", "mobilenet_v3_small", "efficientnet_lite0")
 
 
 class ImageEncoder(nn.Module):
-    """A torchvision trunk giving ``F_I [B, C, 7, 7]`` from a ``[B, 3, 224, 224]`` image.
+    """An image trunk giving ``F_I [B, C, 7, 7]`` from a ``[B, 3, 224, 224]`` image.
 
     ``resnet18`` is the published encoder, kept whole (its unused ``fc`` too)
     under ``model.*`` so the published state dict loads unchanged. Other
@@ -272,6 +271,9 @@ class ImageEncoder(nn.Module):
 
     def __init__(self, backbone: str = "resnet18", dim: int = 512):
         super().__init__()
+        if backbone in ("resnet18", "mobilenet_v3_small"):
+            import torchvision  # only for its trunks: importing it costs about a second
+
         if backbone == "resnet18":
             self.model = torchvision.models.resnet18(weights=None)
             channels = 512
@@ -341,8 +343,8 @@ def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_b
     sub = sub_box.to(feature_map.dtype) * scale
     obj_rois = torch.cat([rows, obj[:, :2], obj[:, 2:3] + OBJECT_ROI_PAD_CELLS, obj[:, 3:4]], dim=1)
     sub_rois = torch.cat([rows, sub], dim=1)
-    f_i = roi_align(feature_map, obj_rois, output_size=(4, 4), sampling_ratio=4)
-    f_s = roi_align(feature_map, sub_rois, output_size=(4, 4), sampling_ratio=4)
+    f_i = roi_align(feature_map, obj_rois, (4, 4), sampling_ratio=4)
+    f_s = roi_align(feature_map, sub_rois, (4, 4), sampling_ratio=4)
 
     # Cells inside a box: rows int(y1*s+0.5):int(y2*s+0.5), columns likewise.
     grid_r = torch.arange(height, device=feature_map.device)
@@ -355,7 +357,7 @@ def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_b
         inside = inside_r[:, :, None] & inside_c[:, None, :]
         mask = mask.masked_fill(inside[:, None], 0.0)
     scene_rois = torch.cat([rows, torch.zeros_like(obj[:, :2]), torch.full_like(obj[:, :2], 6.0)], dim=1)
-    f_e = roi_align(feature_map * mask, scene_rois, output_size=(4, 4))
+    f_e = roi_align(feature_map * mask, scene_rois, (4, 4))
     return f_i.flatten(2), f_s.flatten(2), f_e.flatten(2)
 
 
