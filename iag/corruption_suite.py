@@ -22,7 +22,6 @@ and the mean last). :func:`run_suite_evaluation` is ``iag-eval
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -41,7 +40,15 @@ from iag.constants import AFFORDANCES
 from iag.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
 from iag.data import PiadDataset, collate
 from iag.errors import DatasetError, InputError
-from iag.evaluate import EvalResult, _csv_text, _json_ready, _with_corruption, load_evaluation_inputs, pick_device
+from iag.evaluate import (
+    EvalResult,
+    _csv_text,
+    _json_ready,
+    _with_corruption,
+    load_evaluation_inputs,
+    pick_device,
+    write_result_json,
+)
 from iag.metrics import METRIC_NAMES, format_table, per_sample_metrics
 from iag.model import IAG
 
@@ -306,10 +313,7 @@ def write_suite(result: SuiteResult, out: str | Path, info: Mapping[str, Any]) -
     columns = result.table_columns()
     atomic_write_text(paths["table"], _csv_text(("metric", *columns), [[m, *(columns[c][m] for c in columns)] for m in METRIC_NAMES]))
     written = {"robustness": paths["robustness"], "table": paths["table"]}
-    document = {**_json_ready(dict(info)), **result.to_dict(), "files": {k: str(v) for k, v in written.items()}}
-    atomic_write_text(paths["json"], json.dumps(document, indent=1, allow_nan=False) + "\n")
-    written["json"] = paths["json"]
-    return written
+    return write_result_json(paths["json"], info, result.to_dict(), written)
 
 
 @dataclass

@@ -361,9 +361,17 @@ def write_results(result: EvalResult, out: str | Path, info: Mapping[str, Any], 
                 affordances=np.array([s["affordance"] for s in result.samples]),
             )
         written["predictions"] = paths["predictions"]
-    document = {**_json_ready(dict(info)), **result.to_dict(), "files": {k: str(v) for k, v in written.items()}}
-    atomic_write_text(paths["json"], json.dumps(document, indent=1, allow_nan=False) + "\n")
-    written["json"] = paths["json"]
+    return write_result_json(paths["json"], info, result.to_dict(), written)
+
+
+def write_result_json(path: Path, info: Mapping[str, Any], result: Mapping[str, Any], written: dict[str, Path]) -> dict[str, Path]:
+    """Write the results JSON (the run's ``info``, the ``result`` and the other files written) atomically.
+
+    Returns ``written`` with ``"json"`` added.
+    """
+    document = {**_json_ready(dict(info)), **result, "files": {k: str(v) for k, v in written.items()}}
+    atomic_write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
+    written["json"] = path
     return written
 
 

@@ -187,7 +187,6 @@ def test_render_is_deterministic_with_touching_boxes_inside_the_image(name, affo
 @pytest.mark.parametrize("name, affordance", [("Chair", "sit"), ("Mug", "grasp")])
 def test_photo_like_render_keeps_geometry_and_boxes_and_changes_only_the_look(name, affordance):
     from iag.synth.images import _dress, _photo_wall
-    from iag.synth.raster import SUBJECT
 
     plain = render_interaction(make_object(name, np.random.default_rng(5)), affordance, np.random.default_rng(5))
     photo = [render_interaction(make_object(name, np.random.default_rng(5)), affordance, np.random.default_rng(5), photo_like=True)
