@@ -24,6 +24,10 @@ For the open dataset's setting, its test split, a model and a corruption:
 
 :class:`ResultsPanel` holds the logic and the controls; its methods are what
 the buttons call, so tests drive it without a browser.
+
+Why one module of this length: it is one panel, its controls built top to bottom in the
+order the user reads them with each callback beside the control it serves; the work behind
+them lives in :mod:`iag.results` and :mod:`iag.result_charts`.
 """
 
 from __future__ import annotations
