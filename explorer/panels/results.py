@@ -18,8 +18,8 @@ For the open dataset's setting, its test split, a model and a corruption:
   Input tab's lists would (its image, boxes, cloud, heatmap, ground truth).
 - Two models: per-pair differences, the pairs where they differ most, a
   scatter of one against the other.
-- A corruption (rotate, partial, jitter, dropout at a level), as
-  ``iag-eval --corrupt``, with the drop against the clean figures.
+- A corruption (any kind and level of
+  ``iag-eval --corrupt``), with the drop against the clean figures.
 - Downloads: each chart as a paper-style PNG, the ranked table as CSV.
 
 :class:`ResultsPanel` holds the logic and the controls; its methods are what
