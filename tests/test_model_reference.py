@@ -122,3 +122,53 @@ def test_fast_model_matches_reference_with_other_point_counts_and_one_cached_clo
 @pytest.mark.skipif(not (SAMPLES / "Point_Test_Bag_1.txt").is_file(), reason=f"PIAD samples absent under {SAMPLES}")
 def test_fast_model_matches_reference_on_a_real_piad_pair(models):
     compare(*models, piad_sample_inputs("Img_Test_Bag_lift_1", "Point_Test_Bag_1.txt"))
+
+
+# ----------------------------------------------------------------------------
+# Same weights, same gradients
+# ----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_every_parameter_gets_the_reference_gradient_in_a_training_step(models, tmp_path):
+    """One training step's loss (train mode: batch statistics, nothing folded) back-propagated through
+    both networks: the gradient of every parameter equals the plain reference's.
+
+    In float64, so that the comparison is of the arithmetic and not of rounding: in float32 the
+    batch-statistics BatchNorms amplify rounding to about 1% in some point-branch gradients.
+    """
+    from iag.losses import iag_loss
+
+    reference, _ = models
+    path = tmp_path / "same.pt"
+    torch.save({"model": reference.state_dict(), "optimizer": {}, "Epoch": 0}, path)
+    fast = iag.load_model(path).double()
+    slow = ref.ReferenceIAG()
+    slow.load_state_dict(reference.state_dict())
+    slow = slow.double()
+    img, xyz, sub, obj = (t.double() for t in ref.random_inputs(seed=31, batch=2, zero_subject=(1,)))
+    generator = torch.Generator().manual_seed(31)
+    labels = (torch.rand(2, xyz.shape[-1], generator=generator) ** 3).double()  # soft maps, mostly low
+    affordance = torch.tensor([3, 11])
+    grads, losses = {}, {}
+    for name, net in (("fast", fast), ("slow", slow)):
+        net.train()
+        net.zero_grad(set_to_none=True)
+        loss = iag_loss(net(img, xyz, sub, obj), labels, affordance).total
+        loss.backward()
+        losses[name] = loss.item()
+        grads[name] = {k: p.grad for k, p in net.named_parameters()}
+    assert losses["fast"] == pytest.approx(losses["slow"], rel=1e-10)
+    assert grads["fast"].keys() == grads["slow"].keys()
+    checked = 0
+    for key, expected in grads["slow"].items():
+        got = grads["fast"][key]
+        if key.startswith("img_encoder.model.fc."):  # the published trunk's unused classifier
+            assert got is None and expected is None
+            continue
+        assert got is not None and expected is not None, key
+        scale = expected.abs().max().item()
+        err = (got - expected).abs().max().item()
+        assert err <= 1e-8 * max(scale, 1e-3), f"{key}: gradient max abs difference {err:.3g} (scale {scale:.3g})"
+        checked += 1
+    assert checked == len(grads["slow"]) - 2 == 230  # every parameter tensor but fc.weight and fc.bias
