@@ -47,6 +47,7 @@ from iag.evaluate import (
     _with_corruption,
     load_evaluation_inputs,
     pick_device,
+    run_info,
     write_result_json,
 )
 from iag.metrics import METRIC_NAMES, format_table, per_sample_metrics
@@ -353,27 +354,10 @@ def run_suite_evaluation(
     dataset = PiadDataset(data, setting, "test", skip_bad=skip_bad)
     result = evaluate_suite(model, dataset, suite, seed=seed, batch_size=batch_size, device=torch_device,
                             progress=progress, num_workers=num_workers)
-    info = {
-        "checkpoint": str(checkpoint.resolve()),
-        "checkpoint_epoch": ckpt.get("Epoch"),
-        "model_config": config.to_dict(),
-        "published_architecture": config.is_published,
-        "eval": {
-            "data": str(data.resolve()),
-            "setting": setting,
-            "split": "test",
-            "corruption_suite": suite,
-            "conditions": len(conditions),
-            "added_points_ground_truth": 0,
-            "seed": seed,
-            "batch_size": batch_size,
-            "device": str(torch_device),
-            "skip_bad": skip_bad,
-            "skipped": dataset.skipped,
-            "skipped_problems": dataset.problems,
-        },
-        "seconds": round(time.perf_counter() - started, 3),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
+    info = run_info(
+        checkpoint, ckpt, config, data, setting, dataset, started,
+        corruption_suite=suite, conditions=len(conditions), added_points_ground_truth=0,
+        seed=seed, batch_size=batch_size, device=str(torch_device), skip_bad=skip_bad,
+    )
     files = write_suite(result, out, info)
     return SuiteRun(result=result, files=files, info=info, skipped=dataset.skipped)

@@ -418,6 +418,29 @@ def load_evaluation_inputs(data: str | Path, setting: str, checkpoint: str | Pat
     return data, out, checkpoint, ckpt, config, model, torch_device
 
 
+def run_info(checkpoint: Path, ckpt: Mapping[str, Any], config: Any, data: Path, setting: str, dataset: PiadDataset,
+             started: float, **eval_fields: Any) -> dict[str, Any]:
+    """The record of an evaluation run written into its results JSON: the weights (path, content
+    hash, epoch, architecture), the test split evaluated and ``eval_fields`` (the run's settings)."""
+    return {
+        "checkpoint": str(checkpoint.resolve()),
+        "checkpoint_sha256": file_sha256(checkpoint),  # names the weights, so results can be matched to a model
+        "checkpoint_epoch": ckpt.get("Epoch"),
+        "model_config": config.to_dict(),
+        "published_architecture": config.is_published,
+        "eval": {
+            "data": str(data.resolve()),
+            "setting": setting,
+            "split": "test",
+            **eval_fields,
+            "skipped": dataset.skipped,
+            "skipped_problems": dataset.problems,
+        },
+        "seconds": round(time.perf_counter() - started, 3),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
 def run_evaluation(
     data: str | Path,
     setting: str,
@@ -452,26 +475,10 @@ def run_evaluation(
         model, dataset, batch_size=batch_size, device=torch_device, corruption=parsed, seed=seed,
         progress=progress, num_workers=num_workers, keep_predictions=save_predictions,
     )
-    info = {
-        "checkpoint": str(checkpoint.resolve()),
-        "checkpoint_sha256": file_sha256(checkpoint),  # names the weights, so results can be matched to a model
-        "checkpoint_epoch": ckpt.get("Epoch"),
-        "model_config": config.to_dict(),
-        "published_architecture": config.is_published,
-        "eval": {
-            "data": str(data.resolve()),
-            "setting": setting,
-            "split": "test",
-            "corruption": None if parsed is None else {"kind": parsed[0], "level": parsed[1]},
-            "seed": seed,
-            "batch_size": batch_size,
-            "device": str(torch_device),
-            "skip_bad": skip_bad,
-            "skipped": dataset.skipped,
-            "skipped_problems": dataset.problems,
-        },
-        "seconds": round(time.perf_counter() - started, 3),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
+    info = run_info(
+        checkpoint, ckpt, config, data, setting, dataset, started,
+        corruption=None if parsed is None else {"kind": parsed[0], "level": parsed[1]},
+        seed=seed, batch_size=batch_size, device=str(torch_device), skip_bad=skip_bad,
+    )
     files = write_results(result, out, info, save_predictions=save_predictions)
     return EvalRun(result=result, files=files, info=info, skipped=dataset.skipped)
