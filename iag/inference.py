@@ -296,28 +296,24 @@ class Grounder:
         if cloud.network_points.device.type != self.device.type:
             raise InputError(f"cloud: prepared on {cloud.network_points.device}, this grounder runs on {self.device}")
 
-    def _stack_images(self, images: Sequence[PreparedImage]) -> tuple[Tensor, Tensor, Tensor]:
+    def _encode_images(self, images: Sequence[PreparedImage]) -> ImageEncoding:
+        """The region features of ``images``; trunk feature maps come from the cache where they can,
+        and only the images without one are stacked and run through the trunk."""
         if not images:
             raise InputError("images: expected at least one prepared image")
         for image in images:
             if not isinstance(image, PreparedImage):
                 raise InputError(f"image: expected a PreparedImage from Grounder.prepare_image, got {type(image).__name__}")
-        img = torch.stack([i.tensor for i in images]).to(self.device)
-        sub = torch.stack([i.sub_box for i in images]).to(self.device)
-        obj = torch.stack([i.obj_box for i in images]).to(self.device)
-        return img, sub, obj
-
-    def _encode_images(self, images: Sequence[PreparedImage]) -> ImageEncoding:
-        """The region features of ``images``; trunk feature maps come from the cache where they can."""
-        img, sub, obj = self._stack_images(images)
         maps: list[Tensor | None] = [self._cached_features(i.tensor) for i in images]
         missing = [k for k, m in enumerate(maps) if m is None]
         if missing:
-            computed = self.model.image_feature_map(img[missing])
+            computed = self.model.image_feature_map(torch.stack([images[k].tensor for k in missing]).to(self.device))
             for row, k in enumerate(missing):
                 maps[k] = computed[row : row + 1]
                 self._keep_features(images[k].tensor, maps[k])
-        return self.model.encode_regions(torch.cat(maps), sub, obj, img.shape[-1])
+        sub = torch.stack([i.sub_box for i in images]).to(self.device)
+        obj = torch.stack([i.obj_box for i in images]).to(self.device)
+        return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1])
 
     def _cached_features(self, tensor: Tensor) -> Tensor | None:
         with self._features_lock:
