@@ -107,11 +107,7 @@ def build_model(config: TrainConfig) -> IAG:
             raise CheckpointError(
                 config.init, f"init: the checkpoint's model {init_config} differs from this run's {model.config}"
             )
-    classifier = _TRUNK_CLASSIFIERS[model.img_encoder.backbone]
-    for name, parameter in model.img_encoder.model.named_parameters():
-        if name.startswith(classifier):
-            # Never used by IAG: frozen so that DDP does not wait for its gradients.
-            parameter.requires_grad_(False)
+    _freeze_classifier(model)
     return model
 
 
@@ -121,8 +117,13 @@ def set_trunk_frozen(model: IAG, frozen: bool) -> None:
     if encoder.trunk_frozen == frozen:
         return
     encoder.freeze_trunk(frozen)
-    classifier = _TRUNK_CLASSIFIERS[encoder.backbone]
-    for name, parameter in encoder.model.named_parameters():
+    _freeze_classifier(model)  # releasing the trunk released it too
+    log.info("image trunk %s", "frozen" if frozen else "released for fine-tuning")
+
+
+def _freeze_classifier(model: IAG) -> None:
+    """Freeze the trunk's classifier head: never used by IAG, so DDP must not wait for its gradients."""
+    classifier = _TRUNK_CLASSIFIERS[model.img_encoder.backbone]
+    for name, parameter in model.img_encoder.model.named_parameters():
         if name.startswith(classifier):
             parameter.requires_grad_(False)
-    log.info("image trunk %s", "frozen" if frozen else "released for fine-tuning")
