@@ -119,14 +119,14 @@ def _dress(rng: np.random.Generator) -> dict:
     return {"skin": skin, "top": top, "sleeve": top if rng.random() < 0.7 else skin, "bottoms": bottoms, "shoes": shoes}
 
 
-def _items(scene: Scene, palette: dict, rng: np.random.Generator, *, dressed: bool = False) -> list[RenderItem]:
+def _items(scene: Scene, palette: dict, rng: np.random.Generator) -> list[RenderItem]:
     out = []
     for layer, prims in ((OBJECT, scene.obj), (SUBJECT, scene.subject.primitives), (PROP, scene.props)):
         for p in prims:
             if layer != SUBJECT:
                 colour = _colour_of(p, palette, rng)
-            else:
-                colour = palette.get(p.material, palette["skin"]) if dressed else palette["skin"]
+            else:  # clothes are skin-coloured unless the palette dresses the figure (see _dress)
+                colour = palette.get(p.material, palette["skin"])
             shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
             out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"])),
                                   probe=p.sample(48, rng)[0]))
@@ -312,7 +312,7 @@ def render_interaction(
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
-    items = _items(scene, palette, rng, dressed=photo_like)
+    items = _items(scene, palette, rng)
     coarse = sample_surface(scene.obj, 400, rng).points
     frame_points = [coarse, scene.subject.frame]
     framed_props = [p for p in scene.props if p.part != "setting"]
