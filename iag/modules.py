@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from iag.backbones import EfficientNetLite0
+from iag.grouped_mlp import grouped_mlp_max
 from iag.image_ops import roi_align
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance
 
@@ -161,11 +162,13 @@ class SetAbstractionMsg(nn.Module):
                 per_point = torch.addmm(_affine(xyz, w_xyz, None).flatten(0, 1), features.flatten(0, 1), w_feat.t())
                 per_point = per_point.view(*xyz.shape[:2], -1)
             per_centre = _affine(centres, w_xyz, None) - bias
-            if folded:
-                widest = max(conv.weight.shape[0] for conv in convs)
-                step = max(1, _EVAL_SLICE_ELEMENTS // (k * widest))
-            else:
-                step = centres.shape[1]
+            if not folded:
+                # Training: one autograd function that keeps a fraction of what plain autograd would.
+                outputs.append(grouped_mlp_max(per_point, per_centre, group, convs[1:], bns))
+                continue
+            # Eval: slices of centres, so that the grouped temporaries stay small.
+            widest = max(conv.weight.shape[0] for conv in convs)
+            step = max(1, _EVAL_SLICE_ELEMENTS // (k * widest))
             parts = []
             for s0 in range(0, centres.shape[1], step):
                 sl = slice(s0, s0 + step)
@@ -286,42 +289,97 @@ class ImageEncoder(nn.Module):
         else:
             raise ValueError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {backbone!r}")
         self.backbone = backbone
-        self.trunk_frozen = False
+        self.frozen_stages = 0  # leading trunk stages that run without gradients, their BNs in eval mode
         self.proj = None
         if channels != dim:
             self.proj = nn.Sequential(nn.Conv2d(channels, dim, 1, bias=False), nn.BatchNorm2d(dim), nn.ReLU(inplace=True))
 
-    def freeze_trunk(self, frozen: bool = True) -> None:
+    @property
+    def trunk_frozen(self) -> bool:
+        """Whether the whole trunk is frozen."""
+        return self.frozen_stages == len(self.trunk_stages())
+
+    def trunk_stages(self) -> list[nn.Module]:
+        """The trunk as stages run one after the other, finest first (the unit of partial freezing).
+
+        resnet18: the stem then its eight basic blocks; mobilenet_v3_small: its
+        ``features``; efficientnet_lite0: the stem, its 16 blocks, the head.
+        """
+        m = self.model
+        if self.backbone == "resnet18":
+            stem = _Stages([m.conv1, m.bn1, m.relu, m.maxpool])
+            return [stem, *m.layer1, *m.layer2, *m.layer3, *m.layer4]
+        if self.backbone == "mobilenet_v3_small":
+            return list(m.features)
+        return [_Stages([m._conv_stem, m._bn0, nn.ReLU6()]), *m._blocks, _Stages([m._conv_head, m._bn1, nn.ReLU6()])]
+
+    def freeze_trunk(self, frozen: bool = True, *, trainable_stages: int = 0) -> None:
         """Freeze (or release) the trunk: no gradients, and its batch norms keep their statistics.
 
         Used to train the rest of the network on top of pretrained features
-        before fine-tuning them; ``proj`` always trains.
+        before fine-tuning them; ``proj`` always trains. Released with
+        ``trainable_stages=N > 0``, only the last N of :meth:`trunk_stages`
+        fine-tune and the ones before them stay frozen.
         """
-        self.trunk_frozen = bool(frozen)
+        stages = self.trunk_stages()
+        if trainable_stages < 0:
+            raise ValueError(f"trainable_stages: expected at least 0, got {trainable_stages}")
+        if frozen:
+            self.frozen_stages = len(stages)
+        else:
+            self.frozen_stages = max(0, len(stages) - trainable_stages) if trainable_stages else 0
         for parameter in self.model.parameters():
-            parameter.requires_grad_(not frozen)
+            parameter.requires_grad_(True)
+        for stage in stages[: self.frozen_stages]:
+            for parameter in stage.parameters():
+                parameter.requires_grad_(False)
         self.train(self.training)
 
     def train(self, mode: bool = True) -> ImageEncoder:
         super().train(mode)
         if self.trunk_frozen:
             self.model.eval()
+        else:
+            for stage in self.trunk_stages()[: self.frozen_stages]:
+                stage.eval()
         return self
 
     def forward(self, img: Tensor) -> Tensor:
-        if self.trunk_frozen:
-            with torch.no_grad():  # nothing to store for a backward pass
-                x = self._trunk(img)
-        else:
-            x = self._trunk(img)
+        x = self._trunk(img)
         return x if self.proj is None else self.proj(x)
 
     def _trunk(self, img: Tensor) -> Tensor:
-        m = self.model
-        if self.backbone == "resnet18":
-            x = m.maxpool(m.relu(m.bn1(m.conv1(img))))
-            return m.layer4(m.layer3(m.layer2(m.layer1(x))))
-        return m.features(img)
+        stages = self.trunk_stages()
+        x = img
+        if self.frozen_stages:
+            with torch.no_grad():  # nothing to store for a backward pass
+                for stage in stages[: self.frozen_stages]:
+                    x = stage(x)
+        for stage in stages[self.frozen_stages :]:
+            x = stage(x)
+        return x
+
+
+class _Stages(nn.Module):
+    """Modules run in order, without registering them again (they stay under their trunk's names)."""
+
+    def __init__(self, modules: Sequence[nn.Module]):
+        super().__init__()
+        self._run = tuple(modules)  # a tuple: not submodules, so no second set of state-dict keys
+
+    def forward(self, x: Tensor) -> Tensor:
+        for module in self._run:
+            x = module(x)
+        return x
+
+    def parameters(self, recurse: bool = True):  # noqa: D102 (the wrapped modules' parameters)
+        for module in self._run:
+            yield from module.parameters(recurse)
+
+    def train(self, mode: bool = True) -> _Stages:
+        for module in self._run:
+            module.train(mode)
+        return self
 
 
 # The published network widens the object ROI by half a feature cell on the right (x2 + 0.5 on the feature map).

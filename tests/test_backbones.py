@@ -177,3 +177,49 @@ def test_bad_strength_and_freeze_values_are_input_errors():
     with pytest.raises(InputError, match="freeze_trunk_epochs"):
         TrainConfig(data="d", out="o", freeze_trunk_epochs=-1).validate()
     assert dataclasses.fields(TrainConfig)  # the two fields exist on the saved config
+
+
+def test_released_trunk_tail_trains_alone_at_its_own_learning_rate():
+    """trunk_stages=N: after release only the last N stages change; the rest keep weights and BN statistics."""
+    from iag.train.trunk_weights import optimizer_groups
+
+    torch.manual_seed(0)
+    model = IAG(IAGConfig(**LITE))
+    encoder = model.img_encoder
+    stages = encoder.trunk_stages()
+    assert len(stages) == 18  # stem, 16 blocks, head
+    set_trunk_frozen(model, False, trainable_stages=3)
+    model.train()
+    assert encoder.frozen_stages == 15 and not encoder.trunk_frozen
+    frozen_keys = {f"img_encoder.model.{n}" for s in stages[:15] for m in getattr(s, "_run", (s,))
+                   for n, _ in _named_in(encoder.model, m)}
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    groups = optimizer_groups(model, 1e-3, 0.1)
+    assert [g["lr"] for g in groups] == [1e-3, pytest.approx(1e-4)]
+    optimizer = torch.optim.Adam(groups)
+    train_step(model, optimizer, _batch())
+    after = model.state_dict()
+    assert len(frozen_keys) > 100
+    for key in frozen_keys:
+        assert torch.equal(after[key], before[key]), key
+    tail = [k for k in after if k.startswith("img_encoder.model._blocks.15.") and k.endswith("weight")]
+    assert tail and all(not torch.equal(after[k], before[k]) for k in tail)
+    assert torch.equal(after["img_encoder.model._fc.weight"], before["img_encoder.model._fc.weight"])
+    # Frozen again, then released whole: every stage trains.
+    set_trunk_frozen(model, True)
+    assert encoder.trunk_frozen and not encoder.model.training
+    set_trunk_frozen(model, False)
+    assert encoder.frozen_stages == 0 and encoder.model._conv_stem.weight.requires_grad
+
+
+def _named_in(root: torch.nn.Module, module: torch.nn.Module):
+    """``(name, tensor)`` of ``module``'s state under ``root``'s names."""
+    prefix = next((n for n, m in root.named_modules() if m is module), None)
+    return [] if prefix is None else [(f"{prefix}.{n}", t) for n, t in module.state_dict().items()]
+
+
+def test_trunk_stage_settings_are_checked():
+    with pytest.raises(InputError, match="trunk_stages"):
+        TrainConfig(data="d", out="o", trunk_stages=-1).validate()
+    with pytest.raises(InputError, match="trunk_lr_scale"):
+        TrainConfig(data="d", out="o", trunk_lr_scale=0).validate()

@@ -53,6 +53,8 @@ class TrainConfig:
     num_workers: int = 2
     image_weights: str = "none"  # none | imagenet | a torchvision state-dict file
     freeze_trunk_epochs: int = 0  # the image trunk stays frozen (BN statistics too) for this many epochs
+    trunk_stages: int = 0  # once released, only the trunk's last N stages fine-tune (0: the whole trunk)
+    trunk_lr_scale: float = 1.0  # the trunk's learning rate as a multiple of lr
     init: str = ""  # a checkpoint whose weights start the run (same architecture), e.g. to train on
     image_backbone: str = "resnet18"
     dim: int = 512
@@ -118,6 +120,8 @@ class TrainConfig:
         need(0 <= self.val_fraction < 1, "val_fraction", "a number in [0, 1)")
         need(0 <= self.photometric <= 2, "photometric", "a strength in [0, 2]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
+        need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
+        need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")
         need(self.select_metric in SELECT_METRICS, "select_metric", " or ".join(SELECT_METRICS))
         self.model_config()  # checks the architecture fields
 

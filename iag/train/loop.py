@@ -32,7 +32,7 @@ from iag.train.distributed import _Distributed, _distributed_from_env
 from iag.train.rng_state import _rng_state, _seed_everything, _set_rng_state, _SkipFirst
 from iag.train.run_files import _finite_or_none, _RunFiles
 from iag.train.step import train_step
-from iag.train.trunk_weights import build_model, set_trunk_frozen
+from iag.train.trunk_weights import build_model, optimizer_groups, set_trunk_frozen
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ class _Trainer:
         _seed_everything(c.seed)
         train_set, val_set = self._datasets()
         model = build_model(c).to(self.device)
-        optimizer = torch.optim.Adam(model.parameters(), lr=c.lr, betas=c.betas, eps=c.eps, weight_decay=c.weight_decay)
+        optimizer = torch.optim.Adam(optimizer_groups(model, c.lr, c.trunk_lr_scale), lr=c.lr, betas=c.betas, eps=c.eps, weight_decay=c.weight_decay)
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=c.epochs, eta_min=c.lr_min)
         state = {"step": 0, "completed": 0, "epoch_step": 0, "epoch_loss": 0.0, "best": None, "val": None}
         if resume:
@@ -128,7 +128,7 @@ class _Trainer:
         self.files.start(c, state["step"] if resume else None, state["completed"])
         self.files.write({"kind": "resume" if resume else "start", "step": state["step"], "world_size": self.world.world_size,
                           "device": str(self.device), "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
-        set_trunk_frozen(model, state["completed"] < c.freeze_trunk_epochs)  # before DDP sees the parameters
+        set_trunk_frozen(model, state["completed"] < c.freeze_trunk_epochs, c.trunk_stages)  # before DDP sees the parameters
         net: nn.Module = model
         if self.world.active:
             if 0 < c.freeze_trunk_epochs < c.epochs:
@@ -164,7 +164,7 @@ class _Trainer:
                     # Its own generator: creating the iterator must not draw from the global RNG.
                     generator=torch.Generator().manual_seed(c.seed * 100_003 + epoch),
                 )
-                set_trunk_frozen(model, epoch < c.freeze_trunk_epochs)
+                set_trunk_frozen(model, epoch < c.freeze_trunk_epochs, c.trunk_stages)
                 net.train()
                 bar = tqdm(total=batches, initial=state["epoch_step"], desc=f"epoch {epoch + 1}/{c.epochs}",
                            unit="step", disable=not self.progress, dynamic_ncols=True)

@@ -111,14 +111,31 @@ def build_model(config: TrainConfig) -> IAG:
     return model
 
 
-def set_trunk_frozen(model: IAG, frozen: bool) -> None:
-    """Freeze or release the image trunk for training; its unused classifier stays frozen."""
+def set_trunk_frozen(model: IAG, frozen: bool, trainable_stages: int = 0) -> None:
+    """Freeze or release the image trunk for training; its unused classifier stays frozen.
+
+    Released with ``trainable_stages=N > 0``, only the trunk's last N stages
+    (:meth:`~iag.modules.ImageEncoder.trunk_stages`) fine-tune.
+    """
     encoder = model.img_encoder
-    if encoder.trunk_frozen == frozen:
-        return
-    encoder.freeze_trunk(frozen)
+    before = encoder.frozen_stages
+    encoder.freeze_trunk(frozen, trainable_stages=trainable_stages)
     _freeze_classifier(model)  # releasing the trunk released it too
-    log.info("image trunk %s", "frozen" if frozen else "released for fine-tuning")
+    if encoder.frozen_stages != before:
+        total = len(encoder.trunk_stages())
+        if frozen:
+            log.info("image trunk frozen")
+        else:
+            log.info("image trunk released for fine-tuning: its last %d of %d stages train", total - encoder.frozen_stages, total)
+
+
+def optimizer_groups(model: IAG, lr: float, trunk_lr_scale: float) -> list[dict]:
+    """Adam's parameter groups: one, or the image trunk apart at ``lr * trunk_lr_scale``."""
+    if trunk_lr_scale == 1.0:
+        return [{"params": list(model.parameters()), "lr": lr}]
+    trunk = {id(p) for p in model.img_encoder.model.parameters()}
+    rest = [p for p in model.parameters() if id(p) not in trunk]
+    return [{"params": rest, "lr": lr}, {"params": list(model.img_encoder.model.parameters()), "lr": lr * trunk_lr_scale}]
 
 
 def _freeze_classifier(model: IAG) -> None:

@@ -1,0 +1,118 @@
+"""The training-mode grouped MLP (iag.grouped_mlp) against plain autograd of the same layers."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from iag.grouped_mlp import grouped_mlp_max
+
+
+def _layers(first: int, widths: tuple[int, ...], dtype: torch.dtype, seed: int = 0):
+    torch.manual_seed(seed)
+    convs, bns = nn.ModuleList(), nn.ModuleList([nn.BatchNorm2d(first)])
+    last = first
+    for width in widths:
+        convs.append(nn.Conv2d(last, width, 1))
+        bns.append(nn.BatchNorm2d(width))
+        last = width
+    for bn in bns:  # some negative scales: the max must still be the BatchNorm output's
+        bn.weight.data.uniform_(-1.0, 2.0)
+        bn.bias.data.normal_()
+        bn.running_mean.normal_()
+    return convs.to(dtype), bns.to(dtype)
+
+
+def _plain(per_point, per_centre, group, convs, bns):
+    """The layers as autograd sees them: gather, then Conv -> BN (batch statistics) -> ReLU, max over K."""
+    batch, num, channels = per_point.shape
+    rows = (group + torch.arange(batch)[:, None, None] * num).reshape(-1)
+    x = per_point.reshape(-1, channels)[rows].view(*group.shape, channels) - per_centre[:, :, None, :]
+
+    def norm(t, bn):
+        flat = t.reshape(-1, t.shape[-1])
+        return F.batch_norm(flat, bn.running_mean, bn.running_var, bn.weight, bn.bias, True, bn.momentum, bn.eps).view(t.shape)
+
+    x = F.relu(norm(x, bns[0]))
+    for conv, bn in zip(convs, bns[1:]):
+        x = F.relu(norm(x @ conv.weight.flatten(1).t() + conv.bias, bn))
+    return x.amax(dim=2)
+
+
+def _run(fn, inputs, convs, bns, grad_out):
+    per_point, per_centre, group = (t.clone().requires_grad_(t.is_floating_point()) if t.is_floating_point() else t for t in inputs)
+    out = fn(per_point, per_centre, group, convs, bns)
+    (out * grad_out).sum().backward()
+    grads = [per_point.grad, per_centre.grad] + [p.grad for p in [*convs.parameters(), *bns.parameters()]]
+    return out, grads
+
+
+@pytest.mark.parametrize("widths", [(12, 10), (6,), ()])
+def test_values_gradients_and_running_statistics_equal_plain_autograd(widths):
+    dtype = torch.float64
+    convs, bns = _layers(8, widths, dtype)
+    g = torch.Generator().manual_seed(1)
+    batch, num, centres, k = 2, 300, 40, 16
+    group = torch.randint(0, num, (batch, centres, k), generator=g)
+    group[:, :, k // 2 :] = group[:, :, :1]  # repeated neighbours, as ball query pads a sparse ball
+    inputs = (torch.randn(batch, num, 8, generator=g, dtype=dtype), torch.randn(batch, centres, 8, generator=g, dtype=dtype), group)
+    grad_out = torch.randn(batch, centres, (widths or (8,))[-1], generator=g, dtype=dtype)
+    convs_b, bns_b = copy.deepcopy(convs), copy.deepcopy(bns)
+    expected, expected_grads = _run(_plain, inputs, convs, bns, grad_out)
+    got, got_grads = _run(grouped_mlp_max, inputs, convs_b, bns_b, grad_out)
+    torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
+    # Conv biases before a batch-statistics BatchNorm get an exact zero: compare those at the scale of the rest.
+    floor = 1e-3 * max(e.abs().max().item() for e in expected_grads)
+    for e, o in zip(expected_grads, got_grads):
+        assert (o - e).abs().max() <= 1e-10 * max(e.abs().max().item(), floor)
+    for bn_e, bn_o in zip(bns, bns_b):
+        torch.testing.assert_close(bn_o.running_mean, bn_e.running_mean, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(bn_o.running_var, bn_e.running_var, rtol=1e-12, atol=1e-12)
+        assert int(bn_o.num_batches_tracked) == 1
+
+
+def test_float32_gradients_agree_to_rounding():
+    convs, bns = _layers(16, (24, 32), torch.float32, seed=3)
+    g = torch.Generator().manual_seed(4)
+    group = torch.randint(0, 500, (3, 64, 32), generator=g)
+    inputs = (torch.randn(3, 500, 16, generator=g), torch.randn(3, 64, 16, generator=g), group)
+    grad_out = torch.randn(3, 64, 32, generator=g)
+    _, expected = _run(_plain, inputs, copy.deepcopy(convs), copy.deepcopy(bns), grad_out)
+    _, got = _run(grouped_mlp_max, inputs, convs, bns, grad_out)
+    floor = 1e-2 * max(e.abs().max().item() for e in expected)  # float32 sums of ~10^5 terms for the zero bias gradients
+    for e, o in zip(expected, got):
+        assert (o - e).abs().max() <= 1e-4 * max(e.abs().max().item(), floor)
+
+
+def test_keeps_far_less_for_the_backward_pass_than_plain_autograd():
+    """The point of the function: the bytes saved for backward, counted by autograd's own hooks."""
+    convs, bns = _layers(32, (32, 64), torch.float32)
+    group = torch.randint(0, 1024, (2, 256, 64))
+    per_point = torch.randn(2, 1024, 32, requires_grad=True)
+    per_centre = torch.randn(2, 256, 32, requires_grad=True)
+
+    def saved_bytes(fn) -> int:
+        seen: dict[int, int] = {}
+
+        def pack(t):
+            seen[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+            return t
+
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+            fn(per_point, per_centre, group, convs, bns)
+        return sum(seen.values())
+
+    plain, fused = saved_bytes(_plain), saved_bytes(grouped_mlp_max)
+    grouped = 2 * 256 * 64 * (32 + 64) * 4  # one [B, S, K, C] float32 tensor per later layer
+    assert fused <= 1.2 * grouped
+    assert plain >= 2.5 * fused  # plain: six such tensors (each input and ReLU output); fused: the two later inputs
+
+
+def test_layer_count_mismatch_is_an_error():
+    convs, bns = _layers(4, (5,), torch.float32)
+    with pytest.raises(ValueError, match="2 BatchNorms need 1 convolutions"):
+        grouped_mlp_max(torch.randn(1, 10, 4), torch.randn(1, 3, 4), torch.zeros(1, 3, 2, dtype=torch.long), [], bns)
