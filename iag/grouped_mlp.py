@@ -14,7 +14,10 @@ for the max, where it was taken. The backward pass recomputes each ReLU output
 from its saved input, and takes the last BatchNorm's backward in closed form:
 its output gradient is non-zero only at the max, so the dense gradient is an
 affine function of the layer's input plus a scatter of ``B x S x C`` values.
-The running statistics are updated as ``F.batch_norm`` updates them.
+The running statistics are updated as ``F.batch_norm`` updates them. The
+biases of layers 2..L, which such a BatchNorm cancels, are left out of the
+arithmetic; their gradient is exactly zero (plain autograd gives rounding
+noise around zero).
 """
 
 from __future__ import annotations
@@ -94,10 +97,14 @@ class _GroupedMlpMax(torch.autograd.Function):
             gamma, beta = norms[2 * layer], norms[2 * layer + 1]
             running_mean, running_var, momentum, eps = buffers[layer]
             if layer > 0:
+                # A batch-statistics BatchNorm cancels the convolution's bias exactly: it only
+                # moves the running mean (below), and its gradient is zero.
                 weight, bias = weights[2 * (layer - 1)], weights[2 * (layer - 1) + 1]
-                x = torch.addmm(bias, y, weight.t())
+                x = y @ weight.t()
                 kept.append(x)
             y, mean, invstd = torch.native_batch_norm(x, gamma, beta, running_mean, running_var, True, momentum, eps)
+            if layer > 0 and running_mean is not None:
+                running_mean.add_(bias.detach(), alpha=momentum)
             stats.append((mean, invstd))
             if layer < layers - 1:
                 y = y.relu_()
@@ -155,7 +162,7 @@ class _GroupedMlpMax(torch.autograd.Function):
             b_gamma, b_beta = norms[2 * (layer - 1)], norms[2 * (layer - 1) + 1]
             y = _relu_bn(below, b_mean, b_invstd, b_gamma, b_beta)
             grads_w[2 * (layer - 1)] = grad_x.t() @ y
-            grads_w[2 * (layer - 1) + 1] = grad_x.sum(dim=0)
+            grads_w[2 * (layer - 1) + 1] = torch.zeros_like(weights[2 * (layer - 1) + 1])
             grad_y = grad_x @ weight
             del grad_x
             grad_z = torch.ops.aten.threshold_backward(grad_y, y, 0)

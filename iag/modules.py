@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from iag.backbones import EfficientNetLite0
 from iag.grouped_mlp import grouped_mlp_max
 from iag.image_ops import roi_align
-from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance
+from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance, weighted_rows
 
 # ---------------------------------------------------------------------------
 # Shared MLP layers with BatchNorm, channels last
@@ -251,8 +251,7 @@ class FeaturePropagation(nn.Module):
         folded = not self.training
         weight, _ = _layer_weights(self.mlp_convs[0], self.mlp_bns[0], folded)
         projected = _affine(coarse, weight[:, self.skip_channels:], None)  # on the S coarse points
-        picked = gather_points(projected, neighbours.index)  # [B, N, 3, C1]
-        pre = skip_projection + (picked * neighbours.weight.unsqueeze(-1)).sum(dim=2)
+        pre = skip_projection + weighted_rows(projected, neighbours.index, neighbours.weight)
         x = _finish_layer(pre, self.mlp_bns[0], folded)
         return _mlp_rest(x, self.mlp_convs[1:], self.mlp_bns[1:], folded)
 

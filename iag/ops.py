@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "k_nearest",
     "KNearest",
     "gather_points",
+    "weighted_rows",
     "square_distance",
     "NearestNeighbours",
 ]
@@ -281,9 +283,22 @@ def three_nn_interpolate(
             f"features: expected shape [B, C, {xyz_coarse.shape[1]}] with B={xyz_coarse.shape[0]}, "
             f"got {list(features.shape)}"
         )
-    picked = gather_points(features.transpose(1, 2), neighbours.index)  # [B, N, 3, C]
-    out = (picked * neighbours.weight.unsqueeze(-1).to(picked.dtype)).sum(dim=2)
-    return out.transpose(1, 2)
+    return weighted_rows(features.transpose(1, 2), neighbours.index, neighbours.weight).transpose(1, 2)
+
+
+def weighted_rows(values: Tensor, index: Tensor, weight: Tensor) -> Tensor:
+    """``out[b, n] = sum_j weight[b, n, j] * values[b, index[b, n, j]]``: ``[B, N, C]``.
+
+    ``values [B, S, C]``, ``index`` and ``weight [B, N, J]``. One fused
+    weighted-bag sum (``embedding_bag``): no ``[B, N, J, C]`` tensor is built,
+    in the forward pass or the backward.
+    """
+    batch, num, channels = values.shape
+    offset = (torch.arange(batch, device=values.device) * num).view(batch, 1, 1)
+    rows = (index + offset).reshape(-1, index.shape[-1])
+    out = F.embedding_bag(rows, values.reshape(batch * num, channels), mode="sum",
+                          per_sample_weights=weight.reshape(rows.shape).to(values.dtype))
+    return out.view(*index.shape[:-1], channels)
 
 
 def gather_points(values: Tensor, index: Tensor) -> Tensor:

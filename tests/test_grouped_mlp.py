@@ -51,6 +51,14 @@ def _run(fn, inputs, convs, bns, grad_out):
     return out, grads
 
 
+def _split_biases(grads, convs):
+    """(conv-bias gradients, the rest): a BatchNorm with batch statistics cancels the biases before it."""
+    count = len(list(convs.parameters()))
+    conv_grads = grads[2 : 2 + count]
+    biases = conv_grads[1::2]
+    return biases, grads[:2] + conv_grads[0::2] + grads[2 + count :]
+
+
 @pytest.mark.parametrize("widths", [(12, 10), (6,), ()])
 def test_values_gradients_and_running_statistics_equal_plain_autograd(widths):
     dtype = torch.float64
@@ -65,10 +73,12 @@ def test_values_gradients_and_running_statistics_equal_plain_autograd(widths):
     expected, expected_grads = _run(_plain, inputs, convs, bns, grad_out)
     got, got_grads = _run(grouped_mlp_max, inputs, convs_b, bns_b, grad_out)
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
-    # Conv biases before a batch-statistics BatchNorm get an exact zero: compare those at the scale of the rest.
+    (e_bias, expected_grads), (o_bias, got_grads) = _split_biases(expected_grads, convs), _split_biases(got_grads, convs_b)
     floor = 1e-3 * max(e.abs().max().item() for e in expected_grads)
     for e, o in zip(expected_grads, got_grads):
         assert (o - e).abs().max() <= 1e-10 * max(e.abs().max().item(), floor)
+    for e, o in zip(e_bias, o_bias):  # exactly zero; autograd's is rounding noise
+        assert torch.count_nonzero(o) == 0 and e.abs().max() <= 1e-10 * floor
     for bn_e, bn_o in zip(bns, bns_b):
         torch.testing.assert_close(bn_o.running_mean, bn_e.running_mean, rtol=1e-12, atol=1e-12)
         torch.testing.assert_close(bn_o.running_var, bn_e.running_var, rtol=1e-12, atol=1e-12)
@@ -83,7 +93,8 @@ def test_float32_gradients_agree_to_rounding():
     grad_out = torch.randn(3, 64, 32, generator=g)
     _, expected = _run(_plain, inputs, copy.deepcopy(convs), copy.deepcopy(bns), grad_out)
     _, got = _run(grouped_mlp_max, inputs, convs, bns, grad_out)
-    floor = 1e-2 * max(e.abs().max().item() for e in expected)  # float32 sums of ~10^5 terms for the zero bias gradients
+    expected, got = _split_biases(expected, convs)[1], _split_biases(got, convs)[1]
+    floor = 1e-3 * max(e.abs().max().item() for e in expected)
     for e, o in zip(expected, got):
         assert (o - e).abs().max() <= 1e-4 * max(e.abs().max().item(), floor)
 

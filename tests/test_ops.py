@@ -352,3 +352,23 @@ def test_fps_numpy_and_torch_loops_agree_including_ties():
         np.testing.assert_array_equal(
             _farthest_point_sample_numpy(cloud, n), _farthest_point_sample_torch(torch.from_numpy(cloud), n).numpy()
         )
+
+
+def test_weighted_rows_equals_the_explicit_weighted_sum_and_its_gradient():
+    from iag.ops import weighted_rows
+
+    g = torch.Generator().manual_seed(5)
+    values = torch.randn(3, 7, 5, generator=g, dtype=torch.float64, requires_grad=True)
+    index = torch.randint(0, 7, (3, 11, 3), generator=g)
+    index[0, 0] = 2  # one row picked three times
+    weight = torch.rand(3, 11, 3, generator=g, dtype=torch.float64)
+    expected = torch.stack([
+        torch.stack([sum(weight[b, n, j] * values[b, index[b, n, j]] for j in range(3)) for n in range(11)])
+        for b in range(3)
+    ])
+    got = weighted_rows(values, index, weight)
+    torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
+    grad = torch.randn(3, 11, 5, generator=g, dtype=torch.float64)
+    (g_expected,) = torch.autograd.grad((expected * grad).sum(), values)
+    (g_got,) = torch.autograd.grad((weighted_rows(values, index, weight) * grad).sum(), values)
+    torch.testing.assert_close(g_got, g_expected, rtol=1e-12, atol=1e-12)
