@@ -189,11 +189,12 @@ def ball_query(
     # 1-based rank of each point among the qualifying ones, in index order.
     # Slot 0 collects the points outside the ball, slot k+1 those past the
     # first k; both are dropped.
-    slot = torch.cumsum(inside, dim=-1)
+    # (Counted in int32, half the memory traffic of int64; scatter takes int64 indices.)
+    slot = torch.cumsum(inside, dim=-1, dtype=torch.int32)
     slot.masked_fill_(~inside, 0).clamp_(max=k + 1)
     index = torch.arange(num, device=xyz.device).expand_as(slot)
     out = torch.full((*slot.shape[:2], k + 2), num, dtype=torch.long, device=xyz.device)
-    out.scatter_(-1, slot, index)
+    out.scatter_(-1, slot.long(), index)
     out = out[..., 1 : k + 1]
     first = out[..., :1]
     first = first.masked_fill(first == num, 0)
