@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from iag.backbones import EfficientNetLite0
+from iag.folded_trunk import FoldedTrunk
 from iag.grouped_mlp import grouped_mlp_max
 from iag.image_ops import roi_align
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance, weighted_rows
@@ -35,6 +36,20 @@ def _layer_weights(conv: nn.Module, bn: nn.modules.batchnorm._BatchNorm, fold: b
     bias = conv.bias
     if not fold:
         return weight, bias
+    if torch.is_grad_enabled():
+        return _fold(weight, bias, bn)
+    # Inference: fold once and keep it on the conv while its tensors are unchanged (identity and version).
+    tensors = (conv.weight, conv.bias, bn.weight, bn.bias, bn.running_mean, bn.running_var)
+    key = tuple((id(t), t._version) for t in tensors)
+    kept = getattr(conv, "_iag_folded", None)
+    if kept is None or kept[0] != key:
+        with torch.inference_mode(False), torch.no_grad():
+            kept = (key, *_fold(weight, bias, bn))
+        conv._iag_folded = kept
+    return kept[1], kept[2]
+
+
+def _fold(weight: Tensor, bias: Tensor, bn: nn.modules.batchnorm._BatchNorm) -> tuple[Tensor, Tensor]:
     scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
     return weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias
 
@@ -288,6 +303,7 @@ class ImageEncoder(nn.Module):
         else:
             raise ValueError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {backbone!r}")
         self.backbone = backbone
+        self._folded = FoldedTrunk(backbone, self.model) if FoldedTrunk.supports(backbone) else None
         self.frozen_stages = 0  # leading trunk stages that run without gradients, their BNs in eval mode
         self.proj = None
         if channels != dim:
@@ -348,6 +364,10 @@ class ImageEncoder(nn.Module):
         return x if self.proj is None else self.proj(x)
 
     def _trunk(self, img: Tensor) -> Tensor:
+        if self._folded is not None and (self.trunk_frozen or not (self.training or torch.is_grad_enabled())):
+            # Nothing to train and no gradient wanted: BatchNorms folded into their convolutions.
+            with torch.no_grad():
+                return self._folded(img)
         stages = self.trunk_stages()
         x = img
         if self.frozen_stages:
