@@ -3,8 +3,10 @@
     python benchmarks/explorer_regrounding.py [--data DIR] [--checkpoint CKPT | --config demo|published] [--repeats 30] [--threads N]
 
 Grounds one dataset sample through the same state object the app uses, then
-moves the object box (or swaps the image) ``repeats`` times and prints the
-median and 95th percentile of the server time per re-grounding, as JSON.
+moves the object box, or brings a new image, ``repeats`` times and prints the
+median and 95th percentile of the server time per re-grounding, as JSON, with
+torchvision's resnet18 batch-1 forward measured in the same run at the same
+threads and each median's ratio to it.
 Without ``--checkpoint`` the model has fresh weights of ``--config``
 (timings do not depend on the weights).
 """
@@ -12,6 +14,7 @@ Without ``--checkpoint`` the model has fresh weights of ``--config``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -33,9 +36,11 @@ from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads  # no
 from explorer.catalog import DatasetCatalog  # noqa: E402
 from explorer.state import ExplorerContext, ExplorerState  # noqa: E402
 
+from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
+
 CONFIGS = {
     "published": IAGConfig(),
-    "demo": IAGConfig(image_backbone="mobilenet_v3_small", dim=128, point_width=0.25),
+    "demo": IAGConfig(image_backbone="efficientnet_lite0", dim=128, point_width=0.25, group_scale=0.25),
 }
 
 
@@ -67,22 +72,45 @@ def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
         result = state.ground()
         box_times.append(time.perf_counter() - started)
         ground_times.append(result.seconds)
-    image_times = []
     images = [context.dataset_image(item) for item in items[: max(2, min(len(items), 8))]]
+    new_times, seen_times = [], []
     for k in range(repeats):
-        image = images[k % len(images)]
+        # A new image: its own tensor (as an upload gets), so the trunk must run on it.
+        image = dataclasses.replace(images[k % len(images)], tensor=images[k % len(images)].tensor.clone())
         started = time.perf_counter()
         state.set_image(image)
         state.ground()
-        image_times.append(time.perf_counter() - started)
-    return {
+        new_times.append(time.perf_counter() - started)
+    for k in range(repeats):
+        image = images[k % len(images)]  # the same few images again: their feature maps are kept
+        started = time.perf_counter()
+        state.set_image(image)
+        state.ground()
+        seen_times.append(time.perf_counter() - started)
+    reference = _resnet18_batch1(repeats)
+    report = {
         "box_change": _percentiles(box_times),
         "box_change_forward_only": _percentiles(ground_times),
-        "image_change_cached_file": _percentiles(image_times),
+        "new_image": _percentiles(new_times),
+        "image_seen_before": _percentiles(seen_times),
+        "resnet18_batch1_forward_ms": round(1000 * reference, 1),
         "cloud_encoding_ms": round(1000 * encode, 1),
         "repeats": repeats,
         "torch_threads": torch.get_num_threads(),
     }
+    for key in ("box_change", "new_image"):
+        report[key]["ratio_to_resnet18"] = round(report[key]["median_ms"] / report["resnet18_batch1_forward_ms"], 3)
+    return report
+
+
+def _resnet18_batch1(repeats: int) -> float:
+    """Median seconds of torchvision's resnet18 forward at batch 1 (fresh weights, inference mode)."""
+    import torchvision
+
+    net = torchvision.models.resnet18(weights=None).eval()
+    x = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        return median_time(lambda: net(x), repeats)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

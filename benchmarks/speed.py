@@ -2,8 +2,10 @@
 
 Prints one JSON object. Each figure is the median of several runs, next to
 the same measurement of ``resnet18`` taken in the same run, and their ratio
-(machines here are noisy; ratios travel, seconds do not). Peak memory is the
-peak resident set of a fresh process doing only that measurement.
+(machines here are noisy; ratios travel, seconds do not). The training step
+is also split into forward (with the losses), backward and the Adam step, each
+beside resnet18's. Peak memory is the peak resident set of a fresh process
+doing only that measurement.
 
     python benchmarks/speed.py [--repeats 5] [--config published|demo] [--threads T]
 """
@@ -15,6 +17,8 @@ import json
 import resource
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -29,7 +33,7 @@ from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this 
 
 CONFIGS = {
     "published": IAGConfig(),
-    "demo": IAGConfig(image_backbone="mobilenet_v3_small", dim=128, point_width=0.25, group_scale=0.25),
+    "demo": IAGConfig(image_backbone="efficientnet_lite0", dim=128, point_width=0.25, group_scale=0.25),
 }
 
 
@@ -69,19 +73,34 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
         opt_ref = torch.optim.Adam(ref.parameters(), lr=1e-4)
 
-        def step() -> None:
-            opt.zero_grad(set_to_none=True)
-            out = model(img, pts, sub, obj)
-            iag_loss(out, target, label).total.backward()
-            opt.step()
+        def phases(forward_loss, optimizer) -> Callable[[], tuple[float, float, float]]:
+            def step() -> tuple[float, float, float]:
+                optimizer.zero_grad(set_to_none=True)
+                t0 = time.perf_counter()
+                loss = forward_loss()
+                t1 = time.perf_counter()
+                loss.backward()
+                t2 = time.perf_counter()
+                optimizer.step()
+                return t1 - t0, t2 - t1, time.perf_counter() - t2
+            return step
 
-        def step_ref() -> None:
-            opt_ref.zero_grad(set_to_none=True)
-            torch.nn.functional.cross_entropy(ref(img), label).backward()
-            opt_ref.step()
-
-        t_model = median_time(step, max(2, repeats // 2))
-        t_ref = median_time(step_ref, max(2, repeats // 2))
+        iag_step = phases(lambda: iag_loss(model(img, pts, sub, obj), target, label).total, opt)
+        ref_step = phases(lambda: torch.nn.functional.cross_entropy(ref(img), label), opt_ref)
+        iag_step(), ref_step()  # warm-up
+        runs = max(2, repeats // 2)
+        # Interleaved, so that a change in the machine's load hits both alike.
+        pairs = [(iag_step(), ref_step()) for _ in range(runs)]
+        pairs.sort(key=lambda pair: sum(pair[0]))
+        mine, theirs = pairs[len(pairs) // 2]
+        t_model, t_ref = sum(mine), sum(theirs)
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        return {
+            "iag_s": t_model, "resnet18_s": t_ref, "ratio": t_model / t_ref, "peak_rss_mb": peak_mb,
+            "iag_forward_s": mine[0], "iag_backward_s": mine[1], "iag_adam_s": mine[2],
+            "resnet18_forward_s": theirs[0], "resnet18_backward_s": theirs[1], "resnet18_adam_s": theirs[2],
+            "forward_ratio": mine[0] / theirs[0], "backward_ratio": mine[1] / theirs[1],
+        }
     else:
         raise SystemExit(f"unknown task {task}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -88,6 +88,20 @@ def _mlp_rest(x: Tensor, convs: Sequence[nn.Module], bns: Sequence[nn.Module], f
     return x
 
 
+def _conv_bn_relu_last(seq: nn.Sequential, x: Tensor) -> Tensor:
+    """``seq`` (Conv1d 1x1 -> BatchNorm1d -> ReLU, repeated) on ``x [B, L, C]``, channels last, BN folded.
+
+    The eval-mode shortcut for :class:`JointRegionAlignment` and
+    :class:`AffordanceRevealedModule`: one matrix product per layer instead of
+    a convolution and a separate normalisation pass.
+    """
+    layers = list(seq)
+    for conv, bn in zip(layers[0::3], layers[1::3]):
+        weight, bias = _layer_weights(conv, bn, True)
+        x = F.relu_(_affine(x, weight, bias))
+    return x
+
+
 def _mlp_rest_max(x: Tensor, convs: Sequence[nn.Module], bns: Sequence[nn.Module], folded: bool) -> Tensor:
     """:func:`_mlp_rest` then the max over the neighbour axis 2 of ``x [B, S, K, C]``.
 
@@ -266,7 +280,8 @@ class FeaturePropagation(nn.Module):
         folded = not self.training
         weight, _ = _layer_weights(self.mlp_convs[0], self.mlp_bns[0], folded)
         projected = _affine(coarse, weight[:, self.skip_channels:], None)  # on the S coarse points
-        pre = skip_projection + weighted_rows(projected, neighbours.index, neighbours.weight)
+        pre = weighted_rows(projected, neighbours.index, neighbours.weight)
+        pre = pre.add_(skip_projection) if not pre.requires_grad else pre + skip_projection
         x = _finish_layer(pre, self.mlp_bns[0], folded)
         return _mlp_rest(x, self.mlp_convs[1:], self.mlp_bns[1:], folded)
 
@@ -483,8 +498,15 @@ class JointRegionAlignment(nn.Module):
 
     def forward(self, f_p: Tensor, f_i: Tensor) -> tuple[Tensor, Tensor]:
         """``F_p [B, C, 64]``, ``F_i [B, C, 16]`` -> ``(F_j [B, 80, C], phi [B, 64, 16])``."""
-        p = self.to_common(f_p)
-        i = self.to_common(f_i)
+        if self.training:
+            p = self.to_common(f_p)  # two calls: each has its own batch statistics
+            i = self.to_common(f_i)
+        elif f_p.shape[0] == f_i.shape[0]:
+            both = _conv_bn_relu_last(self.to_common, torch.cat([f_p, f_i], dim=2).transpose(1, 2)).transpose(1, 2)
+            p, i = both[:, :, : f_p.shape[2]], both[:, :, f_p.shape[2]:]
+        else:  # one side is a batch of 1 broadcast against the other: each once
+            p = _conv_bn_relu_last(self.to_common, f_p.transpose(1, 2)).transpose(1, 2)
+            i = _conv_bn_relu_last(self.to_common, f_i.transpose(1, 2)).transpose(1, 2)
         phi = p.transpose(1, 2) @ i * self.scale  # [B, 64, 16]
         phi_p = torch.softmax(phi, dim=1)  # over the point regions
         phi_i = torch.softmax(phi, dim=2)  # over the image regions
@@ -533,8 +555,10 @@ class AffordanceRevealedModule(nn.Module):
     def forward(self, f_j: Tensor, f_s: Tensor, f_e: Tensor) -> Tensor:
         """``F_j [B, L, C]``, ``F_s``, ``F_e [B, C, 16]`` -> ``F_alpha [B, L, C]``."""
         theta_1, theta_2 = self.cross_atten(f_j, f_s.transpose(1, 2), f_e.transpose(1, 2))
-        fused = self.fusion(torch.cat([theta_1, theta_2], dim=2).transpose(1, 2))
-        return fused.transpose(1, 2)
+        joint = torch.cat([theta_1, theta_2], dim=2)
+        if not self.training:
+            return _conv_bn_relu_last(self.fusion, joint)
+        return self.fusion(joint.transpose(1, 2)).transpose(1, 2)
 
 
 # ---------------------------------------------------------------------------
