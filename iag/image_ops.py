@@ -10,6 +10,7 @@ explorer starting on another trunk does not pay.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["roi_align"]
@@ -67,29 +68,24 @@ def roi_align(features: Tensor, rois: Tensor, output_size: tuple[int, int], samp
 
     ys, valid_y = coordinates(start_y, bin_h, grid_h, pooled_h, most_h)  # [K, ph, sh]
     xs, valid_x = coordinates(start_x, bin_w, grid_w, pooled_w, most_w)  # [K, pw, sw]
-    y_low, y_high, ly, inside_y = _bilinear_axis(ys, height)
-    x_low, x_high, lx, inside_x = _bilinear_axis(xs, width)
-
-    # Gather the four neighbours of every (y, x) sample: [K, C, ph, sh, pw, sw].
+    # Bilinear sampling is separable and a bin is a sum of samples, so a region is
+    # A_y @ F @ A_x^T: A_y [K, ph, H] and A_x [K, pw, W] hold each bin's summed
+    # interpolation weights per row and per column of the map.
+    along_y = _axis_weights(ys, valid_y, height)
+    along_x = _axis_weights(xs, valid_x, width)
     maps = features[batch_index]  # [K, C, H, W]
-    flat = maps.reshape(count, channels, height * width)
-
-    def corner(rows: Tensor, cols: Tensor) -> Tensor:
-        index = rows[:, :, :, None, None] * width + cols[:, None, None, :, :]  # [K, ph, sh, pw, sw]
-        picked = torch.gather(flat, 2, index.reshape(count, 1, -1).expand(-1, channels, -1))
-        return picked.reshape(count, channels, *index.shape[1:])
-
-    hy, hx = 1.0 - ly, 1.0 - lx
-    wy = lambda a: a[:, None, :, :, None, None]  # noqa: E731 - [K, ph, sh] -> broadcast over C, pw, sw
-    wx = lambda a: a[:, None, None, None, :, :]  # noqa: E731
-    value = (
-        corner(y_low, x_low) * wy(hy) * wx(hx) + corner(y_low, x_high) * wy(hy) * wx(lx)
-        + corner(y_high, x_low) * wy(ly) * wx(hx) + corner(y_high, x_high) * wy(ly) * wx(lx)
-    )
-    keep = (wy(inside_y & valid_y) & wx(inside_x & valid_x)).to(features.dtype)
-    total = (value * keep).sum(dim=(3, 5))  # [K, C, ph, pw]
+    total = along_y[:, None] @ (maps @ along_x.transpose(1, 2)[:, None])  # [K, C, ph, pw]
     samples = (grid_h * grid_w).clamp(min=1).to(features.dtype)[:, None, None, None]
     return total / samples
+
+
+def _axis_weights(coords: Tensor, valid: Tensor, size: int) -> Tensor:
+    """``[K, P, size]``: for each bin, the bilinear weights of its samples on each cell of one axis, summed."""
+    low, high, frac, inside = _bilinear_axis(coords, size)
+    keep = (inside & valid).to(coords.dtype)
+    weights = ((1.0 - frac) * keep)[..., None] * F.one_hot(low, size).to(coords.dtype)
+    weights = weights + (frac * keep)[..., None] * F.one_hot(high, size).to(coords.dtype)
+    return weights.sum(dim=2)
 
 
 def _bilinear_axis(coords: Tensor, size: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
