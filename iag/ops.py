@@ -184,21 +184,16 @@ def ball_query(
         raise ValueError(f"radius: expected a non-negative number, got {radius!r}")
     if sq_dist is None:
         sq_dist = square_distance(centres, xyz)
-    num = xyz.shape[1]
     inside = sq_dist <= radius * radius
-    # 1-based rank of each point among the qualifying ones, in index order.
-    # Slot 0 collects the points outside the ball, slot k+1 those past the
-    # first k; both are dropped.
-    # (Counted in int32, half the memory traffic of int64; scatter takes int64 indices.)
-    slot = torch.cumsum(inside, dim=-1, dtype=torch.int32)
-    slot.masked_fill_(~inside, 0).clamp_(max=k + 1)
-    index = torch.arange(num, device=xyz.device).expand_as(slot)
-    out = torch.full((*slot.shape[:2], k + 2), num, dtype=torch.long, device=xyz.device)
-    out.scatter_(-1, slot.long(), index)
-    out = out[..., 1 : k + 1]
-    first = out[..., :1]
-    first = first.masked_fill(first == num, 0)
-    return torch.where(out == num, first, out)
+    # counts[..., n]: qualifying points among 0..n; non-decreasing along n. The j-th
+    # qualifying index is the first n where the count reaches j: a binary search
+    # per (centre, j) instead of a pass over all pairs per slot.
+    counts = torch.cumsum(inside, dim=-1, dtype=torch.int32)
+    wanted = torch.arange(1, k + 1, dtype=torch.int32, device=xyz.device).expand(*counts.shape[:-1], k).contiguous()
+    index = torch.searchsorted(counts, wanted)
+    total = counts[..., -1:]
+    first = torch.where(total > 0, index[..., :1], torch.zeros_like(index[..., :1]))
+    return torch.where(wanted <= total, index, first)
 
 
 class NearestNeighbours(NamedTuple):
@@ -307,4 +302,4 @@ def gather_points(values: Tensor, index: Tensor) -> Tensor:
     batch, num, channels = values.shape
     offset = (torch.arange(batch, device=values.device) * num).view(batch, *([1] * (index.dim() - 1)))
     flat = values.reshape(batch * num, channels)
-    return flat[(index + offset).reshape(-1)].reshape(*index.shape, channels)
+    return flat.index_select(0, (index + offset).reshape(-1)).reshape(*index.shape, channels)
