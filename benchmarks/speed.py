@@ -5,15 +5,18 @@ the same measurement of ``resnet18`` taken in the same run, and their ratio
 (machines here are noisy; ratios travel, seconds do not). The training step
 is also split into forward (with the losses), backward and the Adam step, each
 beside resnet18's. Peak memory is the peak resident set of a fresh process
-doing only that measurement.
+doing only that measurement. The training step runs with iag-train's
+malloc setting (glibc's transparent huge pages, ``iag.cli.allocator``) unless
+``--plain-malloc``; resnet18's step is timed in the same process.
 
-    python benchmarks/speed.py [--repeats 5] [--config published|demo] [--threads T]
+    python benchmarks/speed.py [--repeats 5] [--config published|demo] [--threads T] [--plain-malloc]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -27,6 +30,7 @@ import torchvision
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
+from iag.cli.allocator import allocator_environment  # noqa: E402
 from iag.model import IAG, IAGConfig  # noqa: E402
 
 from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
@@ -113,6 +117,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", choices=sorted(CONFIGS), default="published")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--tasks", default="forward1,forward16,reground1,train16")
+    parser.add_argument("--plain-malloc", action="store_true",
+                        help="time the training step without iag-train's glibc malloc setting (iag.cli.allocator)")
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.threads:
@@ -130,8 +136,14 @@ def main(argv: list[str] | None = None) -> None:
         cmd = [sys.executable, __file__, "--one", task, "--config", args.config, "--repeats", str(args.repeats)]
         if args.threads:
             cmd += ["--threads", str(args.threads)]
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        env = dict(os.environ)
+        if task == "train16" and not args.plain_malloc:
+            # As iag-train runs (iag.cli.allocator); resnet18 is measured in the same process, alike.
+            env = allocator_environment(os.environ) or env
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         result[task] = json.loads(out.strip().splitlines()[-1])
+        if task == "train16":
+            result[task]["malloc"] = env.get("GLIBC_TUNABLES", "")
     print(json.dumps(result, indent=2))
 
 

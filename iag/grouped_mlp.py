@@ -8,10 +8,10 @@ computes the same thing,
 
     max_k ReLU(BN_L(W_L ... ReLU(BN_1(P[group] - Q)) ...)),
 
-with batch-statistics BatchNorms, but keeps only the pre-BatchNorm inputs of
-layers 2..L (the first is gathered again from ``P`` in the backward pass) and,
-for the max, where it was taken. The backward pass recomputes each ReLU output
-from its saved input, and takes the last BatchNorm's backward in closed form:
+with batch-statistics BatchNorms, but keeps only the last layer's
+pre-BatchNorm input and, for the max, where it was taken. The backward pass
+recomputes the layers before the last from ``P`` (a gather, the ReLUs and the
+matrix products but the last), and takes the last BatchNorm's backward in closed form:
 its output gradient is non-zero only at the max, so the dense gradient is an
 affine function of the layer's input plus a scatter of ``B x S x C`` values.
 The running statistics are updated as ``F.batch_norm`` updates them. The
@@ -27,6 +27,10 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
+
+
+# Rows (centre x neighbour pairs) per block of the backward pass's last two layers.
+_BLOCK_ROWS = 1 << 15
 
 
 def grouped_mlp_max(
@@ -101,7 +105,8 @@ class _GroupedMlpMax(torch.autograd.Function):
                 # moves the running mean (below), and its gradient is zero.
                 weight, bias = weights[2 * (layer - 1)], weights[2 * (layer - 1) + 1]
                 x = y @ weight.t()
-                kept.append(x)
+                if layer == layers - 1:
+                    kept.append(x)  # the rest are recomputed in the backward pass
             y, mean, invstd = torch.native_batch_norm(x, gamma, beta, running_mean, running_var, True, momentum, eps)
             if layer > 0 and running_mean is not None:
                 running_mean.add_(bias.detach(), alpha=momentum)
@@ -125,16 +130,30 @@ class _GroupedMlpMax(torch.autograd.Function):
         layers = ctx.layers
         saved = ctx.saved_tensors
         per_point, per_centre, rows, where, top = saved[:5]
-        kept = list(saved[5 : 5 + layers - 1])
-        flat_stats = saved[5 + layers - 1 : 5 + layers - 1 + 2 * layers]
+        extra = 1 if layers > 1 else 0
+        kept = list(saved[5 : 5 + extra])
+        flat_stats = saved[5 + extra : 5 + extra + 2 * layers]
         stats = [(flat_stats[2 * i], flat_stats[2 * i + 1]) for i in range(layers)]
-        params = saved[5 + layers - 1 + 2 * layers:]
+        params = saved[5 + extra + 2 * layers:]
         weights = params[: 2 * (layers - 1)]
         norms = params[2 * (layers - 1):]
         batch, centres, k = ctx.shape
         rows_total = batch * centres * k
         grads_w: list[Tensor | None] = [None] * len(weights)
         grads_n: list[Tensor | None] = [None] * len(norms)
+
+        def recompute(upto: int, *, relu: bool = True) -> tuple[Tensor, Tensor | None]:
+            """The input of layer ``upto`` (0-based), and its ReLU output when ``relu``, from the points."""
+            x = _first_pre(per_point, per_centre, rows, ctx.shape)
+            for layer in range(upto + 1):
+                l_mean, l_invstd = stats[layer]
+                if layer == upto and not relu:
+                    return x, None
+                y = _relu_bn(x, l_mean, l_invstd, norms[2 * layer], norms[2 * layer + 1])
+                if layer == upto:
+                    return x, y
+                x = y @ weights[2 * layer].t()
+            raise AssertionError("unreachable")
 
         # The last BatchNorm: its output gradient lives only at the max (and where the ReLU passed it).
         gamma = norms[-2]
@@ -151,21 +170,56 @@ class _GroupedMlpMax(torch.autograd.Function):
         # d/dx = scale * (g - mean(g) - x̂ mean(g x̂)), with g sparse: an affine map of x, plus g at the max.
         slope = -scale * invstd * grad_gamma / rows_total
         offset = -scale * grad_beta / rows_total - slope * mean
-        grad_x = torch.addcmul(offset, last_input, slope)
-        grad_x.view(batch, centres, k, channels).scatter_add_(2, where.unsqueeze(2), (g_top * scale).unsqueeze(2))
+        at_max = (g_top * scale).reshape(batch * centres, 1, channels)
+        where_flat = where.reshape(batch * centres, 1, channels)
+
+        def last_gradient(groups: slice) -> Tensor:
+            """The last layer's input gradient for the rows of centre groups ``groups``, ``[n * K, C_L]``."""
+            part = torch.addcmul(offset, last_input[groups.start * k : groups.stop * k], slope)
+            part.view(-1, k, channels).scatter_add_(1, where_flat[groups], at_max[groups])
+            return part
+
+        if layers == 1:
+            grad_x = last_gradient(slice(0, batch * centres))
+        else:
+            # The last two layers a block of centres at a time: the last layer's input gradient and
+            # the ReLU output below it never exist whole, only the product that flows on.
+            below, _ = recompute(layers - 2, relu=False)
+            b_mean, b_invstd = stats[layers - 2]
+            b_gamma, b_beta = norms[2 * (layers - 2)], norms[2 * (layers - 2) + 1]
+            weight = weights[-2]
+            grad_weight = torch.zeros_like(weight)
+            grad_z = torch.empty_like(below)
+            block = max(1, _BLOCK_ROWS // k)
+            for first in range(0, batch * centres, block):
+                groups = slice(first, min(first + block, batch * centres))
+                rows_of = slice(groups.start * k, groups.stop * k)
+                part = last_gradient(groups)
+                y = _relu_bn(below[rows_of], b_mean, b_invstd, b_gamma, b_beta)
+                grad_weight.addmm_(part.t(), y)
+                out = grad_z[rows_of]
+                torch.mm(part, weight, out=out)
+                torch.ops.aten.threshold_backward.grad_input(out, y, 0, grad_input=out)
+            del part, y
+            grads_w[-2], grads_w[-1] = grad_weight, torch.zeros_like(weights[-1])
+            grad_x, grad_gamma, grad_beta = torch.ops.aten.native_batch_norm_backward(
+                grad_z, below, b_gamma, None, None, b_mean, b_invstd, True, ctx.eps[layers - 2], [True, True, True]
+            )
+            del grad_z, below
+            grads_n[2 * (layers - 2)], grads_n[2 * (layers - 2) + 1] = grad_gamma, grad_beta
         del last_input
 
-        for layer in range(layers - 1, 0, -1):
+        for layer in range(layers - 2, 0, -1):
             weight = weights[2 * (layer - 1)]
-            below = kept[layer - 2] if layer >= 2 else _first_pre(per_point, per_centre, rows, ctx.shape)
+            below, y = recompute(layer - 1)
             b_mean, b_invstd = stats[layer - 1]
-            b_gamma, b_beta = norms[2 * (layer - 1)], norms[2 * (layer - 1) + 1]
-            y = _relu_bn(below, b_mean, b_invstd, b_gamma, b_beta)
+            b_gamma = norms[2 * (layer - 1)]
             grads_w[2 * (layer - 1)] = grad_x.t() @ y
             grads_w[2 * (layer - 1) + 1] = torch.zeros_like(weights[2 * (layer - 1) + 1])
             grad_y = grad_x @ weight
             del grad_x
-            grad_z = torch.ops.aten.threshold_backward(grad_y, y, 0)
+            # ReLU's backward in place: the gradient is kept where the output is positive.
+            grad_z = torch.ops.aten.threshold_backward.grad_input(grad_y, y, 0, grad_input=grad_y)
             del grad_y, y
             grad_x, grad_gamma, grad_beta = torch.ops.aten.native_batch_norm_backward(
                 grad_z, below, b_gamma, None, None, b_mean, b_invstd, True, ctx.eps[layer - 1], [True, True, True]

@@ -9,6 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from iag import grouped_mlp
 from iag.grouped_mlp import grouped_mlp_max
 
 
@@ -59,8 +60,10 @@ def _split_biases(grads, convs):
     return biases, grads[:2] + conv_grads[0::2] + grads[2 + count :]
 
 
-@pytest.mark.parametrize("widths", [(12, 10), (6,), ()])
-def test_values_gradients_and_running_statistics_equal_plain_autograd(widths):
+@pytest.mark.parametrize("block_rows", [1 << 15, 48])  # one block; blocks of 3 centres, the last one short
+@pytest.mark.parametrize("widths", [(12, 10), (6,), (), (9, 7, 5)])
+def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, monkeypatch):
+    monkeypatch.setattr(grouped_mlp, "_BLOCK_ROWS", block_rows)
     dtype = torch.float64
     convs, bns = _layers(8, widths, dtype)
     g = torch.Generator().manual_seed(1)
@@ -118,9 +121,10 @@ def test_keeps_far_less_for_the_backward_pass_than_plain_autograd():
         return sum(seen.values())
 
     plain, fused = saved_bytes(_plain), saved_bytes(grouped_mlp_max)
-    grouped = 2 * 256 * 64 * (32 + 64) * 4  # one [B, S, K, C] float32 tensor per later layer
+    grouped = 2 * 256 * 64 * 64 * 4  # the last layer's input, [B, S, K, 64] float32
     assert fused <= 1.2 * grouped
-    assert plain >= 2.5 * fused  # plain: six such tensors (each input and ReLU output); fused: the two later inputs
+    # plain: every layer's input and ReLU output (32 + 32 + 32 + 32 + 64 + 64 channels); fused: the last input
+    assert plain >= 3.5 * fused
 
 
 def test_layer_count_mismatch_is_an_error():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import platform
 import subprocess
 import sys
 import time
@@ -464,3 +465,37 @@ def test_init_starts_from_a_checkpoints_weights_and_refuses_another_architecture
     assert not all(torch.equal(v, saved[k]) for k, v in fresh.state_dict().items())
     with pytest.raises(iag.CheckpointError, match="differs"):
         build_model(small_config(tiny, tmp_path / "other", init=str(run_dir / "last.pt"), dim=32))
+
+
+# ------------------------------------------------------------------ allocator settings
+
+
+def test_allocator_environment_adds_the_huge_page_tunable_once():
+    from iag.cli.allocator import SWITCH, TUNABLE, allocator_environment
+
+    if sys.platform != "linux" or platform.libc_ver()[0] != "glibc":
+        assert allocator_environment({}) is None
+        return
+    env = allocator_environment({"PATH": "/bin"})
+    assert env == {"PATH": "/bin", "GLIBC_TUNABLES": TUNABLE, SWITCH: "1"}
+    kept = allocator_environment({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"})
+    assert kept["GLIBC_TUNABLES"] == f"glibc.malloc.arena_max=2:{TUNABLE}"
+    assert allocator_environment(env) is None  # already restarted
+    assert allocator_environment({SWITCH: "0"}) is None  # switched off
+    assert allocator_environment({"GLIBC_TUNABLES": "glibc.malloc.hugetlb=0"}) is None  # the user's own choice
+
+
+@pytest.mark.skipif(sys.platform != "linux" or platform.libc_ver()[0] != "glibc", reason="glibc's tunables are Linux/glibc only")
+def test_the_command_runs_with_the_tunable_and_the_log_says_so(tiny, tmp_path):
+    from iag.cli.allocator import SWITCH, TUNABLE
+
+    runs = {}
+    for name, extra in (("default", {}), ("off", {SWITCH: "0"})):
+        run_dir = tmp_path / name
+        env = {k: v for k, v in subprocess_env().items() if k not in ("GLIBC_TUNABLES", SWITCH)} | extra
+        done = subprocess.run([PYTHON, "-m", "iag.cli.train", "--data", str(tiny), "--out", str(run_dir), "--max-steps", "1",
+                               "--batch-size", "2", "--val-fraction", "0.34", "--num-workers", "0", "--no-progress", "-q",
+                               *SMALL_FLAGS], env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        runs[name] = next(r for r in read_log(run_dir) if r["kind"] == "start")["malloc"]
+    assert runs == {"default": TUNABLE, "off": ""}

@@ -95,5 +95,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                        interrupted=f"interrupted; the last complete checkpoint is kept in {Path(out) / 'last.pt'}")
 
 
+def entry() -> int:
+    """The ``iag-train`` command: :func:`main` with glibc's malloc set for large tensors (:mod:`iag.cli.allocator`)."""
+    from iag.cli.allocator import restart_with_allocator_settings
+
+    restart_with_allocator_settings()
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,7 +128,7 @@ class _Trainer:
             state.update(self._restore(model, optimizer, scheduler))
         self.files.start(c, state["step"] if resume else None, state["completed"])
         self.files.write({"kind": "resume" if resume else "start", "step": state["step"], "world_size": self.world.world_size,
-                          "device": str(self.device), "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
+                          "device": str(self.device), "malloc": os.environ.get("GLIBC_TUNABLES", ""), "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
         set_trunk_frozen(model, state["completed"] < c.freeze_trunk_epochs, c.trunk_stages)  # before DDP sees the parameters
         net: nn.Module = model
         if self.world.active:
