@@ -128,25 +128,28 @@ def _farthest_point_sample_torch(xyz: Tensor, n: int) -> Tensor:
 
 
 def _farthest_point_sample_numpy(xyz: np.ndarray, n: int) -> np.ndarray:
-    """:func:`farthest_point_sample` on a numpy ``[B, N, 3]`` array, same arithmetic."""
+    """:func:`farthest_point_sample` on a numpy ``[B, N, 3]`` array, same arithmetic.
+
+    Six array operations per centre: the coordinates as ``[B, 3, N]`` rows, so one
+    subtraction and one square cover x, y and z, added as ``(dx*dx + dy*dy) + dz*dz``
+    like the torch version.
+    """
     batch, num, _ = xyz.shape
     out = np.zeros((batch, n), dtype=np.int64)
     rows = np.arange(batch)
-    x, y, z = (np.ascontiguousarray(xyz[..., i]) for i in range(3))
+    coords = np.ascontiguousarray(xyz.transpose(0, 2, 1))  # [B, 3, N]
     dist = np.full((batch, num), np.inf, dtype=xyz.dtype)
+    t = np.empty_like(coords)
     d = np.empty_like(dist)
-    t = np.empty_like(dist)
     current = np.zeros(batch, dtype=np.int64)
     for i in range(n):
         out[:, i] = current
         if i == n - 1:
             break
-        np.subtract(x, x[rows, current][:, None], out=t)
-        np.multiply(t, t, out=d)
-        np.subtract(y, y[rows, current][:, None], out=t)
-        d += t * t
-        np.subtract(z, z[rows, current][:, None], out=t)
-        d += t * t
+        np.subtract(coords, coords[rows, :, current][:, :, None], out=t)
+        np.multiply(t, t, out=t)
+        np.add(t[:, 0], t[:, 1], out=d)
+        np.add(d, t[:, 2], out=d)
         np.minimum(dist, d, out=dist)
         current = np.argmax(dist, axis=1)  # first maximal index on ties
     return out
