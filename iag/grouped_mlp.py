@@ -80,10 +80,55 @@ def _first_pre(per_point: Tensor, per_centre: Tensor, rows: Tensor, shape: tuple
     return picked.sub_(per_centre.unsqueeze(2)).view(-1, channels)
 
 
-def _relu_bn(x: Tensor, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor) -> Tensor:
-    """ReLU(BN(x)) with given batch statistics (the backward pass's recomputation)."""
+def _relu_bn(x: Tensor, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor, *, out: Tensor | None = None) -> Tensor:
+    """ReLU(BN(x)) with given batch statistics (the backward pass's recomputation), into ``out`` if given."""
     scale = gamma * invstd
-    return torch.addcmul(beta - mean * scale, x, scale).relu_()
+    return torch.addcmul(beta - mean * scale, x, scale, out=out).relu_()
+
+
+def _batch_norm_into(x: Tensor, gamma: Tensor, beta: Tensor, running_mean, running_var, momentum: float, eps: float):
+    """``torch.native_batch_norm`` in training mode, writing over ``x`` (fresh memory costs page faults)."""
+    mean, invstd = x.new_empty(x.shape[-1]), x.new_empty(x.shape[-1])
+    return torch.ops.aten.native_batch_norm.out(x, gamma, beta, running_mean, running_var, True, momentum, eps,
+                                                out=x, save_mean=mean, save_invstd=invstd)
+
+
+def _batch_statistics(x: Tensor, running_mean, running_var, momentum: float, eps: float, shift: Tensor | None):
+    """Batch mean and 1/sqrt(var + eps) of ``x [M, C]``, and the running statistics moved, as BatchNorm would.
+
+    A block of rows at a time through ``native_batch_norm`` into one small scratch tensor (nothing of
+    the size of ``x`` is written), the blocks' figures merged in float64. ``shift`` is a bias the
+    statistics leave out but the running mean includes.
+    """
+    rows, channels = x.shape
+    block = min(rows, _BLOCK_ROWS)
+    scratch = x.new_empty(block, channels)
+    part_mean, part_invstd = x.new_empty(channels), x.new_empty(channels)
+    means, variances, counts = [], [], []
+    for first in range(0, rows, block):
+        part = x[first : first + block]
+        torch.ops.aten.native_batch_norm.out(part, None, None, None, None, True, 0.0, eps,
+                                             out=scratch[: part.shape[0]], save_mean=part_mean, save_invstd=part_invstd)
+        means.append(part_mean.to(torch.float64, copy=True))  # (a copy: the next block writes over part_mean)
+        variances.append(part_invstd.to(torch.float64).pow(-2) - eps)
+        counts.append(part.shape[0])
+    weight = torch.tensor(counts, dtype=torch.float64, device=x.device)[:, None] / rows
+    mean = (weight * torch.stack(means)).sum(0)
+    var = (weight * (torch.stack(variances) + (torch.stack(means) - mean) ** 2)).sum(0).clamp_min(0.0)
+    if running_mean is not None:
+        moved = mean if shift is None else mean + shift.double()
+        running_mean.mul_(1 - momentum).add_(moved.to(running_mean.dtype), alpha=momentum)
+        unbiased = var * rows / max(rows - 1, 1)
+        running_var.mul_(1 - momentum).add_(unbiased.to(running_var.dtype), alpha=momentum)
+    return mean.to(x.dtype), torch.rsqrt(var + eps).to(x.dtype)
+
+
+def _batch_norm_backward_into(grad: Tensor, x: Tensor, gamma: Tensor, mean: Tensor, invstd: Tensor, eps: float):
+    """``(grad_input, grad_gamma, grad_beta)`` of a training-mode BatchNorm, the first written over ``grad``."""
+    return torch.ops.aten.native_batch_norm_backward.out(
+        grad, x, gamma, None, None, mean, invstd, True, eps, [True, True, True],
+        out0=grad, out1=gamma.new_empty(gamma.shape), out2=gamma.new_empty(gamma.shape),
+    )
 
 
 class _GroupedMlpMax(torch.autograd.Function):
@@ -107,21 +152,32 @@ class _GroupedMlpMax(torch.autograd.Function):
                 x = y @ weight.t()
                 if layer == layers - 1:
                     kept.append(x)  # the rest are recomputed in the backward pass
-            y, mean, invstd = torch.native_batch_norm(x, gamma, beta, running_mean, running_var, True, momentum, eps)
-            if layer > 0 and running_mean is not None:
-                running_mean.add_(bias.detach(), alpha=momentum)
-            stats.append((mean, invstd))
-            if layer < layers - 1:
+            if layer < layers - 1:  # in place: this input is recomputed in the backward pass
+                y, mean, invstd = _batch_norm_into(x, gamma, beta, running_mean, running_var, momentum, eps)
+                if layer > 0 and running_mean is not None:
+                    running_mean.add_(bias.detach(), alpha=momentum)
+                stats.append((mean, invstd))
                 y = y.relu_()
-        # ReLU and max commute: the max of the last BatchNorm's output, then ReLU.
-        top, where = y.view(batch, centres, k, -1).max(dim=2)
-        del y
+            else:
+                mean, invstd = _batch_statistics(x, running_mean, running_var, momentum, eps,
+                                                 bias.detach() if layer > 0 else None)
+                stats.append((mean, invstd))
+        # The max of the last BatchNorm's output, taken on its input (an increasing map per channel where
+        # gamma >= 0, a decreasing one elsewhere): the output itself is never written out whole.
+        grouped = x.view(batch, centres, k, -1)
+        x_top, where = grouped.max(dim=2)
+        negative = gamma < 0
+        if bool(negative.any()):
+            low, low_where = grouped.min(dim=2)
+            x_top, where = torch.where(negative, low, x_top), torch.where(negative, low_where, where)
+        del grouped, x
+        top = torch.addcmul(beta - mean * gamma * invstd, x_top, gamma * invstd)
         out = top.relu()
         ctx.layers = layers
         ctx.eps = [b[3] for b in buffers]
         ctx.shape = (batch, centres, k)
         ctx.points = per_point.shape[1]
-        ctx.save_for_backward(per_point, per_centre, rows, where, top, *kept, *(t for s in stats for t in s), *params)
+        ctx.save_for_backward(per_point, per_centre, rows, where, top, x_top, *kept, *(t for s in stats for t in s), *params)
         return out
 
     @staticmethod
@@ -129,12 +185,12 @@ class _GroupedMlpMax(torch.autograd.Function):
     def backward(ctx, grad_out):  # noqa: D102
         layers = ctx.layers
         saved = ctx.saved_tensors
-        per_point, per_centre, rows, where, top = saved[:5]
+        per_point, per_centre, rows, where, top, x_top = saved[:6]
         extra = 1 if layers > 1 else 0
-        kept = list(saved[5 : 5 + extra])
-        flat_stats = saved[5 + extra : 5 + extra + 2 * layers]
+        kept = list(saved[6 : 6 + extra])
+        flat_stats = saved[6 + extra : 6 + extra + 2 * layers]
         stats = [(flat_stats[2 * i], flat_stats[2 * i + 1]) for i in range(layers)]
-        params = saved[5 + extra + 2 * layers:]
+        params = saved[6 + extra + 2 * layers:]
         weights = params[: 2 * (layers - 1)]
         norms = params[2 * (layers - 1):]
         batch, centres, k = ctx.shape
@@ -149,9 +205,9 @@ class _GroupedMlpMax(torch.autograd.Function):
                 l_mean, l_invstd = stats[layer]
                 if layer == upto and not relu:
                     return x, None
-                y = _relu_bn(x, l_mean, l_invstd, norms[2 * layer], norms[2 * layer + 1])
                 if layer == upto:
-                    return x, y
+                    return x, _relu_bn(x, l_mean, l_invstd, norms[2 * layer], norms[2 * layer + 1])
+                y = _relu_bn(x, l_mean, l_invstd, norms[2 * layer], norms[2 * layer + 1], out=x)  # x is not needed again
                 x = y @ weights[2 * layer].t()
             raise AssertionError("unreachable")
 
@@ -161,7 +217,6 @@ class _GroupedMlpMax(torch.autograd.Function):
         g_top = grad_out * (top > 0)  # [B, S, C]
         last_input = kept[-1] if layers > 1 else _first_pre(per_point, per_centre, rows, ctx.shape)
         channels = last_input.shape[-1]
-        x_top = last_input.view(batch, centres, k, channels).gather(2, where.unsqueeze(2)).squeeze(2)
         x_hat_top = (x_top - mean) * invstd
         grad_beta = g_top.sum(dim=(0, 1))
         grad_gamma = (g_top * x_hat_top).sum(dim=(0, 1))
@@ -202,9 +257,7 @@ class _GroupedMlpMax(torch.autograd.Function):
                 torch.ops.aten.threshold_backward.grad_input(out, y, 0, grad_input=out)
             del part, y
             grads_w[-2], grads_w[-1] = grad_weight, torch.zeros_like(weights[-1])
-            grad_x, grad_gamma, grad_beta = torch.ops.aten.native_batch_norm_backward(
-                grad_z, below, b_gamma, None, None, b_mean, b_invstd, True, ctx.eps[layers - 2], [True, True, True]
-            )
+            grad_x, grad_gamma, grad_beta = _batch_norm_backward_into(grad_z, below, b_gamma, b_mean, b_invstd, ctx.eps[layers - 2])
             del grad_z, below
             grads_n[2 * (layers - 2)], grads_n[2 * (layers - 2) + 1] = grad_gamma, grad_beta
         del last_input
@@ -221,9 +274,7 @@ class _GroupedMlpMax(torch.autograd.Function):
             # ReLU's backward in place: the gradient is kept where the output is positive.
             grad_z = torch.ops.aten.threshold_backward.grad_input(grad_y, y, 0, grad_input=grad_y)
             del grad_y, y
-            grad_x, grad_gamma, grad_beta = torch.ops.aten.native_batch_norm_backward(
-                grad_z, below, b_gamma, None, None, b_mean, b_invstd, True, ctx.eps[layer - 1], [True, True, True]
-            )
+            grad_x, grad_gamma, grad_beta = _batch_norm_backward_into(grad_z, below, b_gamma, b_mean, b_invstd, ctx.eps[layer - 1])
             del grad_z, below
             grads_n[2 * (layer - 1)], grads_n[2 * (layer - 1) + 1] = grad_gamma, grad_beta
 
