@@ -60,6 +60,7 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
     target = torch.rand(batch, 2048)
     label = torch.randint(0, 17, (batch,))
 
+    phases_report: dict[str, float] = {}
     if task.startswith("forward"):
         with torch.inference_mode():
             t_model = median_time(lambda: model(img, pts, sub, obj), repeats)
@@ -98,9 +99,7 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
         pairs.sort(key=lambda pair: sum(pair[0]))
         mine, theirs = pairs[len(pairs) // 2]
         t_model, t_ref = sum(mine), sum(theirs)
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        return {
-            "iag_s": t_model, "resnet18_s": t_ref, "ratio": t_model / t_ref, "peak_rss_mb": peak_mb,
+        phases_report = {
             "iag_forward_s": mine[0], "iag_backward_s": mine[1], "iag_adam_s": mine[2],
             "resnet18_forward_s": theirs[0], "resnet18_backward_s": theirs[1], "resnet18_adam_s": theirs[2],
             "forward_ratio": mine[0] / theirs[0], "backward_ratio": mine[1] / theirs[1],
@@ -108,7 +107,7 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
     else:
         raise SystemExit(f"unknown task {task}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"iag_s": t_model, "resnet18_s": t_ref, "ratio": t_model / t_ref, "peak_rss_mb": peak_mb}
+    return {"iag_s": t_model, "resnet18_s": t_ref, "ratio": t_model / t_ref, "peak_rss_mb": peak_mb, **phases_report}
 
 
 def main(argv: list[str] | None = None) -> None:

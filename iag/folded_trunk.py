@@ -23,13 +23,17 @@ from iag.backbones import EfficientNetLite0
 _CHANNELS_LAST = torch.channels_last
 
 
+def fold_batch_norm(weight: Tensor, bias: Tensor, bn: nn.modules.batchnorm._BatchNorm) -> tuple[Tensor, Tensor]:
+    """``(W', b')`` with ``W' x + b' = BN(W x + b)`` in eval mode, for ``weight [C_out, C_in]``."""
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    return weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias
+
+
 def _fold(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> tuple[Tensor, Tensor, dict]:
     """``(weight, bias, conv arguments)`` of ``bn(conv(x))`` in eval mode, as one convolution."""
-    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
-    weight = (conv.weight * scale.view(-1, 1, 1, 1)).contiguous(memory_format=_CHANNELS_LAST)
-    bias = bn.bias - bn.running_mean * scale
-    if conv.bias is not None:
-        bias = bias + conv.bias * scale
+    bias = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
+    weight, bias = fold_batch_norm(conv.weight.reshape(conv.weight.shape[0], -1), bias, bn)
+    weight = weight.view_as(conv.weight).contiguous(memory_format=_CHANNELS_LAST)
     args = {"stride": conv.stride, "padding": conv.padding, "dilation": conv.dilation, "groups": conv.groups}
     return weight, bias, args
 

@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from iag.backbones import EfficientNetLite0
-from iag.folded_trunk import FoldedTrunk
+from iag.folded_trunk import FoldedTrunk, fold_batch_norm
 from iag.grouped_mlp import grouped_mlp_max
 from iag.image_ops import roi_align
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance, weighted_rows
@@ -37,21 +37,16 @@ def _layer_weights(conv: nn.Module, bn: nn.modules.batchnorm._BatchNorm, fold: b
     if not fold:
         return weight, bias
     if torch.is_grad_enabled():
-        return _fold(weight, bias, bn)
+        return fold_batch_norm(weight, bias, bn)
     # Inference: fold once and keep it on the conv while its tensors are unchanged (identity and version).
     tensors = (conv.weight, conv.bias, bn.weight, bn.bias, bn.running_mean, bn.running_var)
     key = tuple((id(t), t._version) for t in tensors)
     kept = getattr(conv, "_iag_folded", None)
     if kept is None or kept[0] != key:
         with torch.inference_mode(False), torch.no_grad():
-            kept = (key, *_fold(weight, bias, bn))
+            kept = (key, *fold_batch_norm(weight, bias, bn))
         conv._iag_folded = kept
     return kept[1], kept[2]
-
-
-def _fold(weight: Tensor, bias: Tensor, bn: nn.modules.batchnorm._BatchNorm) -> tuple[Tensor, Tensor]:
-    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
-    return weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias
 
 
 def _batch_norm_last(x: Tensor, bn: nn.modules.batchnorm._BatchNorm) -> Tensor:
@@ -96,10 +91,7 @@ def _conv_bn_relu_last(seq: nn.Sequential, x: Tensor) -> Tensor:
     a convolution and a separate normalisation pass.
     """
     layers = list(seq)
-    for conv, bn in zip(layers[0::3], layers[1::3]):
-        weight, bias = _layer_weights(conv, bn, True)
-        x = F.relu_(_affine(x, weight, bias))
-    return x
+    return _mlp_rest(x, layers[0::3], layers[1::3], folded=True)
 
 
 def _mlp_rest_max(x: Tensor, convs: Sequence[nn.Module], bns: Sequence[nn.Module], folded: bool) -> Tensor:
@@ -319,6 +311,7 @@ class ImageEncoder(nn.Module):
             raise ValueError(f"image_backbone: expected one of {IMAGE_BACKBONES}, got {backbone!r}")
         self.backbone = backbone
         self._folded = FoldedTrunk(backbone, self.model) if FoldedTrunk.supports(backbone) else None
+        self._stages = tuple(self._build_stages())  # a tuple: not registered again
         self.frozen_stages = 0  # leading trunk stages that run without gradients, their BNs in eval mode
         self.proj = None
         if channels != dim:
@@ -327,7 +320,7 @@ class ImageEncoder(nn.Module):
     @property
     def trunk_frozen(self) -> bool:
         """Whether the whole trunk is frozen."""
-        return self.frozen_stages == len(self.trunk_stages())
+        return self.frozen_stages == len(self._stages)
 
     def trunk_stages(self) -> list[nn.Module]:
         """The trunk as stages run one after the other, finest first (the unit of partial freezing).
@@ -335,6 +328,9 @@ class ImageEncoder(nn.Module):
         resnet18: the stem then its eight basic blocks; mobilenet_v3_small: its
         ``features``; efficientnet_lite0: the stem, its 16 blocks, the head.
         """
+        return list(self._stages)
+
+    def _build_stages(self) -> list[nn.Module]:
         m = self.model
         if self.backbone == "resnet18":
             stem = _Stages([m.conv1, m.bn1, m.relu, m.maxpool])
@@ -351,7 +347,7 @@ class ImageEncoder(nn.Module):
         ``trainable_stages=N > 0``, only the last N of :meth:`trunk_stages`
         fine-tune and the ones before them stay frozen.
         """
-        stages = self.trunk_stages()
+        stages = self._stages
         if trainable_stages < 0:
             raise ValueError(f"trainable_stages: expected at least 0, got {trainable_stages}")
         if frozen:
@@ -370,7 +366,7 @@ class ImageEncoder(nn.Module):
         if self.trunk_frozen:
             self.model.eval()
         else:
-            for stage in self.trunk_stages()[: self.frozen_stages]:
+            for stage in self._stages[: self.frozen_stages]:
                 stage.eval()
         return self
 
@@ -383,7 +379,7 @@ class ImageEncoder(nn.Module):
             # Nothing to train and no gradient wanted: BatchNorms folded into their convolutions.
             with torch.no_grad():
                 return self._folded(img)
-        stages = self.trunk_stages()
+        stages = self._stages
         x = img
         if self.frozen_stages:
             with torch.no_grad():  # nothing to store for a backward pass
