@@ -5,7 +5,9 @@ the same measurement of ``resnet18`` taken in the same run, and their ratio
 (machines here are noisy; ratios travel, seconds do not). The training step
 is also split into forward (with the losses), backward and the Adam step, each
 beside resnet18's. Peak memory is the peak resident set of a fresh process
-doing only that measurement. The training step runs with iag-train's
+doing only that measurement; for the training step ``iag_peak_rss_mb`` is
+taken after two IAG steps and before resnet18's first (``peak_rss_mb`` has
+both). The training step runs with iag-train's
 malloc setting (glibc's transparent huge pages, ``iag.cli.allocator``) unless
 ``--plain-malloc``; resnet18's step is timed in the same process.
 
@@ -92,7 +94,10 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
 
         iag_step = phases(lambda: iag_loss(model(img, pts, sub, obj), target, label).total, opt)
         ref_step = phases(lambda: torch.nn.functional.cross_entropy(ref(img), label), opt_ref)
-        iag_step(), ref_step()  # warm-up
+        iag_step(), iag_step()  # warm-up; the second step runs as every later one (buffers handed on)
+        # The IAG step's own peak, before resnet18 adds its own to this process's.
+        iag_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        ref_step()
         runs = max(2, repeats // 2)
         # Interleaved, so that a change in the machine's load hits both alike.
         pairs = [(iag_step(), ref_step()) for _ in range(runs)]
@@ -103,6 +108,7 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
             "iag_forward_s": mine[0], "iag_backward_s": mine[1], "iag_adam_s": mine[2],
             "resnet18_forward_s": theirs[0], "resnet18_backward_s": theirs[1], "resnet18_adam_s": theirs[2],
             "forward_ratio": mine[0] / theirs[0], "backward_ratio": mine[1] / theirs[1],
+            "iag_peak_rss_mb": iag_peak_mb,
         }
     else:
         raise SystemExit(f"unknown task {task}")

@@ -9,28 +9,50 @@ computes the same thing,
     max_k ReLU(BN_L(W_L ... ReLU(BN_1(P[group] - Q)) ...)),
 
 with batch-statistics BatchNorms, but keeps only the last layer's
-pre-BatchNorm input and, for the max, where it was taken. The backward pass
-recomputes the layers before the last from ``P`` (a gather, the ReLUs and the
-matrix products but the last), and takes the last BatchNorm's backward in closed form:
-its output gradient is non-zero only at the max, so the dense gradient is an
-affine function of the layer's input plus a scatter of ``B x S x C`` values.
+pre-BatchNorm input and, for the max, where it was taken.
+
+Both passes go over the rows a block of whole centre groups at a time, so that
+nothing but a layer's pre-BatchNorm input is ever written out whole; the
+gathered first-layer inputs, the ReLU outputs and the gradients of a block live
+in a few block-sized buffers that stay in cache. A BatchNorm with batch
+statistics needs sums over every row, so each layer is one pass:
+
+- forward, layer l: a block's input from layer l-1 (kept whole) or from the
+  gather, its ReLU(BN), the matrix product into layer l's input, the block's
+  share of the batch statistics, and at the last layer the max over the
+  neighbours (on the input, with the BatchNorm's sign: its output is never
+  written).
+- backward: the last BatchNorm in closed form (its output gradient is non-zero
+  only at the max, so the gradient of its input is an affine map of the input
+  plus a scatter of ``B x S x C`` values); then per layer, from the top, a pass
+  that forms each block's input gradient from the per-channel sums of the pass
+  before (a BatchNorm's backward is ``a g + b x + c`` per channel), the weight
+  gradient, and the gradient below with its sums. The gradients below are
+  written over the rows of the kept input that the pass has read (a layer is no
+  wider than the one above it in these networks), so the backward pass writes
+  one fresh tensor, the recomputed inputs of the middle layers.
+
 The running statistics are updated as ``F.batch_norm`` updates them. The
 biases of layers 2..L, which such a BatchNorm cancels, are left out of the
-arithmetic; their gradient is exactly zero (plain autograd gives rounding
-noise around zero).
+arithmetic; their gradient is exactly zero (plain autograd gives rounding noise
+around zero). Per-channel sums are merged across blocks in float64.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
 
-# Rows (centre x neighbour pairs) per block of the backward pass's last two layers.
+# Rows (centre x neighbour pairs) per block.
 _BLOCK_ROWS = 1 << 15
+
+# Bytes of freed buffers held for the next training step (see _BufferPool).
+POOL_LIMIT_BYTES = 4 << 30
+_POOL_MIN_BYTES = 1 << 20
 
 
 def grouped_mlp_max(
@@ -51,7 +73,8 @@ def grouped_mlp_max(
         bns: the L BatchNorms, in training mode; their running statistics are updated.
 
     Returns:
-        ``[B, S, C_L]``.
+        ``[B, S, C_L]``. Its graph can be back-propagated once (the backward pass
+        reuses the saved input as scratch).
     """
     if len(convs) != len(bns) - 1:
         raise ValueError(f"grouped_mlp_max: {len(bns)} BatchNorms need {len(bns) - 1} convolutions, got {len(convs)}")
@@ -72,63 +95,184 @@ def _flat_index(group: Tensor, num_points: int) -> Tensor:
     return (group + offset).reshape(-1)
 
 
-def _first_pre(per_point: Tensor, per_centre: Tensor, rows: Tensor, shape: tuple[int, int, int]) -> Tensor:
-    """The first layer's pre-BatchNorm values ``P[group] - Q``, ``[B * S * K, C1]``."""
-    batch, centres, k = shape
-    channels = per_point.shape[-1]
-    picked = per_point.reshape(-1, channels).index_select(0, rows).view(batch, centres, k, channels)
-    return picked.sub_(per_centre.unsqueeze(2)).view(-1, channels)
+class _BufferPool:
+    """Large CPU buffers of the grouped MLPs, handed from one training step to the next.
+
+    A published-size training step writes several GB of fresh tensors here (the layer inputs
+    kept for the backward pass, the blocks' scratch). On a CPU a fresh page costs a fault and the
+    kernel's zeroing, about as much time as the arithmetic that then fills it. The same shapes
+    come back every step, so what a backward pass frees is given here and the next forward pass
+    takes it. At most :data:`POOL_LIMIT_BYTES` are held, the oldest dropped first; at the peak
+    of a step (the end of the forward pass) the pool has handed everything out again.
+    :func:`release_buffers` empties it. CUDA tensors are left to PyTorch's caching allocator.
+    """
+
+    def __init__(self) -> None:
+        self._free: list[Tensor] = []
+        self._held = 0
+
+    def take(self, like: Tensor, rows: int, channels: int) -> Tensor:
+        """A contiguous ``[rows, channels]`` tensor like ``like`` (contents undefined)."""
+        if like.device.type == "cpu":
+            numel = rows * channels
+            for i in range(len(self._free) - 1, -1, -1):
+                buffer = self._free[i]
+                if buffer.numel() == numel and buffer.dtype == like.dtype:
+                    del self._free[i]
+                    self._held -= buffer.untyped_storage().nbytes()
+                    return buffer.view(rows, channels)
+        return like.new_empty(rows, channels)
+
+    def give(self, *tensors: Tensor | None) -> None:
+        """Keep ``tensors`` for a later :meth:`take`; the caller must not use them again."""
+        seen = {id(t) for t in self._free}
+        for tensor in tensors:
+            if tensor is None or tensor.device.type != "cpu" or id(tensor) in seen:
+                continue
+            nbytes = tensor.untyped_storage().nbytes()
+            whole = tensor.storage_offset() == 0 and nbytes == tensor.numel() * tensor.element_size()
+            if not whole or not tensor.is_contiguous() or nbytes < _POOL_MIN_BYTES or nbytes > POOL_LIMIT_BYTES:
+                continue
+            seen.add(id(tensor))
+            self._free.append(tensor.detach())
+            self._held += nbytes
+        while self._held > POOL_LIMIT_BYTES:
+            self._held -= self._free.pop(0).untyped_storage().nbytes()
+
+    def clear(self) -> None:
+        self._free.clear()
+        self._held = 0
+
+    @property
+    def held_bytes(self) -> int:
+        return self._held
 
 
-def _relu_bn(x: Tensor, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor, *, out: Tensor | None = None) -> Tensor:
-    """ReLU(BN(x)) with given batch statistics (the backward pass's recomputation), into ``out`` if given."""
+_POOL = _BufferPool()
+
+
+def release_buffers() -> None:
+    """Free the buffers the grouped MLPs keep between training steps (for instance before evaluation)."""
+    _POOL.clear()
+
+
+class _Blocks:
+    """Blocks of whole centre groups over the ``[B * S * K, C]`` rows, with reused scratch buffers."""
+
+    def __init__(self, groups: int, k: int, like: Tensor):
+        self.k = k
+        self.groups = groups
+        self.per_block = max(1, _BLOCK_ROWS // k)
+        self._rows = min(groups, self.per_block) * k
+        self._like = like
+        self._buffers: dict[tuple[str, int], Tensor] = {}
+
+    def __iter__(self) -> Iterator[tuple[slice, slice]]:
+        """``(centre groups, their rows)`` of each block."""
+        for first in range(0, self.groups, self.per_block):
+            last = min(first + self.per_block, self.groups)
+            yield slice(first, last), slice(first * self.k, last * self.k)
+
+    def scratch(self, name: str, rows: slice, channels: int) -> Tensor:
+        """A ``[rows, channels]`` buffer, the same memory for every block."""
+        buffer = self._buffers.get((name, channels))
+        if buffer is None:
+            buffer = self._buffers[(name, channels)] = _POOL.take(self._like, self._rows, channels)
+        return buffer[: rows.stop - rows.start]
+
+    def release(self) -> None:
+        """Give the scratch buffers to the pool."""
+        _POOL.give(*self._buffers.values())
+        self._buffers.clear()
+
+
+class _Gather:
+    """The first layer's pre-BatchNorm values ``P[group] - Q`` of a block of rows."""
+
+    def __init__(self, per_point: Tensor, per_centre: Tensor, rows: Tensor, k: int):
+        self.points = per_point.reshape(-1, per_point.shape[-1])
+        self.centres = per_centre.reshape(-1, per_centre.shape[-1])
+        self.rows = rows
+        self.k = k
+
+    def __call__(self, groups: slice, rows: slice, out: Tensor) -> Tensor:
+        torch.index_select(self.points, 0, self.rows[rows], out=out)
+        out.view(-1, self.k, out.shape[1]).sub_(self.centres[groups].unsqueeze(1))
+        return out
+
+
+class _Moments:
+    """Batch mean and 1/sqrt(var + eps) of rows seen a block at a time, as a training BatchNorm has them.
+
+    Each block goes through ``native_batch_norm`` into a scratch buffer; the blocks'
+    means and variances are merged in float64.
+    """
+
+    def __init__(self, eps: float):
+        self.eps = eps
+        self.parts: list[tuple[Tensor, Tensor, int]] = []
+
+    def add(self, block: Tensor, scratch: Tensor) -> None:
+        mean, invstd = block.new_empty(block.shape[1]), block.new_empty(block.shape[1])
+        torch.ops.aten.native_batch_norm.out(block, None, None, None, None, True, 0.0, self.eps,
+                                             out=scratch, save_mean=mean, save_invstd=invstd)
+        self.parts.append((mean.double(), invstd.double().pow(-2) - self.eps, block.shape[0]))
+
+    def finish(self, dtype: torch.dtype, running_mean, running_var, momentum: float, shift: Tensor | None):
+        """``(mean, invstd)``, and the running statistics moved; ``shift`` (a cancelled bias) moves the running mean too."""
+        means = torch.stack([p[0] for p in self.parts])
+        variances = torch.stack([p[1] for p in self.parts])
+        counts = torch.tensor([p[2] for p in self.parts], dtype=torch.float64, device=means.device)[:, None]
+        rows = int(counts.sum())
+        mean = (counts * means).sum(0) / rows
+        var = (counts * (variances + (means - mean) ** 2)).sum(0).div(rows).clamp_min(0.0)
+        if running_mean is not None:
+            moved = mean if shift is None else mean + shift.detach().double()
+            running_mean.mul_(1 - momentum).add_(moved.to(running_mean.dtype), alpha=momentum)
+            unbiased = var * rows / max(rows - 1, 1)
+            running_var.mul_(1 - momentum).add_(unbiased.to(running_var.dtype), alpha=momentum)
+        return mean.to(dtype), torch.rsqrt(var + self.eps).to(dtype)
+
+
+class _Sums:
+    """Per-channel ``sum(g)`` and ``sum(g * x)`` of a BatchNorm's output gradient, a block at a time."""
+
+    def __init__(self):
+        self.g: Tensor | None = None
+        self.gx: Tensor | None = None
+
+    def add(self, grad: Tensor, x: Tensor, scratch: Tensor) -> None:
+        g, gx = grad.sum(0).double(), torch.mul(grad, x, out=scratch).sum(0).double()
+        self.g, self.gx = (g, gx) if self.g is None else (self.g + g, self.gx + gx)
+
+
+def _relu_bn(x: Tensor, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor, *, out: Tensor) -> Tensor:
+    """ReLU(BN(x)) with given batch statistics, into ``out``."""
     scale = gamma * invstd
     return torch.addcmul(beta - mean * scale, x, scale, out=out).relu_()
 
 
-def _batch_norm_into(x: Tensor, gamma: Tensor, beta: Tensor, running_mean, running_var, momentum: float, eps: float):
-    """``torch.native_batch_norm`` in training mode, writing over ``x`` (fresh memory costs page faults)."""
-    mean, invstd = x.new_empty(x.shape[-1]), x.new_empty(x.shape[-1])
-    return torch.ops.aten.native_batch_norm.out(x, gamma, beta, running_mean, running_var, True, momentum, eps,
-                                                out=x, save_mean=mean, save_invstd=invstd)
+def _input_gradient_map(grad_beta: Tensor, grad_gamma: Tensor, gamma: Tensor, mean: Tensor, invstd: Tensor, rows: int):
+    """``(scale, slope, offset)``: a training BatchNorm's input gradient is ``scale g + slope x + offset`` per channel.
 
-
-def _batch_statistics(x: Tensor, running_mean, running_var, momentum: float, eps: float, shift: Tensor | None):
-    """Batch mean and 1/sqrt(var + eps) of ``x [M, C]``, and the running statistics moved, as BatchNorm would.
-
-    A block of rows at a time through ``native_batch_norm`` into one small scratch tensor (nothing of
-    the size of ``x`` is written), the blocks' figures merged in float64. ``shift`` is a bias the
-    statistics leave out but the running mean includes.
+    From d/dx = gamma invstd (g - mean(g) - x̂ mean(g x̂)), with ``grad_beta = sum(g)`` and
+    ``grad_gamma = sum(g x̂)``.
     """
-    rows, channels = x.shape
-    block = min(rows, _BLOCK_ROWS)
-    scratch = x.new_empty(block, channels)
-    part_mean, part_invstd = x.new_empty(channels), x.new_empty(channels)
-    means, variances, counts = [], [], []
-    for first in range(0, rows, block):
-        part = x[first : first + block]
-        torch.ops.aten.native_batch_norm.out(part, None, None, None, None, True, 0.0, eps,
-                                             out=scratch[: part.shape[0]], save_mean=part_mean, save_invstd=part_invstd)
-        means.append(part_mean.to(torch.float64, copy=True))  # (a copy: the next block writes over part_mean)
-        variances.append(part_invstd.to(torch.float64).pow(-2) - eps)
-        counts.append(part.shape[0])
-    weight = torch.tensor(counts, dtype=torch.float64, device=x.device)[:, None] / rows
-    mean = (weight * torch.stack(means)).sum(0)
-    var = (weight * (torch.stack(variances) + (torch.stack(means) - mean) ** 2)).sum(0).clamp_min(0.0)
-    if running_mean is not None:
-        moved = mean if shift is None else mean + shift.double()
-        running_mean.mul_(1 - momentum).add_(moved.to(running_mean.dtype), alpha=momentum)
-        unbiased = var * rows / max(rows - 1, 1)
-        running_var.mul_(1 - momentum).add_(unbiased.to(running_var.dtype), alpha=momentum)
-    return mean.to(x.dtype), torch.rsqrt(var + eps).to(x.dtype)
+    scale = gamma * invstd
+    slope = -scale * invstd * grad_gamma / rows
+    offset = -scale * grad_beta / rows - slope * mean
+    return scale, slope, offset
 
 
-def _batch_norm_backward_into(grad: Tensor, x: Tensor, gamma: Tensor, mean: Tensor, invstd: Tensor, eps: float):
-    """``(grad_input, grad_gamma, grad_beta)`` of a training-mode BatchNorm, the first written over ``grad``."""
-    return torch.ops.aten.native_batch_norm_backward.out(
-        grad, x, gamma, None, None, mean, invstd, True, eps, [True, True, True],
-        out0=grad, out1=gamma.new_empty(gamma.shape), out2=gamma.new_empty(gamma.shape),
-    )
+def _narrowed(storage: Tensor, rows: int, channels: int) -> Tensor | None:
+    """``[rows, channels]`` over the start of contiguous ``storage`` ``[rows, C >= channels]``, else None.
+
+    Row r of the result lies below row r + 1 of ``storage``: a pass that reads a block of
+    ``storage`` before writing the same block of the result never overwrites what it has yet to read.
+    """
+    if channels > storage.shape[1] or not storage.is_contiguous():
+        return None
+    return storage.view(-1)[: rows * channels].view(rows, channels)
 
 
 class _GroupedMlpMax(torch.autograd.Function):
@@ -138,147 +282,159 @@ class _GroupedMlpMax(torch.autograd.Function):
         weights = params[: 2 * (layers - 1)]
         norms = params[2 * (layers - 1):]
         batch, centres, k = group.shape
+        groups, total = batch * centres, batch * centres * k
         rows = _flat_index(group, per_point.shape[1])
-        x = _first_pre(per_point, per_centre, rows, (batch, centres, k))
+        gather = _Gather(per_point, per_centre, rows, k)
+        blocks = _Blocks(groups, k, per_point)
+        widths = [per_point.shape[-1]] + [w.shape[0] for w in weights[0::2]]
         stats: list[tuple[Tensor, Tensor]] = []
-        kept: list[Tensor] = []
+        inputs: list[Tensor] = []  # the inputs of layers 1 .. L-1, whole (layer 0's is a gather)
         for layer in range(layers):
-            gamma, beta = norms[2 * layer], norms[2 * layer + 1]
+            gamma = norms[2 * layer]
             running_mean, running_var, momentum, eps = buffers[layer]
-            if layer > 0:
-                # A batch-statistics BatchNorm cancels the convolution's bias exactly: it only
-                # moves the running mean (below), and its gradient is zero.
-                weight, bias = weights[2 * (layer - 1)], weights[2 * (layer - 1) + 1]
-                x = y @ weight.t()
-                if layer == layers - 1:
-                    kept.append(x)  # the rest are recomputed in the backward pass
-            if layer < layers - 1:  # in place: this input is recomputed in the backward pass
-                y, mean, invstd = _batch_norm_into(x, gamma, beta, running_mean, running_var, momentum, eps)
-                if layer > 0 and running_mean is not None:
-                    running_mean.add_(bias.detach(), alpha=momentum)
-                stats.append((mean, invstd))
-                y = y.relu_()
-            else:
-                mean, invstd = _batch_statistics(x, running_mean, running_var, momentum, eps,
-                                                 bias.detach() if layer > 0 else None)
-                stats.append((mean, invstd))
-        # The max of the last BatchNorm's output, taken on its input (an increasing map per channel where
-        # gamma >= 0, a decreasing one elsewhere): the output itself is never written out whole.
-        grouped = x.view(batch, centres, k, -1)
-        x_top, where = grouped.max(dim=2)
-        negative = gamma < 0
-        if bool(negative.any()):
-            low, low_where = grouped.min(dim=2)
-            x_top, where = torch.where(negative, low, x_top), torch.where(negative, low_where, where)
-        del grouped, x
+            moments = _Moments(eps)
+            last = layer == layers - 1
+            if last:
+                x_top = per_point.new_empty(groups, widths[layer])
+                where = torch.empty(groups, widths[layer], dtype=torch.long, device=per_point.device)
+                negative = gamma < 0
+                negative = negative if bool(negative.any()) else None
+            current = None if layer == 0 else _POOL.take(per_point, total, widths[layer])
+            for group_slice, row_slice in blocks:
+                if layer == 0:
+                    x = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
+                else:
+                    if layer == 1:
+                        x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
+                    else:
+                        x_below = inputs[-1][row_slice]
+                    mean, invstd = stats[layer - 1]
+                    y = _relu_bn(x_below, mean, invstd, norms[2 * layer - 2], norms[2 * layer - 1],
+                                 out=blocks.scratch("y", row_slice, widths[layer - 1]))
+                    x = torch.mm(y, weights[2 * layer - 2].t(), out=current[row_slice])
+                moments.add(x, blocks.scratch("moments", row_slice, widths[layer]))
+                if last:
+                    _max_into(x.view(-1, k, widths[layer]), x_top[group_slice], where[group_slice], negative)
+            # A batch-statistics BatchNorm cancels the convolution's bias exactly: it only moves the
+            # running mean, and its gradient is zero.
+            stats.append(moments.finish(per_point.dtype, running_mean, running_var, momentum,
+                                        weights[2 * layer - 1] if layer > 0 else None))
+            if current is not None:
+                inputs.append(current)
+        blocks.release()
+        mean, invstd = stats[-1]
+        gamma, beta = norms[-2], norms[-1]
         top = torch.addcmul(beta - mean * gamma * invstd, x_top, gamma * invstd)
         out = top.relu()
-        ctx.layers = layers
+        ctx.layers, ctx.shape, ctx.spent = layers, (batch, centres, k), False
         ctx.eps = [b[3] for b in buffers]
-        ctx.shape = (batch, centres, k)
-        ctx.points = per_point.shape[1]
-        ctx.save_for_backward(per_point, per_centre, rows, where, top, x_top, *kept, *(t for s in stats for t in s), *params)
-        return out
+        ctx.save_for_backward(per_point, per_centre, rows, where, top, x_top, *inputs, *(t for s in stats for t in s), *params)
+        return out.view(batch, centres, -1)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):  # noqa: D102
+        if ctx.spent:
+            raise RuntimeError("grouped_mlp_max: its graph can be back-propagated only once "
+                               "(the backward pass reuses the saved input as scratch)")
+        ctx.spent = True
         layers = ctx.layers
         saved = ctx.saved_tensors
         per_point, per_centre, rows, where, top, x_top = saved[:6]
-        extra = 1 if layers > 1 else 0
-        kept = list(saved[6 : 6 + extra])
-        flat_stats = saved[6 + extra : 6 + extra + 2 * layers]
+        inputs = saved[6 : 5 + layers]  # of layers 1 .. L-1
+        flat_stats = saved[5 + layers : 5 + 3 * layers]
         stats = [(flat_stats[2 * i], flat_stats[2 * i + 1]) for i in range(layers)]
-        params = saved[6 + extra + 2 * layers:]
+        params = saved[5 + 3 * layers:]
         weights = params[: 2 * (layers - 1)]
         norms = params[2 * (layers - 1):]
         batch, centres, k = ctx.shape
-        rows_total = batch * centres * k
+        groups, total = batch * centres, batch * centres * k
+        widths = [per_point.shape[-1]] + [w.shape[0] for w in weights[0::2]]
+        gather = _Gather(per_point, per_centre, rows, k)
+        blocks = _Blocks(groups, k, grad_out)
         grads_w: list[Tensor | None] = [None] * len(weights)
         grads_n: list[Tensor | None] = [None] * len(norms)
 
-        def recompute(upto: int, *, relu: bool = True) -> tuple[Tensor, Tensor | None]:
-            """The input of layer ``upto`` (0-based), and its ReLU output when ``relu``, from the points."""
-            x = _first_pre(per_point, per_centre, rows, ctx.shape)
-            for layer in range(upto + 1):
-                l_mean, l_invstd = stats[layer]
-                if layer == upto and not relu:
-                    return x, None
-                if layer == upto:
-                    return x, _relu_bn(x, l_mean, l_invstd, norms[2 * layer], norms[2 * layer + 1])
-                y = _relu_bn(x, l_mean, l_invstd, norms[2 * layer], norms[2 * layer + 1], out=x)  # x is not needed again
-                x = y @ weights[2 * layer].t()
-            raise AssertionError("unreachable")
-
         # The last BatchNorm: its output gradient lives only at the max (and where the ReLU passed it).
-        gamma = norms[-2]
+        channels = widths[-1]
         mean, invstd = stats[-1]
-        g_top = grad_out * (top > 0)  # [B, S, C]
-        last_input = kept[-1] if layers > 1 else _first_pre(per_point, per_centre, rows, ctx.shape)
-        channels = last_input.shape[-1]
-        x_hat_top = (x_top - mean) * invstd
-        grad_beta = g_top.sum(dim=(0, 1))
-        grad_gamma = (g_top * x_hat_top).sum(dim=(0, 1))
+        g_top = (grad_out.reshape(groups, channels) * (top > 0))
+        grad_beta = g_top.sum(0)
+        grad_gamma = (g_top * ((x_top - mean) * invstd)).sum(0)
         grads_n[-2], grads_n[-1] = grad_gamma, grad_beta
-        scale = gamma * invstd
-        # d/dx = scale * (g - mean(g) - x̂ mean(g x̂)), with g sparse: an affine map of x, plus g at the max.
-        slope = -scale * invstd * grad_gamma / rows_total
-        offset = -scale * grad_beta / rows_total - slope * mean
-        at_max = (g_top * scale).reshape(batch * centres, 1, channels)
-        where_flat = where.reshape(batch * centres, 1, channels)
+        scale, slope, offset = _input_gradient_map(grad_beta, grad_gamma, norms[-2], mean, invstd, total)
+        at_max = (g_top * scale).view(groups, 1, channels)
+        where_top = where.view(groups, 1, channels)
 
-        def last_gradient(groups: slice) -> Tensor:
-            """The last layer's input gradient for the rows of centre groups ``groups``, ``[n * K, C_L]``."""
-            part = torch.addcmul(offset, last_input[groups.start * k : groups.stop * k], slope)
-            part.view(-1, k, channels).scatter_add_(1, where_flat[groups], at_max[groups])
-            return part
+        def input_gradient(layer: int, x: Tensor, g: Tensor | None, group_slice: slice, row_slice: slice) -> Tensor:
+            """A block's gradient of layer ``layer``'s input, from its input ``x`` and BatchNorm output gradient ``g``."""
+            l_scale, l_slope, l_offset = maps[layer]
+            out = torch.addcmul(l_offset, x, l_slope, out=blocks.scratch("grad_x", row_slice, widths[layer]))
+            if layer == layers - 1:  # g is sparse: non-zero at the max only
+                out.view(-1, k, widths[layer]).scatter_add_(1, where_top[group_slice], at_max[group_slice])
+            else:
+                out.addcmul_(g, l_scale)
+            return out
 
-        if layers == 1:
-            grad_x = last_gradient(slice(0, batch * centres))
-        else:
-            # The last two layers a block of centres at a time: the last layer's input gradient and
-            # the ReLU output below it never exist whole, only the product that flows on.
-            below, _ = recompute(layers - 2, relu=False)
-            b_mean, b_invstd = stats[layers - 2]
-            b_gamma, b_beta = norms[2 * (layers - 2)], norms[2 * (layers - 2) + 1]
-            weight = weights[-2]
+        maps: dict[int, tuple[Tensor, Tensor, Tensor]] = {layers - 1: (scale, slope, offset)}
+        grad_below = inputs[-1] if inputs else None  # storage for the gradients below, read before written
+        fresh: list[Tensor] = []
+        for layer in range(layers - 1, 0, -1):
+            weight = weights[2 * layer - 2]
+            narrow = widths[layer - 1]
+            into = _narrowed(grad_below, total, narrow)
+            if into is None:
+                into = _POOL.take(grad_out, total, narrow)
+                fresh.append(into)
             grad_weight = torch.zeros_like(weight)
-            grad_z = torch.empty_like(below)
-            block = max(1, _BLOCK_ROWS // k)
-            for first in range(0, batch * centres, block):
-                groups = slice(first, min(first + block, batch * centres))
-                rows_of = slice(groups.start * k, groups.stop * k)
-                part = last_gradient(groups)
-                y = _relu_bn(below[rows_of], b_mean, b_invstd, b_gamma, b_beta)
-                grad_weight.addmm_(part.t(), y)
-                out = grad_z[rows_of]
-                torch.mm(part, weight, out=out)
-                torch.ops.aten.threshold_backward.grad_input(out, y, 0, grad_input=out)
-            del part, y
-            grads_w[-2], grads_w[-1] = grad_weight, torch.zeros_like(weights[-1])
-            grad_x, grad_gamma, grad_beta = _batch_norm_backward_into(grad_z, below, b_gamma, b_mean, b_invstd, ctx.eps[layers - 2])
-            del grad_z, below
-            grads_n[2 * (layers - 2)], grads_n[2 * (layers - 2) + 1] = grad_gamma, grad_beta
-        del last_input
+            sums = _Sums()
+            for group_slice, row_slice in blocks:
+                if layer > 1:
+                    x_below = inputs[layer - 2][row_slice]
+                else:
+                    x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
+                x_here = inputs[layer - 1][row_slice]
+                g_here = None if layer == layers - 1 else grad_below[row_slice]
+                b_mean, b_invstd = stats[layer - 1]
+                y = _relu_bn(x_below, b_mean, b_invstd, norms[2 * layer - 2], norms[2 * layer - 1],
+                             out=blocks.scratch("y", row_slice, narrow))
+                grad_x = input_gradient(layer, x_here, g_here, group_slice, row_slice)
+                grad_weight.addmm_(grad_x.t(), y)
+                # Below: through the weight and the ReLU, over rows of grad_below already read.
+                g = torch.mm(grad_x, weight, out=into[row_slice])
+                torch.ops.aten.threshold_backward.grad_input(g, y, 0, grad_input=g)
+                sums.add(g, x_below, blocks.scratch("product", row_slice, narrow))
+            grads_w[2 * layer - 2], grads_w[2 * layer - 1] = grad_weight, torch.zeros_like(weights[2 * layer - 1])
+            gamma = norms[2 * layer - 2]
+            b_grad_beta = sums.g.to(gamma.dtype)
+            b_grad_gamma = (b_invstd.double() * (sums.gx - b_mean.double() * sums.g)).to(gamma.dtype)
+            grads_n[2 * layer - 2], grads_n[2 * layer - 1] = b_grad_gamma, b_grad_beta
+            maps[layer - 1] = _input_gradient_map(b_grad_beta, b_grad_gamma, gamma, b_mean, b_invstd, total)
+            grad_below = into
 
-        for layer in range(layers - 2, 0, -1):
-            weight = weights[2 * (layer - 1)]
-            below, y = recompute(layer - 1)
-            b_mean, b_invstd = stats[layer - 1]
-            b_gamma = norms[2 * (layer - 1)]
-            grads_w[2 * (layer - 1)] = grad_x.t() @ y
-            grads_w[2 * (layer - 1) + 1] = torch.zeros_like(weights[2 * (layer - 1) + 1])
-            grad_y = grad_x @ weight
-            del grad_x
-            # ReLU's backward in place: the gradient is kept where the output is positive.
-            grad_z = torch.ops.aten.threshold_backward.grad_input(grad_y, y, 0, grad_input=grad_y)
-            del grad_y, y
-            grad_x, grad_gamma, grad_beta = _batch_norm_backward_into(grad_z, below, b_gamma, b_mean, b_invstd, ctx.eps[layer - 1])
-            del grad_z, below
-            grads_n[2 * (layer - 1)], grads_n[2 * (layer - 1) + 1] = grad_gamma, grad_beta
-
-        grad_point = torch.zeros(per_point.shape[0] * ctx.points, grad_x.shape[-1], dtype=grad_x.dtype, device=grad_x.device)
-        grad_point.index_add_(0, rows, grad_x)
-        grad_centre = grad_x.view(batch, centres, k, -1).sum(dim=2).neg_()
+        # The first layer's input gradient, scattered back to the points and the centres.
+        grad_point = grad_out.new_zeros(per_point.shape[0] * per_point.shape[1], widths[0])
+        grad_centre = grad_out.new_empty(groups, widths[0])
+        for group_slice, row_slice in blocks:
+            x0 = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
+            grad_x = input_gradient(0, x0, None if layers == 1 else grad_below[row_slice], group_slice, row_slice)
+            grad_point.index_add_(0, rows[row_slice], grad_x)
+            torch.sum(grad_x.view(-1, k, widths[0]), dim=1, out=grad_centre[group_slice])
+        grad_centre = grad_centre.neg_().view_as(per_centre)
+        # Dead now: the next step's forward pass takes them. (The backward pass's scratch is let go:
+        # held through the forward pass it would only add to the step's peak.)
+        _POOL.give(*inputs, *fresh)
         return (grad_point.view_as(per_point), grad_centre, None, None, *grads_w, *grads_n)
+
+
+def _max_into(block: Tensor, values: Tensor, where: Tensor, negative: Tensor | None) -> None:
+    """Max over the neighbours of ``block [n, K, C]`` into ``values`` / ``where`` ``[n, C]``; min where ``negative``.
+
+    The max of a BatchNorm's output is taken on its input: an increasing map per channel
+    where gamma >= 0, a decreasing one elsewhere.
+    """
+    torch.max(block, dim=1, out=(values, where))
+    if negative is not None:
+        low, low_where = block.min(dim=1)
+        values.copy_(torch.where(negative, low, values))
+        where.copy_(torch.where(negative, low_where, where))

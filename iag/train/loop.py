@@ -26,6 +26,7 @@ from iag.checkpoint import (
 from iag.data import PiadDataset, collate
 from iag.errors import CheckpointError, DatasetError, InputError, OutputError
 from iag.evaluate import EvalResult, check_writable_folder, evaluate, pick_device
+from iag.grouped_mlp import release_buffers
 from iag.metrics import METRIC_NAMES
 from iag.model import IAG
 from iag.train.config import TrainConfig
@@ -203,6 +204,7 @@ class _Trainer:
             raise
         finally:
             self.files.close()
+            release_buffers()
         best = self.files.best if self.files.best.is_file() else None
         return RunResult(
             run_dir=self.files.run_dir, last_checkpoint=self.files.last, best_checkpoint=best, step=state["step"],
@@ -215,6 +217,7 @@ class _Trainer:
     def _end_epoch(self, epoch, model, optimizer, scheduler, state, val_set, batches) -> None:
         c = self.config
         started = time.perf_counter()
+        release_buffers()  # the grouped MLPs' buffers between steps: not needed for validation
         metrics = self._validate(model, val_set) if val_set is not None else None
         scheduler.step()
         train_loss = state["epoch_loss"] / batches
