@@ -181,6 +181,7 @@ class PiadDataset(Dataset):
         pairs_per_image: int = 2,
         augment: bool = True,
         photometric: float = 0.0,
+        flip: float = 0.0,
         val_fraction: float = 0.1,
         seed: int = 0,
         skip_bad: bool = False,
@@ -212,6 +213,9 @@ class PiadDataset(Dataset):
         if not (isinstance(photometric, (int, float)) and 0.0 <= photometric <= 2.0):
             raise InputError(f"photometric: {photometric!r}, expected a strength in [0, 2]")
         self.photometric = float(photometric) if split == "train" else 0.0
+        if not (isinstance(flip, (int, float)) and 0.0 <= flip <= 1.0):
+            raise InputError(f"flip: {flip!r}, expected a probability in [0, 1]")
+        self.flip = float(flip) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
         self.skip_bad = bool(skip_bad)
@@ -297,6 +301,8 @@ class PiadDataset(Dataset):
             image, boxes = random_crop_keeping_boxes(image, boxes, rng)
         if self.photometric > 0:
             image = photometric_jitter(image, rng, self.photometric)
+        if self.flip > 0 and rng.random() < self.flip:
+            image, boxes = mirror_with_boxes(image, boxes)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
@@ -681,6 +687,17 @@ def random_crop_keeping_boxes(image: Image.Image, boxes: BoxPair, rng: np.random
         return None if box is None else (box[0] - left, box[1] - top, box[2] - left, box[3] - top)
 
     return cropped, BoxPair(object=shift(boxes.object), subject=shift(boxes.subject), image_size=cropped.size)
+
+
+def mirror_with_boxes(image: Image.Image, boxes: BoxPair) -> tuple[Image.Image, BoxPair]:
+    """``image`` mirrored left to right, and its boxes with it (x -> width - x)."""
+    width = image.size[0]
+
+    def mirror(box):
+        return None if box is None else (width - box[2], box[1], width - box[0], box[3])
+
+    return (image.transpose(Image.Transpose.FLIP_LEFT_RIGHT),
+            BoxPair(object=mirror(boxes.object), subject=mirror(boxes.subject), image_size=image.size))
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, Any]:

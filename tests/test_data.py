@@ -14,7 +14,7 @@ from PIL import Image, ImageDraw
 
 import iag.data
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
-from iag.data import PiadDataset, collate, parse_image_name, random_crop_keeping_boxes
+from iag.data import PiadDataset, collate, mirror_with_boxes, parse_image_name, random_crop_keeping_boxes
 from iag.errors import DatasetError, InputError
 from iag.io import BoxPair
 
@@ -450,6 +450,40 @@ def test_random_crop_bounds_contain_union_and_reach_borders():
         rights.add(40.5 - x1 + w)
     assert min(lefts) == 0 and max(lefts) == 40  # uniform over [0, floor(x1)]
     assert min(rights) == 60 and max(rights) == 100  # uniform over [ceil(x2), width]
+
+
+def test_mirror_moves_the_boxes_with_their_content():
+    image = Image.new("RGB", (100, 80), (255, 255, 255))
+    ImageDraw.Draw(image).rectangle([10, 20, 29, 39], fill=(255, 0, 0))  # object: x 10..30
+    ImageDraw.Draw(image).rectangle([60, 5, 89, 74], fill=(0, 0, 255))  # subject: x 60..90
+    boxes = BoxPair(object=(10.0, 20.0, 30.0, 40.0), subject=(60.0, 5.0, 90.0, 75.0), image_size=(100, 80))
+    mirrored, moved = mirror_with_boxes(image, boxes)
+    assert moved.object == (70.0, 20.0, 90.0, 40.0) and moved.subject == (10.0, 5.0, 40.0, 75.0)
+    pixels = np.asarray(mirrored)
+    assert (pixels[20:40, 70:90] == [255, 0, 0]).all() and (pixels[5:75, 10:40] == [0, 0, 255]).all()
+    again, back = mirror_with_boxes(mirrored, moved)
+    assert back == boxes and np.array_equal(np.asarray(again), np.asarray(image))
+    _, none = mirror_with_boxes(image, BoxPair(object=boxes.object, subject=None, image_size=(100, 80)))
+    assert none.subject is None
+
+
+@needs_samples
+def test_flip_mirrors_training_images_and_boxes(tmp_path):
+    root = tmp_path / "Data"
+    folder = root / "Seen" / "Img" / "Train" / "Bag" / "lift"
+    folder.mkdir(parents=True)
+    image_path, box_path = coloured_sample(folder, "Img_Train_Bag_lift_1")
+    cloud = place(root, "Seen", "Point", "Train", "Point_Train_Bag_1.txt", SAMPLES / "Point_Test_Bag_1.txt")
+    write_lists(root, {"Img_Train": [image_path], "Box_Train": [box_path], "Point_Train": [cloud]})
+    plain = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False)[0]
+    flipped = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False, flip=1.0)[0]
+    assert torch.allclose(flipped["img"], plain["img"].flip(-1), atol=1e-6)
+    for key in ("obj_box", "sub_box"):
+        x1, y1, x2, y2 = plain[key].tolist()
+        assert flipped[key].tolist() == pytest.approx([224 - x2, y1, 224 - x1, y2], abs=1e-4)
+    assert torch.equal(flipped["points"], plain["points"])
+    with pytest.raises(InputError, match="flip"):
+        PiadDataset(root, "Seen", "train", val_fraction=0.0, flip=1.5)
 
 
 # ------------------------------------------------------------------ bad input

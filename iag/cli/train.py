@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(efficientnet_lite0: stem, 16 blocks, head; resnet18: stem, 8 blocks); 0: all of it (default: 0)")
     add("--trunk-lr-scale", type=float, default=keep, help="the image trunk's learning rate as a multiple of --lr (default: 1)")
     add("--photometric", type=float, default=keep, help="strength of the photo-like colour/blur/noise/JPEG augmentation, 0-2 (default: 0)")
+    add("--flip", type=float, default=keep, help="probability of mirroring a training image left to right, boxes too (default: 0)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk: "
         "then all but the trunk; fresh optimizer and schedule)")
     add("--image-backbone", default=keep, choices=("resnet18", "mobilenet_v3_small", "efficientnet_lite0"), help="image trunk (default: resnet18)")
