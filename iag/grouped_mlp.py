@@ -8,8 +8,9 @@ computes the same thing,
 
     max_k ReLU(BN_L(W_L ... ReLU(BN_1(P[group] - Q)) ...)),
 
-with batch-statistics BatchNorms, but keeps only the last layer's
-pre-BatchNorm input and, for the max, where it was taken.
+with batch-statistics BatchNorms, but keeps only the pre-BatchNorm inputs of
+layers 2..L (the first layer's is a gather, done again when needed) and, for
+the max, where it was taken.
 
 Both passes go over the rows a block of whole centre groups at a time, so that
 nothing but a layer's pre-BatchNorm input is ever written out whole; the
@@ -28,9 +29,14 @@ statistics needs sums over every row, so each layer is one pass:
   that forms each block's input gradient from the per-channel sums of the pass
   before (a BatchNorm's backward is ``a g + b x + c`` per channel), the weight
   gradient, and the gradient below with its sums. The gradients below are
-  written over the rows of the kept input that the pass has read (a layer is no
-  wider than the one above it in these networks), so the backward pass writes
-  one fresh tensor, the recomputed inputs of the middle layers.
+  written over the rows of the kept inputs that the pass has already read (a
+  layer is no wider than the one above it in these networks; a fresh tensor
+  where it is), so the backward pass writes no new large tensor.
+
+Fresh memory is slow on a CPU (a fault and the kernel's zeroing per page), and
+a training step asks for the same large buffers every time: what a backward
+pass frees goes to a bounded pool that the next forward pass takes from
+(:class:`_BufferPool`, :func:`release_buffers`).
 
 The running statistics are updated as ``F.batch_norm`` updates them. The
 biases of layers 2..L, which such a BatchNorm cancels, are left out of the
