@@ -6,7 +6,8 @@ Grounds one dataset sample through the same state object the app uses, then
 moves the object box, or brings a new image, ``repeats`` times and prints the
 median and 95th percentile of the server time per re-grounding, as JSON, with
 torchvision's resnet18 batch-1 forward measured in the same run at the same
-threads and each median's ratio to it.
+threads (one call after each re-grounding, so that a drift of the machine's
+speed reaches both) and each median's ratio to it.
 Without ``--checkpoint`` the model has fresh weights of ``--config``
 (timings do not depend on the weights).
 """
@@ -64,6 +65,7 @@ def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
     state.ground()
     width, height = state.image.size
     rng = np.random.default_rng(0)
+    reference = _Resnet18Batch1()
     box_times, ground_times = [], []
     for _ in range(repeats):
         x1, y1 = rng.uniform(0, 0.5 * width), rng.uniform(0, 0.5 * height)
@@ -72,6 +74,7 @@ def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
         result = state.ground()
         box_times.append(time.perf_counter() - started)
         ground_times.append(result.seconds)
+        reference.time("box_change")
     images = [context.dataset_image(item) for item in items[: max(2, min(len(items), 8))]]
     new_times, seen_times = [], []
     for k in range(repeats):
@@ -81,36 +84,54 @@ def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
         state.set_image(image)
         state.ground()
         new_times.append(time.perf_counter() - started)
+        reference.time("new_image")
     for k in range(repeats):
         image = images[k % len(images)]  # the same few images again: their feature maps are kept
         started = time.perf_counter()
         state.set_image(image)
         state.ground()
         seen_times.append(time.perf_counter() - started)
-    reference = _resnet18_batch1(repeats)
     report = {
         "box_change": _percentiles(box_times),
         "box_change_forward_only": _percentiles(ground_times),
         "new_image": _percentiles(new_times),
         "image_seen_before": _percentiles(seen_times),
-        "resnet18_batch1_forward_ms": round(1000 * reference, 1),
+        "resnet18_batch1_forward_ms": round(1000 * reference.median(), 1),
         "cloud_encoding_ms": round(1000 * encode, 1),
         "repeats": repeats,
         "torch_threads": torch.get_num_threads(),
     }
     for key in ("box_change", "new_image"):
-        report[key]["ratio_to_resnet18"] = round(report[key]["median_ms"] / report["resnet18_batch1_forward_ms"], 3)
+        report[key]["resnet18_ms"] = round(1000 * reference.median(key), 1)
+        report[key]["ratio_to_resnet18"] = round(report[key]["median_ms"] / report[key]["resnet18_ms"], 3)
     return report
 
 
-def _resnet18_batch1(repeats: int) -> float:
-    """Median seconds of torchvision's resnet18 forward at batch 1 (fresh weights, inference mode)."""
-    import torchvision
+class _Resnet18Batch1:
+    """torchvision's resnet18 at batch 1 (fresh weights, inference mode), timed in turn with the explorer.
 
-    net = torchvision.models.resnet18(weights=None).eval()
-    x = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(0))
-    with torch.inference_mode():
-        return median_time(lambda: net(x), repeats)
+    One forward after each measured re-grounding: a drift of the machine's speed during the
+    run reaches both, and each ratio divides by the resnet18 times taken beside it.
+    """
+
+    def __init__(self) -> None:
+        import torchvision
+
+        self.net = torchvision.models.resnet18(weights=None).eval()
+        self.x = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+        self.times: dict[str, list[float]] = {}
+        with torch.inference_mode():
+            median_time(lambda: self.net(self.x), 2)  # warm-up
+
+    def time(self, key: str) -> None:
+        with torch.inference_mode():
+            started = time.perf_counter()
+            self.net(self.x)
+            self.times.setdefault(key, []).append(time.perf_counter() - started)
+
+    def median(self, key: str | None = None) -> float:
+        values = self.times[key] if key is not None else [t for ts in self.times.values() for t in ts]
+        return statistics.median(values)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,7 +1,8 @@
 """Speed and memory of the IAG network on this machine, against torchvision's resnet18.
 
 Prints one JSON object. Each figure is the median of several runs, next to
-the same measurement of ``resnet18`` taken in the same run, and their ratio
+the same measurement of ``resnet18`` taken in the same run (called in turn
+with IAG's, so that a drift of the machine's speed reaches both), and their ratio
 (machines here are noisy; ratios travel, seconds do not). The training step
 is also split into forward (with the losses), backward and the Adam step, each
 beside resnet18's. Peak memory is the peak resident set of a fresh process
@@ -35,7 +36,7 @@ import iag  # noqa: E402
 from iag.cli.allocator import allocator_environment  # noqa: E402
 from iag.model import IAG, IAGConfig  # noqa: E402
 
-from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
+from timing import paired_median_times  # noqa: E402 (benchmarks/timing.py, beside this script)
 
 CONFIGS = {
     "published": IAGConfig(),
@@ -63,15 +64,15 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
     label = torch.randint(0, 17, (batch,))
 
     phases_report: dict[str, float] = {}
+    # Forward tasks: IAG and resnet18 called in turn, so that a drift in the machine's speed hits both.
     if task.startswith("forward"):
         with torch.inference_mode():
-            t_model = median_time(lambda: model(img, pts, sub, obj), repeats)
-            t_ref = median_time(lambda: ref(img), repeats)
+            t_model, t_ref = paired_median_times(lambda: model(img, pts, sub, obj), lambda: ref(img),
+                                                 repeats if batch > 1 else 3 * repeats)
     elif task == "reground1":
         with torch.inference_mode():
             enc = model.encode_points(pts)
-            t_model = median_time(lambda: model(img, enc, sub, obj), repeats)
-            t_ref = median_time(lambda: ref(img), repeats)
+            t_model, t_ref = paired_median_times(lambda: model(img, enc, sub, obj), lambda: ref(img), 3 * repeats)
     elif task == "train16":
         from iag.losses import iag_loss
 
