@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from PIL import Image
+from PIL import Image, ImageFilter
 from torch.utils.data import Dataset
 
 from iag.augment import photometric_jitter
@@ -182,6 +182,7 @@ class PiadDataset(Dataset):
         augment: bool = True,
         photometric: float = 0.0,
         flip: float = 0.0,
+        zoom_out: float = 0.0,
         val_fraction: float = 0.1,
         seed: int = 0,
         skip_bad: bool = False,
@@ -216,6 +217,9 @@ class PiadDataset(Dataset):
         if not (isinstance(flip, (int, float)) and 0.0 <= flip <= 1.0):
             raise InputError(f"flip: {flip!r}, expected a probability in [0, 1]")
         self.flip = float(flip) if split == "train" else 0.0
+        if not (isinstance(zoom_out, (int, float)) and 0.0 <= zoom_out <= 1.0):
+            raise InputError(f"zoom_out: {zoom_out!r}, expected a probability in [0, 1]")
+        self.zoom_out = float(zoom_out) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
         self.skip_bad = bool(skip_bad)
@@ -303,6 +307,8 @@ class PiadDataset(Dataset):
             image = photometric_jitter(image, rng, self.photometric)
         if self.flip > 0 and rng.random() < self.flip:
             image, boxes = mirror_with_boxes(image, boxes)
+        if self.zoom_out > 0 and rng.random() < self.zoom_out:
+            image, boxes = zoom_out_with_boxes(image, boxes, rng)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
@@ -698,6 +704,32 @@ def mirror_with_boxes(image: Image.Image, boxes: BoxPair) -> tuple[Image.Image, 
 
     return (image.transpose(Image.Transpose.FLIP_LEFT_RIGHT),
             BoxPair(object=mirror(boxes.object), subject=mirror(boxes.subject), image_size=image.size))
+
+
+# How much larger than the image a zoom-out canvas may be, per side length.
+ZOOM_OUT_MAX = 1.8
+
+
+def zoom_out_with_boxes(image: Image.Image, boxes: BoxPair, rng: np.random.Generator) -> tuple[Image.Image, BoxPair]:
+    """``image`` placed at a random spot of a larger canvas, its boxes moved with it: a looser crop.
+
+    The canvas is 1 to :data:`ZOOM_OUT_MAX` times the image's size (drawn per side ratio) and
+    shows the image itself, stretched over it and strongly blurred, like an out-of-focus
+    surround; the scene then fills less of the frame, as in photographs taken from further away.
+    """
+    width, height = image.size
+    scale = float(rng.uniform(1.0, ZOOM_OUT_MAX))
+    canvas_size = (max(width, int(round(width * scale))), max(height, int(round(height * scale))))
+    left = int(rng.integers(0, canvas_size[0] - width + 1))
+    top = int(rng.integers(0, canvas_size[1] - height + 1))
+    radius = max(2.0, 0.04 * max(canvas_size))
+    canvas = image.convert("RGB").resize(canvas_size, Image.Resampling.BILINEAR).filter(ImageFilter.GaussianBlur(radius))
+    canvas.paste(image.convert("RGB"), (left, top))
+
+    def shift(box):
+        return None if box is None else (box[0] + left, box[1] + top, box[2] + left, box[3] + top)
+
+    return canvas, BoxPair(object=shift(boxes.object), subject=shift(boxes.subject), image_size=canvas_size)
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, Any]:

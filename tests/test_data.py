@@ -14,7 +14,15 @@ from PIL import Image, ImageDraw
 
 import iag.data
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
-from iag.data import PiadDataset, collate, mirror_with_boxes, parse_image_name, random_crop_keeping_boxes
+from iag.data import (
+    ZOOM_OUT_MAX,
+    PiadDataset,
+    collate,
+    mirror_with_boxes,
+    parse_image_name,
+    random_crop_keeping_boxes,
+    zoom_out_with_boxes,
+)
 from iag.errors import DatasetError, InputError
 from iag.io import BoxPair
 
@@ -467,6 +475,26 @@ def test_mirror_moves_the_boxes_with_their_content():
     assert none.subject is None
 
 
+def test_zoom_out_places_the_image_and_its_boxes_on_a_larger_canvas():
+    image = Image.new("RGB", (100, 80), (255, 255, 255))
+    ImageDraw.Draw(image).rectangle([10, 20, 29, 39], fill=(255, 0, 0))
+    boxes = BoxPair(object=(10.0, 20.0, 30.0, 40.0), subject=None, image_size=(100, 80))
+    rng = np.random.default_rng(0)
+    sizes = set()
+    for _ in range(50):
+        canvas, moved = zoom_out_with_boxes(image, boxes, rng)
+        w, h = canvas.size
+        assert 100 <= w <= 100 * ZOOM_OUT_MAX + 1 and 80 <= h <= 80 * ZOOM_OUT_MAX + 1 and moved.image_size == (w, h)
+        x1, y1, x2, y2 = moved.object
+        assert (x2 - x1, y2 - y1) == (20.0, 20.0) and 0 <= x1 and x2 <= w and 0 <= y1 and y2 <= h and moved.subject is None
+        left, top = int(x1 - 10), int(y1 - 20)
+        pixels = np.asarray(canvas)
+        assert (pixels[int(y1):int(y2), int(x1):int(x2)] == [255, 0, 0]).all()  # the box's content came along
+        assert np.array_equal(pixels[top:top + 80, left:left + 100], np.asarray(image))  # the image itself, unscaled
+        sizes.add(w)
+    assert len(sizes) > 10
+
+
 @needs_samples
 def test_flip_mirrors_training_images_and_boxes(tmp_path):
     root = tmp_path / "Data"
@@ -484,6 +512,13 @@ def test_flip_mirrors_training_images_and_boxes(tmp_path):
     assert torch.equal(flipped["points"], plain["points"])
     with pytest.raises(InputError, match="flip"):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, flip=1.5)
+    with pytest.raises(InputError, match="zoom_out"):
+        PiadDataset(root, "Seen", "train", val_fraction=0.0, zoom_out=-0.1)
+    zoomed = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False, zoom_out=1.0)[0]
+    for key in ("obj_box", "sub_box"):  # smaller in the 224 frame
+        x1, y1, x2, y2 = zoomed[key].tolist()
+        p1, q1, p2, q2 = plain[key].tolist()
+        assert x2 - x1 <= p2 - p1 + 1e-4 and y2 - y1 <= q2 - q1 + 1e-4
 
 
 # ------------------------------------------------------------------ bad input

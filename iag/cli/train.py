@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("--trunk-lr-scale", type=float, default=keep, help="the image trunk's learning rate as a multiple of --lr (default: 1)")
     add("--photometric", type=float, default=keep, help="strength of the photo-like colour/blur/noise/JPEG augmentation, 0-2 (default: 0)")
     add("--flip", type=float, default=keep, help="probability of mirroring a training image left to right, boxes too (default: 0)")
+    add("--zoom-out", type=float, default=keep, help="probability of a looser crop: the image placed on a larger, "
+        "blurred copy of itself, boxes moved (default: 0)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk: "
         "then all but the trunk; fresh optimizer and schedule)")
     add("--image-backbone", default=keep, choices=("resnet18", "mobilenet_v3_small", "efficientnet_lite0"), help="image trunk (default: resnet18)")
