@@ -214,11 +214,10 @@ class PiadDataset(Dataset):
         if not (isinstance(photometric, (int, float)) and 0.0 <= photometric <= 2.0):
             raise InputError(f"photometric: {photometric!r}, expected a strength in [0, 2]")
         self.photometric = float(photometric) if split == "train" else 0.0
-        if not (isinstance(flip, (int, float)) and 0.0 <= flip <= 1.0):
-            raise InputError(f"flip: {flip!r}, expected a probability in [0, 1]")
+        for name, chance in (("flip", flip), ("zoom_out", zoom_out)):
+            if not (isinstance(chance, (int, float)) and 0.0 <= chance <= 1.0):
+                raise InputError(f"{name}: {chance!r}, expected a probability in [0, 1]")
         self.flip = float(flip) if split == "train" else 0.0
-        if not (isinstance(zoom_out, (int, float)) and 0.0 <= zoom_out <= 1.0):
-            raise InputError(f"zoom_out: {zoom_out!r}, expected a probability in [0, 1]")
         self.zoom_out = float(zoom_out) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
@@ -688,11 +687,16 @@ def random_crop_keeping_boxes(image: Image.Image, boxes: BoxPair, rng: np.random
     right = int(rng.integers(min(int(np.ceil(ux2)), width), width + 1))
     bottom = int(rng.integers(min(int(np.ceil(uy2)), height), height + 1))
     cropped = image.crop((left, top, right, bottom))
+    return cropped, _shifted(boxes, -left, -top, cropped.size)
+
+
+def _shifted(boxes: BoxPair, dx: float, dy: float, image_size: tuple[int, int]) -> BoxPair:
+    """``boxes`` moved by ``(dx, dy)`` pixels, in an image of ``image_size``."""
 
     def shift(box):
-        return None if box is None else (box[0] - left, box[1] - top, box[2] - left, box[3] - top)
+        return None if box is None else (box[0] + dx, box[1] + dy, box[2] + dx, box[3] + dy)
 
-    return cropped, BoxPair(object=shift(boxes.object), subject=shift(boxes.subject), image_size=cropped.size)
+    return BoxPair(object=shift(boxes.object), subject=shift(boxes.subject), image_size=image_size)
 
 
 def mirror_with_boxes(image: Image.Image, boxes: BoxPair) -> tuple[Image.Image, BoxPair]:
@@ -723,13 +727,10 @@ def zoom_out_with_boxes(image: Image.Image, boxes: BoxPair, rng: np.random.Gener
     left = int(rng.integers(0, canvas_size[0] - width + 1))
     top = int(rng.integers(0, canvas_size[1] - height + 1))
     radius = max(2.0, 0.04 * max(canvas_size))
-    canvas = image.convert("RGB").resize(canvas_size, Image.Resampling.BILINEAR).filter(ImageFilter.GaussianBlur(radius))
-    canvas.paste(image.convert("RGB"), (left, top))
-
-    def shift(box):
-        return None if box is None else (box[0] + left, box[1] + top, box[2] + left, box[3] + top)
-
-    return canvas, BoxPair(object=shift(boxes.object), subject=shift(boxes.subject), image_size=canvas_size)
+    rgb = image.convert("RGB")
+    canvas = rgb.resize(canvas_size, Image.Resampling.BILINEAR).filter(ImageFilter.GaussianBlur(radius))
+    canvas.paste(rgb, (left, top))
+    return canvas, _shifted(boxes, left, top, canvas_size)
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -333,7 +333,6 @@ class _GroupedMlpMax(torch.autograd.Function):
         top = torch.addcmul(beta - mean * gamma * invstd, x_top, gamma * invstd)
         out = top.relu()
         ctx.layers, ctx.shape, ctx.spent = layers, (batch, centres, k), False
-        ctx.eps = [b[3] for b in buffers]
         ctx.save_for_backward(per_point, per_centre, rows, where, top, x_top, *inputs, *(t for s in stats for t in s), *params)
         return out.view(batch, centres, -1)
 
