@@ -7,6 +7,15 @@ activation fewer. Channels-last tensors let oneDNN pick its fastest
 convolutions on a CPU. Values equal the module's own eval forward to float32
 rounding (tested).
 
+For one image on one CPU thread (the explorer's re-grounding), resnet18's 3x3
+stride-1 convolutions on 56x56 and 28x28 maps run as Winograd convolutions
+(NNPACK, which PyTorch's CPU build carries): fewer multiplications than the
+direct form, 1.8-2.3x faster per layer and about 10% on the whole trunk.
+Winograd rounds differently from the direct form (relative 1e-5 of the largest
+output, tested). NNPACK runs on one thread only, so with more threads oneDNN's
+parallel convolutions stay faster and are used; smaller maps and batches of
+several images gain nothing from it (measured) and keep oneDNN too.
+
 The folded weights are computed once and kept while the trunk's parameters and
 statistics stay the same (checked by their identity and version counters, so
 ``load_state_dict``, an optimizer step or ``.to()`` is noticed).
@@ -38,9 +47,46 @@ def _fold(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> tuple[Tensor, Tensor, dict]:
     return weight, bias, args
 
 
-def _conv(x: Tensor, folded: tuple[Tensor, Tensor, dict]) -> Tensor:
-    weight, bias, args = folded
+def _conv(x: Tensor, folded: tuple) -> Tensor:
+    weight, bias, args = folded[:3]
     return F.conv2d(x, weight, bias, **args)
+
+
+_WINOGRAD_MIN_SIZE = 28  # spatial size from which NNPACK's Winograd beats oneDNN at one thread (measured)
+_WINOGRAD: bool | None = None  # whether NNPACK runs here; None until first asked
+
+
+def _winograd_available() -> bool:
+    """Whether NNPACK runs here (its check also initialises it, which its convolution needs first)."""
+    global _WINOGRAD
+    if _WINOGRAD is None:
+        try:
+            _WINOGRAD = bool(torch.backends.nnpack.is_available())
+        except (AttributeError, RuntimeError):
+            _WINOGRAD = False
+    return _WINOGRAD
+
+
+def _with_winograd(folded: tuple[Tensor, Tensor, dict]) -> tuple:
+    """``folded`` plus a contiguous weight for NNPACK when it is a 3x3, stride-1, pad-1 dense convolution."""
+    weight, bias, args = folded
+    eligible = (
+        weight.shape[-2:] == (3, 3) and tuple(args["stride"]) == (1, 1) and tuple(args["padding"]) == (1, 1)
+        and tuple(args["dilation"]) == (1, 1) and args["groups"] == 1
+    )
+    return (weight, bias, args, weight.contiguous() if eligible else None)
+
+
+def _conv_3x3(x: Tensor, folded: tuple, winograd: bool) -> Tensor:
+    """:func:`_conv`, as a Winograd convolution where ``winograd`` and the layer allows it."""
+    dense = folded[3]
+    global _WINOGRAD
+    if winograd and dense is not None and x.shape[0] == 1 and min(x.shape[-2:]) >= _WINOGRAD_MIN_SIZE:
+        try:
+            return torch._nnpack_spatial_convolution(x.contiguous(), dense, folded[1], [1, 1])
+        except RuntimeError:  # NNPACK refused this shape or could not get memory: the direct form, from now on
+            _WINOGRAD = False
+    return _conv(x, folded)
 
 
 class FoldedTrunk:
@@ -59,6 +105,7 @@ class FoldedTrunk:
         self.model = model
         self._key: tuple | None = None
         self._plan: list | None = None
+        self.winograd = True  # Winograd convolutions on one CPU thread where they are faster (module docstring)
 
     @classmethod
     def supports(cls, backbone: str) -> bool:
@@ -94,7 +141,8 @@ class FoldedTrunk:
             for layer in (m.layer1, m.layer2, m.layer3, m.layer4):
                 for block in layer:
                     down = None if block.downsample is None else _fold(block.downsample[0], block.downsample[1])
-                    plan.append((_fold(block.conv1, block.bn1), _fold(block.conv2, block.bn2), down))
+                    first, second = _with_winograd(_fold(block.conv1, block.bn1)), _with_winograd(_fold(block.conv2, block.bn2))
+                    plan.append((first, second, down))
             return plan
         assert isinstance(m, EfficientNetLite0)
         plan = [_fold(m._conv_stem, m._bn0)]
@@ -107,10 +155,14 @@ class FoldedTrunk:
     # -- the forward passes ---------------------------------------------------
 
     def _resnet(self, x: Tensor, plan: list) -> Tensor:
+        winograd = (
+            self.winograd and x.device.type == "cpu" and x.dtype == torch.float32
+            and torch.get_num_threads() == 1 and _winograd_available()
+        )
         x = self.model.maxpool(F.relu_(_conv(x, plan[0])))
         for first, second, down in plan[1:]:
-            out = F.relu_(_conv(x, first))
-            out = _conv(out, second)
+            out = F.relu_(_conv_3x3(x, first, winograd))
+            out = _conv_3x3(out, second, winograd)
             out += x if down is None else _conv(x, down)
             x = F.relu_(out)
         return x

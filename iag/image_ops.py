@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["roi_align"]
+__all__ = ["adaptive_grid", "roi_align", "roi_align_maps"]
 
 
 def roi_align(features: Tensor, rois: Tensor, output_size: tuple[int, int], sampling_ratio: int = -1) -> Tensor:
@@ -43,27 +43,42 @@ def roi_align(features: Tensor, rois: Tensor, output_size: tuple[int, int], samp
     if count == 0:
         return features.new_zeros(0, channels, pooled_h, pooled_w)
     rois = rois.to(features.dtype)
-    batch_index = rois[:, 0].long()
-    start_x, start_y = rois[:, 1], rois[:, 2]
-    roi_w = torch.clamp(rois[:, 3] - start_x, min=1.0)
-    roi_h = torch.clamp(rois[:, 4] - start_y, min=1.0)
-    bin_w, bin_h = roi_w / pooled_w, roi_h / pooled_h
+    boxes = rois[:, 1:]
     if sampling_ratio > 0:
-        grid_h = torch.full((count,), sampling_ratio, dtype=torch.long, device=rois.device)
-        grid_w = grid_h
-        most_h = most_w = int(sampling_ratio)
+        grid_h = grid_w = torch.full((count,), int(sampling_ratio), dtype=torch.long, device=rois.device)
     else:
-        grid_h = torch.ceil(roi_h / pooled_h).long().clamp(min=1)
-        grid_w = torch.ceil(roi_w / pooled_w).long().clamp(min=1)
-        most_h, most_w = int(grid_h.max()), int(grid_w.max())
+        grid_h, grid_w = adaptive_grid(boxes, (pooled_h, pooled_w))
+    return roi_align_maps(features[rois[:, 0].long()], boxes, (pooled_h, pooled_w), grid_h, grid_w)
+
+
+def adaptive_grid(boxes: Tensor, output_size: tuple[int, int]) -> tuple[Tensor, Tensor]:
+    """Samples per bin ``(rows [K], columns [K])`` of ``boxes [K, 4]`` for ``sampling_ratio <= 0``:
+    ``ceil(region side / bins)``, as torchvision takes them."""
+    roi_w = torch.clamp(boxes[:, 2] - boxes[:, 0], min=1.0)
+    roi_h = torch.clamp(boxes[:, 3] - boxes[:, 1], min=1.0)
+    grid_h = torch.ceil(roi_h / output_size[0]).long().clamp(min=1)
+    grid_w = torch.ceil(roi_w / output_size[1]).long().clamp(min=1)
+    return grid_h, grid_w
+
+
+def roi_align_maps(maps: Tensor, boxes: Tensor, output_size: tuple[int, int], grid_h: Tensor, grid_w: Tensor) -> Tensor:
+    """:func:`roi_align` of region ``k`` ``boxes[k]`` (x1, y1, x2, y2) on its own map ``maps[k]`` ``[K, C, H, W]``,
+    with ``grid_h[k] x grid_w[k]`` samples per bin: several kinds of region in one pass."""
+    pooled_h, pooled_w = output_size
+    height, width = maps.shape[-2:]
+    start_x, start_y = boxes[:, 0], boxes[:, 1]
+    roi_w = torch.clamp(boxes[:, 2] - start_x, min=1.0)
+    roi_h = torch.clamp(boxes[:, 3] - start_y, min=1.0)
+    bin_w, bin_h = roi_w / pooled_w, roi_h / pooled_h
+    most_h, most_w = int(grid_h.max()), int(grid_w.max())
 
     # Sample coordinates [K, pooled, most]: bin p, sample s of that bin (masked beyond the region's grid).
     def coordinates(start: Tensor, bin_size: Tensor, grid: Tensor, pooled: int, most: int) -> tuple[Tensor, Tensor]:
-        p = torch.arange(pooled, device=rois.device, dtype=features.dtype)[None, :, None]
-        s = torch.arange(most, device=rois.device, dtype=features.dtype)[None, None, :]
-        g = grid.to(features.dtype)[:, None, None]
+        p = torch.arange(pooled, device=maps.device, dtype=maps.dtype)[None, :, None]
+        s = torch.arange(most, device=maps.device, dtype=maps.dtype)[None, None, :]
+        g = grid.to(maps.dtype)[:, None, None]
         values = start[:, None, None] + p * bin_size[:, None, None] + (s + 0.5) * bin_size[:, None, None] / g
-        valid = torch.arange(most, device=rois.device)[None, None, :] < grid[:, None, None]
+        valid = torch.arange(most, device=maps.device)[None, None, :] < grid[:, None, None]
         return values, valid.expand(-1, pooled, -1)
 
     ys, valid_y = coordinates(start_y, bin_h, grid_h, pooled_h, most_h)  # [K, ph, sh]
@@ -73,10 +88,13 @@ def roi_align(features: Tensor, rois: Tensor, output_size: tuple[int, int], samp
     # interpolation weights per row and per column of the map.
     along_y = _axis_weights(ys, valid_y, height)
     along_x = _axis_weights(xs, valid_x, width)
-    maps = features[batch_index]  # [K, C, H, W]
-    total = along_y[:, None] @ (maps @ along_x.transpose(1, 2)[:, None])  # [K, C, ph, pw]
-    samples = (grid_h * grid_w).clamp(min=1).to(features.dtype)[:, None, None, None]
-    return total / samples
+    # As two batched products over whole maps ([C * H, W] and [ph, H] at a time), not K * C tiny ones.
+    count, channels = maps.shape[:2]
+    columns = torch.bmm(maps.reshape(count, channels * height, width), along_x.transpose(1, 2))  # [K, C * H, pw]
+    columns = columns.view(count, channels, height, pooled_w).transpose(1, 2).reshape(count, height, channels * pooled_w)
+    total = torch.bmm(along_y, columns).view(count, pooled_h, channels, pooled_w)  # [K, ph, C, pw]
+    samples = (grid_h * grid_w).clamp(min=1).to(maps.dtype)[:, None, None, None]
+    return (total / samples).transpose(1, 2).contiguous()  # [K, C, ph, pw]
 
 
 def _axis_weights(coords: Tensor, valid: Tensor, size: int) -> Tensor:

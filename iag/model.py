@@ -8,6 +8,7 @@ knows nothing about files; :mod:`iag.checkpoint` loads and saves weights.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -125,6 +126,10 @@ class PointEncoding:
     neighbours: list[NearestNeighbours]  # 3-NN for fp3 (sa2<-sa3), fp2 (sa1<-sa2), fp1 (raw<-sa1)
     skips: list[Tensor]  # first-layer skip projections of fp3, fp2, fp1
     folded: bool  # made in eval mode (BatchNorm folded)
+    # Eval mode only (else None): F_p after point_proj [B, C, 64], and JRA's common-space projection of it
+    # channels last [B, 64, C]; both depend on the cloud alone, so re-grounding on new boxes skips them.
+    projected: Tensor | None = None
+    common: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -148,21 +153,21 @@ class PointEncoding:
         def ex(t: Tensor) -> Tensor:
             return t.expand(batch, *t.shape[1:])
 
-        return PointEncoding(
-            ex(self.xyz),
-            [(ex(a), ex(b)) for a, b in self.levels],
-            [NearestNeighbours(ex(n.index), ex(n.weight)) for n in self.neighbours],
-            [ex(s) for s in self.skips],
-            self.folded,
-        )
+        return self._map(ex)
 
     def to(self, device: torch.device | str) -> PointEncoding:
+        return self._map(lambda t: t.to(device))
+
+    def _map(self, f: Callable[[Tensor], Tensor]) -> PointEncoding:
+        """This encoding with ``f`` applied to each of its tensors."""
         return PointEncoding(
-            self.xyz.to(device),
-            [(a.to(device), b.to(device)) for a, b in self.levels],
-            [NearestNeighbours(n.index.to(device), n.weight.to(device)) for n in self.neighbours],
-            [s.to(device) for s in self.skips],
+            f(self.xyz),
+            [(f(a), f(b)) for a, b in self.levels],
+            [NearestNeighbours(f(n.index), f(n.weight)) for n in self.neighbours],
+            [f(s) for s in self.skips],
             self.folded,
+            None if self.projected is None else f(self.projected),
+            None if self.common is None else f(self.common),
         )
 
 
@@ -208,7 +213,15 @@ class IAG(nn.Module):
         neighbours = [three_nn(xyz2, xyz3), three_nn(xyz1, xyz2), three_nn(xyz, xyz1)]
         d = self.decoder
         skips = [d.fp3.skip_projection(f2), d.fp2.skip_projection(f1), d.fp1.skip_projection(torch.cat([xyz, xyz], -1))]
-        return PointEncoding(xyz, levels, neighbours, skips, folded=not self.training)
+        encoding = PointEncoding(xyz, levels, neighbours, skips, folded=not self.training)
+        if not self.training:
+            encoding.projected = self._project_points(encoding.features())
+            if self.JRA is not None:
+                encoding.common = self.JRA.common_points(encoding.projected)
+        return encoding
+
+    def _project_points(self, f_p: Tensor) -> Tensor:
+        return self.point_proj(f_p) if self.point_proj is not None else f_p
 
     # -- image branch -------------------------------------------------------
 
@@ -254,11 +267,9 @@ class IAG(nn.Module):
                 raise InputError(f"img: a batch of {images} images cannot pair with {batch} clouds")
             f_i, f_s, f_e = (t.expand(batch, *t.shape[1:]) for t in (f_i, f_s, f_e))
 
-        f_p = encoding.features()
-        if self.point_proj is not None:
-            f_p = self.point_proj(f_p)
+        f_p = encoding.projected if encoding.projected is not None else self._project_points(encoding.features())
         if self.JRA is not None:
-            f_j, phi = self.JRA(f_p, f_i)
+            f_j, phi = self.JRA(f_p, f_i, encoding.common)
         else:
             # Baseline fusion: the two region sequences side by side.
             f_j = torch.cat([f_p, f_i], dim=2).transpose(1, 2)

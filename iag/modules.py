@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from iag.backbones import EfficientNetLite0
 from iag.folded_trunk import FoldedTrunk, fold_batch_norm
 from iag.grouped_mlp import grouped_mlp_max
-from iag.image_ops import roi_align
+from iag.image_ops import adaptive_grid, roi_align_maps
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance, weighted_rows
 
 # ---------------------------------------------------------------------------
@@ -458,13 +458,8 @@ def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_b
     """
     batch, _, height, width = feature_map.shape
     scale = width / image_size
-    rows = torch.arange(batch, dtype=feature_map.dtype, device=feature_map.device)[:, None]
     obj = obj_box.to(feature_map.dtype) * scale
     sub = sub_box.to(feature_map.dtype) * scale
-    obj_rois = torch.cat([rows, obj[:, :2], obj[:, 2:3] + OBJECT_ROI_PAD_CELLS, obj[:, 3:4]], dim=1)
-    sub_rois = torch.cat([rows, sub], dim=1)
-    f_i = roi_align(feature_map, obj_rois, (4, 4), sampling_ratio=4)
-    f_s = roi_align(feature_map, sub_rois, (4, 4), sampling_ratio=4)
 
     # Cells inside a box: rows int(y1*s+0.5):int(y2*s+0.5), columns likewise.
     grid_r = torch.arange(height, device=feature_map.device)
@@ -476,8 +471,21 @@ def region_features(feature_map: Tensor, image_size: int, sub_box: Tensor, obj_b
         inside_c = (grid_c[None] >= edges[:, 0:1]) & (grid_c[None] < edges[:, 2:3])
         inside = inside_r[:, :, None] & inside_c[:, None, :]
         mask = mask.masked_fill(inside[:, None], 0.0)
-    scene_rois = torch.cat([rows, torch.zeros_like(obj[:, :2]), torch.full_like(obj[:, :2], 6.0)], dim=1)
-    f_e = roi_align(feature_map * mask, scene_rois, (4, 4))
+
+    # The three kinds of region in one RoI-Align: the object and the subject with 4x4 samples per bin,
+    # the scene (cells 0..6 of the masked map) with torchvision's adaptive count.
+    obj_roi = torch.stack([obj[:, 0], obj[:, 1], obj[:, 2] + OBJECT_ROI_PAD_CELLS, obj[:, 3]], dim=1)
+    scene = torch.cat([torch.zeros_like(obj[:, :2]), torch.full_like(obj[:, :2], 6.0)], dim=1)
+    scene_h, scene_w = adaptive_grid(scene, (4, 4))
+    fixed = torch.full((2 * batch,), 4, dtype=torch.long, device=feature_map.device)
+    regions = roi_align_maps(
+        torch.cat([feature_map, feature_map, feature_map * mask]),
+        torch.cat([obj_roi, sub, scene]),
+        (4, 4),
+        torch.cat([fixed, scene_h]),
+        torch.cat([fixed, scene_w]),
+    )
+    f_i, f_s, f_e = regions.split(batch)
     return f_i.flatten(2), f_s.flatten(2), f_e.flatten(2)
 
 
@@ -524,11 +532,21 @@ class JointRegionAlignment(nn.Module):
         self.joint_atten = SelfAttention(dim, heads)
         self.scale = 1.0 / math.sqrt(dim)
 
-    def forward(self, f_p: Tensor, f_i: Tensor) -> tuple[Tensor, Tensor]:
-        """``F_p [B, C, 64]``, ``F_i [B, C, 16]`` -> ``(F_j [B, 80, C], phi [B, 64, 16])``."""
+    def common_points(self, f_p: Tensor) -> Tensor:
+        """Eval mode: ``to_common(F_p)`` channels last ``[B, 64, C]``, to pass to :meth:`forward` as ``p_common``."""
+        return _conv_bn_relu_last(self.to_common, f_p.transpose(1, 2))
+
+    def forward(self, f_p: Tensor, f_i: Tensor, p_common: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``F_p [B, C, 64]``, ``F_i [B, C, 16]`` -> ``(F_j [B, 80, C], phi [B, 64, 16])``.
+
+        ``p_common``: :meth:`common_points` of ``f_p`` made beforehand (eval mode only), not recomputed.
+        """
         if self.training:
             p = self.to_common(f_p)  # two calls: each has its own batch statistics
             i = self.to_common(f_i)
+        elif p_common is not None:
+            p = p_common.transpose(1, 2)
+            i = _conv_bn_relu_last(self.to_common, f_i.transpose(1, 2)).transpose(1, 2)
         elif f_p.shape[0] == f_i.shape[0]:
             both = _conv_bn_relu_last(self.to_common, torch.cat([f_p, f_i], dim=2).transpose(1, 2)).transpose(1, 2)
             p, i = both[:, :, : f_p.shape[2]], both[:, :, f_p.shape[2]:]
@@ -646,5 +664,16 @@ class Decoder(nn.Module):
         up = self.fp1(up, neighbours[2], skips[2])  # [B, N, C]
         g_p = f_pa.mean(dim=1)
         logits = self.cls_head(torch.cat([g_p, g_i], dim=1))
-        heatmap = torch.sigmoid(self.out_head(up * g_p[:, None, :])).squeeze(-1)
-        return heatmap, logits
+        return self._heatmap(up, g_p), logits
+
+    def _heatmap(self, up: Tensor, g_p: Tensor) -> Tensor:
+        """``sigmoid(out_head(up * g_p))`` ``[B, N]``; at inference, g_p and the BatchNorm go into the first weight.
+
+        ``W (u * g) = (W diag(g)) u``: one pass over ``up [B, N, C]`` fewer, the same arithmetic reassociated.
+        """
+        if self.training or torch.is_grad_enabled():
+            return torch.sigmoid(self.out_head(up * g_p[:, None, :])).squeeze(-1)
+        first, bn, last = self.out_head[0], self.out_head[2], self.out_head[5]
+        weight, bias = _layer_weights(first, bn, True)
+        hidden = torch.stack([_affine(u, weight * g, bias) for u, g in zip(up, g_p)])
+        return torch.sigmoid(F.linear(F.relu_(hidden), last.weight, last.bias)).squeeze(-1)

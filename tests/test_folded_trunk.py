@@ -105,3 +105,48 @@ def test_pointwise_conv_rows_is_the_matrix_product(rows, cin, cout):
     expected = x.double() @ w.double().t()
     torch.testing.assert_close(got.double(), expected + b.double(), rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(plain.double(), expected, rtol=1e-5, atol=1e-4)
+
+
+@pytest.fixture
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_winograd_convolutions_on_one_thread_equal_the_modules(one_thread):
+    """One image on one thread: layer1/layer2's 3x3 convolutions run as NNPACK Winograd, to float32 rounding."""
+    from iag import folded_trunk
+
+    if not folded_trunk._winograd_available():
+        pytest.skip("this PyTorch build has no NNPACK; the direct convolutions are tested above")
+    encoder = _encoder("resnet18")
+    img = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(4))
+    folded = FoldedTrunk("resnet18", encoder.model)
+    with torch.no_grad():
+        expected = _module_trunk(encoder, img)
+        winograd = folded(img)
+        folded.winograd = False
+        direct = folded(img)
+    scale = expected.abs().max()
+    assert (winograd - expected).abs().max() <= 1e-4 * scale
+    # The Winograd path was taken: it rounds differently from the direct one.
+    assert (winograd - direct).abs().max() > 0
+
+
+def test_winograd_failure_falls_back_to_the_direct_convolution(one_thread, monkeypatch):
+    from iag import folded_trunk
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("NNPACK SpatialConvolution_updateOutput failed")
+
+    encoder = _encoder("resnet18")
+    img = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(5))
+    monkeypatch.setattr(folded_trunk, "_WINOGRAD", True)
+    monkeypatch.setattr(torch, "_nnpack_spatial_convolution", refuse)
+    with torch.no_grad():
+        got = FoldedTrunk("resnet18", encoder.model)(img)
+        expected = _module_trunk(encoder, img)
+    assert (got - expected).abs().max() <= 1e-4 * expected.abs().max()
+    assert folded_trunk._WINOGRAD is False  # not tried again

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torchvision
 
-from iag.image_ops import roi_align
+from iag.image_ops import adaptive_grid, roi_align, roi_align_maps
 
 
 def _regions(generator: torch.Generator, count: int, batch: int, dtype=torch.float64) -> torch.Tensor:
@@ -56,3 +56,20 @@ def test_the_network_module_does_not_import_torchvision():
     code = "import sys, iag.model; assert 'torchvision' not in sys.modules, sorted(m for m in sys.modules if 'vision' in m)"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_regions_on_their_own_maps_with_their_own_sample_counts_equal_separate_calls():
+    """roi_align_maps (object, subject and scene regions in one pass) against torchvision, region by region."""
+    g = torch.Generator().manual_seed(7)
+    maps = torch.randn(4, 8, 7, 7, generator=g, dtype=torch.float64)
+    boxes = torch.tensor([[0.3, 1.0, 5.5, 6.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 6.0, 6.0], [0.0, 0.5, 10.0, 6.5]], dtype=torch.float64)
+    adaptive_h, adaptive_w = adaptive_grid(boxes, (4, 4))
+    assert adaptive_h[2:].tolist() == [2, 2] and adaptive_w[2:].tolist() == [2, 3]  # ceil(side / 4)
+    grid_h = torch.cat([torch.tensor([4, 4]), adaptive_h[2:]])
+    grid_w = torch.cat([torch.tensor([4, 4]), adaptive_w[2:]])
+    got = roi_align_maps(maps, boxes, (4, 4), grid_h, grid_w)
+    for k in range(4):
+        rois = torch.cat([torch.zeros(1, 1, dtype=torch.float64), boxes[k : k + 1]], dim=1)
+        ratio = 4 if k < 2 else -1
+        expected = torchvision.ops.roi_align(maps[k : k + 1], rois, (4, 4), 1.0, ratio, False)
+        torch.testing.assert_close(got[k], expected[0], rtol=1e-12, atol=1e-12)

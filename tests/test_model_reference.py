@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -104,6 +105,24 @@ def compare(reference, fast, inputs, *, one_cloud: bool = False) -> None:
             scale = b.abs().max().item()
             err = (a - b).abs().max().item()
             assert err <= 1e-4 * max(scale, 1.0), f"{label}: {name} max abs difference {err:.3g} (scale {scale:.3g})"
+
+
+def test_a_cloud_encoding_carries_its_cloud_only_projections_and_forward_uses_them(models):
+    """Eval mode: F_p's projection into JRA's common space is made with the cloud, not per box change."""
+    _, fast = models
+    img, xyz, sub, obj = ref.random_inputs(seed=23, batch=1)
+    with torch.no_grad():
+        encoding = fast.encode_points(xyz)
+        expected = fast.JRA.common_points(encoding.features())
+        assert encoding.common is not None and torch.equal(encoding.common, expected)
+        cached = fast(img, encoding, sub, obj)
+        encoding.common = encoding.common * 0.5  # a different cached projection must change the result
+        changed = fast(img, encoding, sub, obj)
+    assert not torch.allclose(changed.heatmap, cached.heatmap)
+    training = copy.deepcopy(fast).train()  # a copy: training mode moves the BatchNorm statistics
+    with torch.no_grad():
+        trained = training.encode_points(xyz.expand(2, -1, -1))  # batch statistics: nothing is kept
+    assert trained.projected is None and trained.common is None
 
 
 @pytest.mark.slow
