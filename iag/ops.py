@@ -135,6 +135,8 @@ def _farthest_point_sample_numpy(xyz: np.ndarray, n: int) -> np.ndarray:
     like the torch version.
     """
     batch, num, _ = xyz.shape
+    if batch == 1:
+        return _farthest_point_sample_one(xyz[0], n)[None]
     out = np.zeros((batch, n), dtype=np.int64)
     rows = np.arange(batch)
     coords = np.ascontiguousarray(xyz.transpose(0, 2, 1))  # [B, 3, N]
@@ -152,6 +154,28 @@ def _farthest_point_sample_numpy(xyz: np.ndarray, n: int) -> np.ndarray:
         np.add(d, t[:, 2], out=d)
         np.minimum(dist, d, out=dist)
         current = np.argmax(dist, axis=1)  # first maximal index on ties
+    return out
+
+
+def _farthest_point_sample_one(xyz: np.ndarray, n: int) -> np.ndarray:
+    """:func:`_farthest_point_sample_numpy` of one cloud ``[N, 3]``: the same arithmetic with plain slices
+    for the current centre, not an index array (a third faster: the loop is all per-call overhead)."""
+    coords = np.ascontiguousarray(xyz.T)  # [3, N]
+    dist = np.full(xyz.shape[0], np.inf, dtype=xyz.dtype)
+    t = np.empty_like(coords)
+    d = np.empty_like(dist)
+    out = np.zeros(n, dtype=np.int64)
+    current = 0
+    for i in range(n):
+        out[i] = current
+        if i == n - 1:
+            break
+        np.subtract(coords, coords[:, current : current + 1], out=t)
+        np.multiply(t, t, out=t)
+        np.add(t[0], t[1], out=d)
+        np.add(d, t[2], out=d)
+        np.minimum(dist, d, out=dist)
+        current = int(dist.argmax())  # first maximal index on ties
     return out
 
 

@@ -94,6 +94,8 @@ def test_fps_matches_slow_on_random_clouds(device, seed, n_points, n):
     slow = np.stack([ref.farthest_point_sample_slow(c, n) for c in clouds])
     assert_same_indices(fast, slow)
     assert (slow[:, 0] == 0).all()
+    for b in range(2):  # one cloud alone takes its own path on a CPU
+        assert_same_indices(ops.farthest_point_sample(torch.from_numpy(clouds[b : b + 1]).to(device), n), slow[b : b + 1])
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -103,6 +105,8 @@ def test_fps_matches_slow_on_grid_ties(device, seed):
     for n in (10, 64, 125):
         fast = ops.farthest_point_sample(torch.from_numpy(clouds).to(device), n)
         assert_same_indices(fast, np.stack([ref.farthest_point_sample_slow(c, n) for c in clouds]))
+        one = ops.farthest_point_sample(torch.from_numpy(clouds[1:]).to(device), n)
+        assert_same_indices(one, ref.farthest_point_sample_slow(clouds[1], n)[None])
 
 
 @pytest.mark.parametrize("device", DEVICES)

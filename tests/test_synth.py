@@ -209,6 +209,34 @@ def test_photo_like_render_keeps_geometry_and_boxes_and_changes_only_the_look(na
     assert wall.size == (300, 200) and np.asarray(wall).std() > 5  # a photograph, not a flat colour
 
 
+@pytest.mark.parametrize("name, affordance", [("Bag", "lift"), ("Chair", "sit")])
+def test_textures_change_only_the_objects_colours(name, affordance):
+    """A textured render is the untextured one (same scene, camera, boxes) with a photograph's grain on the object."""
+    from iag.synth.images import _photo_texture
+
+    def render(textures):
+        return render_interaction(make_object(name, np.random.default_rng(7)), affordance, np.random.default_rng(7),
+                                  photo_like=True, textures=textures)
+
+    plain, textured = render(None), render(np.random.default_rng(1))
+    assert plain[1:] == textured[1:]  # the boxes
+    a, b = np.asarray(plain[0], dtype=np.int16), np.asarray(textured[0], dtype=np.int16)
+    changed = np.abs(a - b).max(axis=2) > 0
+    assert changed.sum() > 200  # the object's surface
+    x1, y1, x2, y2 = textured[2]
+    margin = 3  # the final half-pixel blur spreads an edge by a pixel or two
+    outside = changed.copy()
+    outside[max(0, int(y1) - margin) : int(y2) + margin, max(0, int(x1) - margin) : int(x2) + margin] = False
+    assert not outside.any()
+    # A texture: colours in range, varying over the surface, the same at the same place.
+    texture = _photo_texture((0.6, 0.3, 0.2), np.random.default_rng(3))
+    local = np.random.default_rng(4).random((5000, 3))
+    colours = texture(local)
+    assert colours.shape == (5000, 3) and colours.min() >= 0 and colours.max() <= 1
+    assert colours.std(axis=0).max() > 0.02
+    assert np.allclose(texture(local), colours)  # a fixed surface pattern, not noise
+
+
 def test_the_background_photos_are_bundled_with_their_licences():
     from iag.synth.images import _BACKGROUND_DIR, _background_photos
 
@@ -325,7 +353,7 @@ def _stub_make(fail_after: int | None = None):
     calls = []
 
     def make(task):
-        root, _, item, _photo_like = task
+        root, _, item, _photo_like, _textured = task
         calls.append(item)
         if fail_after is not None and len(calls) > fail_after:
             raise OSError(errno.ENOSPC, "No space left on device")
@@ -491,6 +519,16 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
     assert json.loads((photo / "synth_config.json").read_text())["photo_like"] == 0.5
     with pytest.raises(InputError, match="photo_like"):
         generate_dataset(tmp_path / "bad", scale="tiny", photo_like=1.5, progress=False)
+    # Textures on every photo-like image: those images change, nothing else does, and no box moves.
+    textured = generate_dataset(tmp_path / "textured", scale="tiny", seed=0, progress=False, photo_like=0.5, textured=1.0)
+    textured_images = files(textured, "*.jpg")
+    photo_like = {k for k, v in plain_images.items() if photo_images[k] != v}
+    assert {k for k, v in photo_images.items() if textured_images[k] != v} == photo_like
+    assert files(textured, "*.json") == {k: v for k, v in files(photo, "*.json").items() if k != "synth_config.json"} | {
+        "synth_config.json": (textured / "synth_config.json").read_bytes()}
+    assert json.loads((textured / "synth_config.json").read_text())["textured"] == 1.0
+    with pytest.raises(InputError, match="textured"):
+        generate_dataset(tmp_path / "bad", scale="tiny", textured=-0.1, progress=False)
 
 
 @pytest.mark.slow

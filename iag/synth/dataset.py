@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 
 GENERATOR_VERSION = "1.0"
 _PHOTO_STREAM = 0x9E0
+_TEXTURE_STREAM = 0x7E7
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -253,16 +254,20 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share = task
+    root, seed, item, photo_share, textured_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
     if item.kind in (_KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE):
         # Its own stream decides the look, so that plain renders are those of a plain dataset.
         photo_like = photo_share > 0 and np.random.default_rng([seed, *item.key, _PHOTO_STREAM]).random() < photo_share
-        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like)
+        textures = None
+        if photo_like and textured_share > 0:
+            textures = np.random.default_rng([seed, *item.key, _TEXTURE_STREAM])
+            textures = textures if textures.random() < textured_share else None
+        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -286,7 +291,7 @@ def _pool_context():
 
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
-                     *, workers: int | None = None, photo_like: float = 0.0) -> Path:
+                     *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -302,6 +307,10 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             :func:`~iag.synth.images.render_interaction`), drawn per image. The
             other images, the clouds and the lists are those of a dataset with 0,
             the files of earlier versions for the same seed.
+        textured: the share (0 to 1) of the photo-like images whose object's
+            painted parts wear the grain of a bundled photograph, drawn per
+            image from its own stream: with 0, the files of a dataset made
+            without it.
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.
@@ -312,8 +321,9 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
-    if isinstance(photo_like, bool) or not isinstance(photo_like, (int, float)) or not 0.0 <= photo_like <= 1.0:
-        raise InputError(f"photo_like {photo_like!r}: expected a share between 0 and 1")
+    for name, share in (("photo_like", photo_like), ("textured", textured)):
+        if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
+            raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed {seed!r}: expected a non-negative integer")
     out = Path(out)
@@ -323,7 +333,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     workers = max(1, min(int(workers), len(items)))
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        tasks = [(str(tmp), int(seed), item, float(photo_like)) for item in items]
+        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured)) for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
             if workers == 1 or len(tasks) < 16:
@@ -350,6 +360,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "scale": scale,
             "seed": int(seed),
             "photo_like": float(photo_like),
+            "textured": float(textured),
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

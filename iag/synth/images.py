@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import colorsys
 import math
+from collections.abc import Callable, Sequence
 from functools import lru_cache
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from iag.synth.objects import SynthObject
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
 
-__all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR", "SKIN_TONES", "PHOTO_BACKGROUND_SHARE"]
+__all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR", "SKIN_TONES", "PHOTO_BACKGROUND_SHARE", "TEXTURED_MATERIALS"]
 
 IMAGE_SIDES = (256, 400)  # each side of an image is drawn from this range (pixels)
 SKIN_COLOUR = (0.88, 0.66, 0.52)
@@ -33,6 +34,8 @@ SKIN_COLOUR = (0.88, 0.66, 0.52)
 # dress the figure, and paint the wall with a photograph this share of the time.
 SKIN_TONES = ((0.96, 0.80, 0.69), (0.88, 0.66, 0.52), (0.73, 0.52, 0.38), (0.55, 0.37, 0.25), (0.36, 0.23, 0.15))
 PHOTO_BACKGROUND_SHARE = 0.6
+# Object materials that a textured photo-like render covers with a photograph's grain (not metal, screens, liquids).
+TEXTURED_MATERIALS = frozenset({"main", "accent", "fabric", "board", "white", "dark"})
 _BACKGROUND_DIR = Path(__file__).with_name("backgrounds")
 _MIN_PIXELS = {OBJECT: 500, SUBJECT: 120}
 _ATTEMPTS = 8
@@ -119,12 +122,14 @@ def _dress(rng: np.random.Generator) -> dict:
     return {"skin": skin, "top": top, "sleeve": top if rng.random() < 0.7 else skin, "bottoms": bottoms, "shoes": shoes}
 
 
-def _items(scene: Scene, palette: dict, rng: np.random.Generator) -> list[RenderItem]:
+def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.random.Generator | None = None) -> list[RenderItem]:
     out = []
     for layer, prims in ((OBJECT, scene.obj), (SUBJECT, scene.subject.primitives), (PROP, scene.props)):
         for p in prims:
             if layer != SUBJECT:
                 colour = _colour_of(p, palette, rng)
+                if textures is not None and layer == OBJECT and p.material in TEXTURED_MATERIALS and not callable(colour):
+                    colour = _photo_texture(colour, textures)
             else:  # clothes are skin-coloured unless the palette dresses the figure (see _dress)
                 colour = palette.get(p.material, palette["skin"])
             shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
@@ -172,6 +177,32 @@ def _rays(camera: Camera) -> np.ndarray:
 def _background_photos() -> tuple[np.ndarray, ...]:
     """The bundled photographs (see ``backgrounds/LICENSES.md``) as ``[H, W, 3]`` uint8 arrays."""
     return tuple(np.asarray(Image.open(p).convert("RGB")) for p in sorted(_BACKGROUND_DIR.glob("*.jpg")))
+
+
+def _photo_texture(colour: Sequence[float], rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+    """A surface colour ``local [n, 3] -> [n, 3]``: ``colour`` with the grain of a patch of a bundled photograph.
+
+    The patch's luminance modulates ``colour`` (wood, weave, gravel, print) and some of its own colour shows
+    through; it repeats 1-4 times across the part's local coordinates.
+    """
+    photos = _background_photos()
+    photo = photos[int(rng.integers(len(photos)))]
+    ph, pw = photo.shape[:2]
+    side = int(rng.integers(24, max(25, min(ph, pw) // 2)))
+    y0, x0 = int(rng.integers(ph - side + 1)), int(rng.integers(pw - side + 1))
+    patch = photo[y0 : y0 + side, x0 : x0 + side].astype(np.float64) / 255.0
+    lum = patch.mean(axis=2, keepdims=True)
+    detail = np.clip(1.0 + rng.uniform(0.6, 1.4) * (lum - lum.mean()) / max(float(lum.std()), 0.05) * 0.25, 0.3, 1.7)
+    show = rng.uniform(0.0, 0.45)  # how much of the photograph's own colour shows
+    texel = (1.0 - show) * np.asarray(colour, dtype=np.float64) * detail + show * patch
+    repeats = rng.uniform(1.0, 4.0, 2)
+
+    def texture(local: np.ndarray) -> np.ndarray:
+        u = ((local[:, 0] + local[:, 2]) * repeats[0]) % 1.0
+        v = (local[:, 1] * repeats[1]) % 1.0
+        return np.clip(texel[(v * side).astype(np.int64) % side, (u * side).astype(np.int64) % side], 0.0, 1.0)
+
+    return texture
 
 
 def _photo_wall(width: int, height: int, rng: np.random.Generator) -> Image.Image:
@@ -281,7 +312,8 @@ def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
 
 
 def render_interaction(
-    obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False
+    obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
+    textures: np.random.Generator | None = None,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -294,6 +326,11 @@ def render_interaction(
             and a photograph (``backgrounds/``) behind the scene in
             :data:`PHOTO_BACKGROUND_SHARE` of the images. Off, the output is
             exactly that of earlier versions for the same ``rng``.
+        textures: with ``photo_like``, the object's painted parts (materials
+            :data:`TEXTURED_MATERIALS`) wear patches of the bundled photographs
+            drawn from this generator. It is separate from ``rng``, so the scene,
+            camera, boxes and everything but the object's colours are those of
+            the same render without it.
 
     Returns:
         ``(image, subject_box, object_box)``: an RGB image with sides in
@@ -312,7 +349,7 @@ def render_interaction(
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
-    items = _items(scene, palette, rng)
+    items = _items(scene, palette, rng, textures if photo_like else None)
     coarse = sample_surface(scene.obj, 400, rng).points
     frame_points = [coarse, scene.subject.frame]
     framed_props = [p for p in scene.props if p.part != "setting"]
