@@ -237,6 +237,52 @@ def test_textures_change_only_the_objects_colours(name, affordance):
     assert np.allclose(texture(local), colours)  # a fixed surface pattern, not noise
 
 
+def test_a_body_joins_the_arm_at_its_shoulder_clear_of_the_object():
+    from iag.synth.geometry import sample_surface
+    from iag.synth.scenes import build_scene
+    from iag.synth.subjects import figure, with_body
+
+    obj = make_object("Bag", np.random.default_rng(0))
+    scene = build_scene(obj, "lift", np.random.default_rng(0))
+    assert len(scene.subject.shoulders) == 1  # one hand and its arm
+    points = sample_surface(scene.obj, 300, np.random.default_rng(1)).points
+    joined, body = with_body(scene.subject, points, np.random.default_rng(2), ground=scene.ground)
+    assert joined.primitives[: len(scene.subject.primitives)] == scene.subject.primitives
+    assert len(joined.primitives) == len(scene.subject.primitives) + len(body.primitives)
+    # The torso (the body's first primitive) sits where a figure's torso sits for a shoulder at the arm's end:
+    # 0.19 m beside it and 0.19 m below it (shoulders at 0.46 m up the spine, the torso's centre at 0.27 m).
+    shoulder = scene.subject.shoulders[0]
+    torso = np.asarray(body.primitives[0].translation)
+    assert abs(np.linalg.norm(torso - shoulder) - np.hypot(0.19, 0.19)) < 1e-9
+    assert abs((shoulder - torso)[1] - 0.19) < 1e-9
+    assert np.linalg.norm(points - torso, axis=1).min() > 0.2  # clear of the bag
+    # The arm on the hand's side is the hand's own: the body builds only the free arm (4 primitives fewer).
+    both_arms = figure(body.frame[1], (1.0, 0.0, 0.0))
+    assert len(body.primitives) == len(both_arms.primitives) - 4
+    # Refused: a figure (no arm of its own to join), and a torso through the object.
+    assert with_body(figure((0, 1, 0), (0, 0, 1)), points, np.random.default_rng(3), ground=None) is None
+    # An object all around the shoulder, where every side's torso would stand.
+    angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    around = shoulder + np.stack([0.19 * np.cos(angles), np.full(64, -0.19), 0.19 * np.sin(angles)], axis=1)
+    assert with_body(scene.subject, around, np.random.default_rng(2), ground=scene.ground) is None
+
+
+def test_a_render_with_a_body_widens_the_subject_box_to_the_person():
+    def render(bodies):
+        return render_interaction(make_object("Bag", np.random.default_rng(11)), "lift", np.random.default_rng(11),
+                                  photo_like=True, bodies=bodies)
+
+    def area(box):
+        return (box[2] - box[0]) * (box[3] - box[1])
+
+    plain, with_body = render(None), render(np.random.default_rng(0))
+    w, h = with_body[0].size
+    assert 0 <= with_body[1][0] < with_body[1][2] <= w and 0 <= with_body[1][1] < with_body[1][3] <= h
+    # The subject box covers the person, not just a hand and forearm: more of the picture than the object's.
+    assert area(with_body[1]) / (w * h) > 1.5 * area(plain[1]) / (plain[0].size[0] * plain[0].size[1])
+    assert gap(with_body[1], with_body[2]) <= 2.0  # still in contact
+
+
 def test_the_background_photos_are_bundled_with_their_licences():
     from iag.synth.images import _BACKGROUND_DIR, _background_photos
 
@@ -353,7 +399,7 @@ def _stub_make(fail_after: int | None = None):
     calls = []
 
     def make(task):
-        root, _, item, _photo_like, _textured = task
+        root, _, item, _photo_like, _textured, _bodies = task
         calls.append(item)
         if fail_after is not None and len(calls) > fail_after:
             raise OSError(errno.ENOSPC, "No space left on device")
@@ -529,6 +575,14 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
     assert json.loads((textured / "synth_config.json").read_text())["textured"] == 1.0
     with pytest.raises(InputError, match="textured"):
         generate_dataset(tmp_path / "bad", scale="tiny", textured=-0.1, progress=False)
+    # Bodies likewise change only photo-like images (those whose subject is hands), and the clouds and lists not at all.
+    bodies = generate_dataset(tmp_path / "bodies", scale="tiny", seed=0, progress=False, photo_like=0.5, bodies=1.0)
+    body_images = files(bodies, "*.jpg")
+    assert files(bodies, "*.txt") == files(tiny, "*.txt")
+    assert set() < {k for k, v in photo_images.items() if body_images[k] != v} <= photo_like
+    assert json.loads((bodies / "synth_config.json").read_text())["bodies"] == 1.0
+    with pytest.raises(InputError, match="bodies"):
+        generate_dataset(tmp_path / "bad", scale="tiny", bodies=2, progress=False)
 
 
 @pytest.mark.slow

@@ -54,6 +54,7 @@ log = logging.getLogger(__name__)
 GENERATOR_VERSION = "1.0"
 _PHOTO_STREAM = 0x9E0
 _TEXTURE_STREAM = 0x7E7
+_BODY_STREAM = 0xB0D
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -254,20 +255,19 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float, float, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share, textured_share = task
+    root, seed, item, photo_share, textured_share, body_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
     if item.kind in (_KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE):
         # Its own stream decides the look, so that plain renders are those of a plain dataset.
         photo_like = photo_share > 0 and np.random.default_rng([seed, *item.key, _PHOTO_STREAM]).random() < photo_share
-        textures = None
-        if photo_like and textured_share > 0:
-            textures = np.random.default_rng([seed, *item.key, _TEXTURE_STREAM])
-            textures = textures if textures.random() < textured_share else None
-        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures)
+        textures = _stream_if(photo_like, textured_share, [seed, *item.key, _TEXTURE_STREAM])
+        bodies = _stream_if(photo_like, body_share, [seed, *item.key, _BODY_STREAM])
+        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures,
+                                                 bodies=bodies)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -284,6 +284,14 @@ def _make(task: tuple[str, int, _Item, float, float]) -> tuple[int, int]:
     return 0, len(item.dests)
 
 
+def _stream_if(photo_like: bool, share: float, key: list[int]) -> np.random.Generator | None:
+    """A photo-like image's own random stream for one extra (textures, a body), with probability ``share``."""
+    if not photo_like or share <= 0:
+        return None
+    stream = np.random.default_rng(key)
+    return stream if stream.random() < share else None
+
+
 def _pool_context():
     # The work is numpy and PIL only; forking spares every worker re-importing the package (and torch).
     methods = multiprocessing.get_all_start_methods()
@@ -291,7 +299,8 @@ def _pool_context():
 
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
-                     *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0) -> Path:
+                     *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0,
+                     bodies: float = 0.0) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -311,6 +320,9 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             painted parts wear the grain of a bundled photograph, drawn per
             image from its own stream: with 0, the files of a dataset made
             without it.
+        bodies: likewise, the share of the photo-like images whose subject,
+            when it is hands and arms only, gets the rest of a standing person
+            behind it (the subject box grows to cover it).
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.
@@ -321,7 +333,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
-    for name, share in (("photo_like", photo_like), ("textured", textured)):
+    for name, share in (("photo_like", photo_like), ("textured", textured), ("bodies", bodies)):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
             raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -333,7 +345,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     workers = max(1, min(int(workers), len(items)))
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured)) for item in items]
+        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies)) for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
             if workers == 1 or len(tasks) < 16:
@@ -361,6 +373,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "seed": int(seed),
             "photo_like": float(photo_like),
             "textured": float(textured),
+            "bodies": float(bodies),
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

@@ -11,6 +11,7 @@ boxes from the pixels each one covers.
 from __future__ import annotations
 
 import colorsys
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from functools import lru_cache
@@ -25,6 +26,7 @@ from iag.synth.geometry import Primitive, apply_rotation, sample_surface
 from iag.synth.objects import SynthObject
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
+from iag.synth.subjects import with_body
 
 __all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR", "SKIN_TONES", "PHOTO_BACKGROUND_SHARE", "TEXTURED_MATERIALS"]
 
@@ -36,6 +38,8 @@ SKIN_TONES = ((0.96, 0.80, 0.69), (0.88, 0.66, 0.52), (0.73, 0.52, 0.38), (0.55,
 PHOTO_BACKGROUND_SHARE = 0.6
 # Object materials that a textured photo-like render covers with a photograph's grain (not metal, screens, liquids).
 TEXTURED_MATERIALS = frozenset({"main", "accent", "fabric", "board", "white", "dark"})
+# A render with a body behind the hands frames the whole person this share of the time (else the view of the hands).
+WHOLE_BODY_SHARE = 0.35
 _BACKGROUND_DIR = Path(__file__).with_name("backgrounds")
 _MIN_PIXELS = {OBJECT: 500, SUBJECT: 120}
 _ATTEMPTS = 8
@@ -122,7 +126,11 @@ def _dress(rng: np.random.Generator) -> dict:
     return {"skin": skin, "top": top, "sleeve": top if rng.random() < 0.7 else skin, "bottoms": bottoms, "shoes": shoes}
 
 
-def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.random.Generator | None = None) -> list[RenderItem]:
+def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.random.Generator | None = None,
+           cut: tuple[set[int], float] | None = None, body: set[int] | None = None,
+           body_rng: np.random.Generator | None = None) -> list[RenderItem]:
+    """Render items of the scene. ``cut``: (ids of primitives, height) drawn only above that height;
+    ``body``: ids of primitives whose probes come from ``body_rng`` (so that ``rng`` draws what it would without them)."""
     out = []
     for layer, prims in ((OBJECT, scene.obj), (SUBJECT, scene.subject.primitives), (PROP, scene.props)):
         for p in prims:
@@ -133,8 +141,9 @@ def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.r
             else:  # clothes are skin-coloured unless the palette dresses the figure (see _dress)
                 colour = palette.get(p.material, palette["skin"])
             shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
+            above = cut[1] if cut is not None and id(p) in cut[0] else None
             out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"])),
-                                  probe=p.sample(48, rng)[0]))
+                                  probe=p.sample(48, body_rng if body is not None and id(p) in body else rng)[0], above=above))
     return out
 
 
@@ -313,7 +322,7 @@ def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
 
 def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
-    textures: np.random.Generator | None = None,
+    textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -331,6 +340,12 @@ def render_interaction(
             drawn from this generator. It is separate from ``rng``, so the scene,
             camera, boxes and everything but the object's colours are those of
             the same render without it.
+        bodies: with ``photo_like``, a subject that is only hands and arms
+            gets the rest of a standing person behind it
+            (:func:`~iag.synth.subjects.with_body`), drawn from this
+            generator; :data:`WHOLE_BODY_SHARE` of the time the whole person
+            is framed, else only what falls in the picture around the hand. The subject box then
+            covers the person's visible body, as PIAD's boxes do.
 
     Returns:
         ``(image, subject_box, object_box)``: an RGB image with sides in
@@ -346,12 +361,21 @@ def render_interaction(
             f"{obj.class_name} does not afford {affordance!r}, expected one of {', '.join(OBJECT_AFFORDANCES[obj.class_name])}"
         )
     scene = build_scene(obj, affordance, rng)
+    body_frame, cut, body = None, None, None
+    if photo_like and bodies is not None:
+        joined = with_body(scene.subject, sample_surface(scene.obj, 300, bodies).points, bodies, ground=scene.ground)
+        if joined is not None:
+            scene = dataclasses.replace(scene, subject=joined[0])
+            body_frame = joined[1].frame if bodies.random() < WHOLE_BODY_SHARE else None
+            body = {id(p) for p in joined[1].primitives}
+            if scene.ground is not None:
+                cut = (body, scene.ground)
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
-    items = _items(scene, palette, rng, textures if photo_like else None)
+    items = _items(scene, palette, rng, textures if photo_like else None, cut, body, bodies)
     coarse = sample_surface(scene.obj, 400, rng).points
-    frame_points = [coarse, scene.subject.frame]
+    frame_points = [coarse, scene.subject.frame] + ([body_frame] if body_frame is not None else [])
     framed_props = [p for p in scene.props if p.part != "setting"]
     if framed_props:
         frame_points.append(sample_surface(framed_props, 200, rng).points)

@@ -93,7 +93,9 @@ class RenderItem:
 
     ``colour`` is an RGB triple in ``[0, 1]``, or a function of the
     samples' local coordinates ``[n, 3]`` returning ``[n, 3]`` colours
-    (a lit screen). ``shine`` adds a specular highlight.
+    (a lit screen). ``shine`` adds a specular highlight. ``above``: only
+    the part of the surface at or above this height is drawn (a person
+    standing behind a table, cut where the table top hides them).
     """
 
     primitive: Primitive
@@ -102,6 +104,7 @@ class RenderItem:
     shine: float = 0.0
     emissive: bool = False
     probe: np.ndarray | None = None  # [k, 3] a few surface points, to size the sampling per view
+    above: float | None = None
 
 
 def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Generator, *,
@@ -130,6 +133,9 @@ def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Gen
         if count <= 0:
             continue
         xyz, normals, local = prim.sample(max(count, 4), rng)
+        if item.above is not None:
+            kept = xyz[:, 1] >= item.above
+            xyz, normals, local = xyz[kept], normals[kept], local[kept]
         to_cam = camera.position - xyz
         facing = np.einsum("ij,ij->i", normals, to_cam)
         if prim.closed:  # the far side of a solid is hidden by its near side

@@ -20,7 +20,7 @@ import numpy as np
 
 from iag.synth.geometry import Capsule, Ellipsoid, Primitive, Revolve, capsule, frame_with_y
 
-__all__ = ["Subject", "hand", "grip_hand", "press_hand", "push_hand", "pinch_hand", "figure", "two_link"]
+__all__ = ["Subject", "hand", "grip_hand", "press_hand", "push_hand", "pinch_hand", "figure", "two_link", "with_body"]
 
 SKIN = "skin"
 # Clothing: coloured like skin unless the renderer dresses the figure (photo-like renders).
@@ -34,21 +34,27 @@ _KNUCKLE_AHEAD = 0.044  # knuckles in front of the palm centre, along the finger
 
 @dataclasses.dataclass
 class Subject:
-    """Primitives of a subject, ``frame [k, 3]``: points to keep in the picture, and
+    """Primitives of a subject, ``frame [k, 3]``: points to keep in the picture,
     ``arms [m, 3]``: the directions its forearms run from the wrist (a camera
-    looking down an arm would see little but the arm)."""
+    looking down an arm would see little but the arm), and for a hand with its
+    arm, where the arm ends: ``shoulders [m, 3]`` and ``sides [m]`` (+1 a right
+    arm, -1 a left one), so that :func:`with_body` can put a person behind it."""
 
     primitives: list[Primitive]
     frame: np.ndarray
     arms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    shoulders: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    sides: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     def __add__(self, other: Subject) -> Subject:
         return Subject(self.primitives + other.primitives, np.concatenate([self.frame, other.frame]),
-                       np.concatenate([self.arms, other.arms]))
+                       np.concatenate([self.arms, other.arms]), np.concatenate([self.shoulders, other.shoulders]),
+                       np.concatenate([self.sides, other.sides]))
 
     def moved(self, rotation: np.ndarray, translation: Sequence[float] = (0.0, 0.0, 0.0)) -> Subject:
         t = np.asarray(translation, dtype=np.float64)
-        return Subject([p.moved(rotation, t) for p in self.primitives], self.frame @ rotation.T + t, self.arms @ rotation.T)
+        return Subject([p.moved(rotation, t) for p in self.primitives], self.frame @ rotation.T + t, self.arms @ rotation.T,
+                       self.shoulders @ rotation.T + t, self.sides)
 
 
 def _unit(v) -> np.ndarray:
@@ -61,10 +67,10 @@ def _limb(a, b, radius: float, material: str = SKIN) -> Capsule:
 
 
 def _arm(wrist: np.ndarray, arm_dir: np.ndarray, *, forearm: float = 0.26, upper: float = 0.29,
-         bend: np.ndarray | None = None) -> tuple[list[Primitive], np.ndarray]:
+         bend: np.ndarray | None = None) -> tuple[list[Primitive], np.ndarray, np.ndarray]:
     """Forearm from ``wrist`` along ``arm_dir`` and an upper arm beyond the elbow.
 
-    Returns the primitives and the elbow position.
+    Returns the primitives and the elbow and shoulder positions.
     """
     d = _unit(arm_dir)
     elbow = wrist + d * forearm
@@ -76,8 +82,9 @@ def _arm(wrist: np.ndarray, arm_dir: np.ndarray, *, forearm: float = 0.26, upper
         Ellipsoid(radii=(0.037, 0.037, 0.037), translation=elbow, part="subject", material=SKIN),
     ]
     up_dir = d if bend is None else _unit(d + bend)
-    prims.append(_limb(elbow, elbow + up_dir * upper, 0.041, SLEEVE))
-    return prims, elbow
+    shoulder = elbow + up_dir * upper
+    prims.append(_limb(elbow, shoulder, 0.041, SLEEVE))
+    return prims, elbow, shoulder
 
 
 def hand(palm: Sequence[float], fingers: Sequence[float], palm_normal: Sequence[float], *, left: bool = False,
@@ -127,11 +134,11 @@ def hand(palm: Sequence[float], fingers: Sequence[float], palm_normal: Sequence[
     prims += [_limb(base, mid, 0.0115), _limb(mid, tip, 0.0105)]
     wrist = palm - f * 0.05
     prims.append(Ellipsoid(radii=(0.034, 0.03, 0.02), rotation=rot, translation=wrist, part="subject", material=SKIN))
-    arm, elbow = _arm(wrist, -f if arm_dir is None else np.asarray(arm_dir, dtype=np.float64), forearm=forearm, upper=upper_arm,
+    arm, elbow, shoulder = _arm(wrist, -f if arm_dir is None else np.asarray(arm_dir, dtype=np.float64), forearm=forearm, upper=upper_arm,
                       bend=None if arm_bend is None else np.asarray(arm_bend, dtype=np.float64))
     prims += arm
     frame = np.array([palm, wrist, tip, *tips, wrist + (elbow - wrist) * 0.2])
-    return Subject(prims, frame, _unit(elbow - wrist)[None])
+    return Subject(prims, frame, _unit(elbow - wrist)[None], shoulder[None], np.array([-1.0 if left else 1.0]))
 
 
 def grip_hand(bar: Sequence[float], axis: Sequence[float], approach: Sequence[float], radius: float, *,
@@ -284,7 +291,7 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
            lean: float = 0.0, scale: float = 1.0, hands: Sequence[np.ndarray | None] = (None, None),
            hand_normals: Sequence[np.ndarray | None] = (None, None), feet: Sequence[np.ndarray | None] = (None, None),
            elbow_bend: Sequence[float] | None = None, knee_bend: Sequence[float] | None = None,
-           head_turn: Sequence[float] | None = None) -> Subject:
+           head_turn: Sequence[float] | None = None, arms: Sequence[bool] = (True, True), legs: bool = True) -> Subject:
     """A mannequin-like human figure.
 
     Args:
@@ -296,6 +303,8 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
         feet: targets for the ankles (None: below the hips on the ground).
         elbow_bend / knee_bend: which way elbows and knees point.
         head_turn: a direction for the face (default ``forward``).
+        arms: per side (left, right), whether to build that arm (a hand
+            built on its own may take its place). legs: whether to build the legs.
     """
     s = scale
     p = np.asarray(pelvis, dtype=np.float64)
@@ -320,6 +329,8 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
     frame = [head + spine * 0.11 * s, p]
     elbow_bend = np.asarray(elbow_bend, dtype=np.float64) if elbow_bend is not None else -fwd * 0.3 - spine * 1.0
     for k, sign in enumerate((-1.0, 1.0)):  # left, right
+        if not arms[k]:
+            continue
         shoulder = p + spine * 0.46 * s + right * sign * 0.19 * s
         target = hands[k]
         if target is None:
@@ -345,7 +356,7 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
         frame.append(wrist + hand_dir * 0.1 * s)
     knee_bend = np.asarray(knee_bend, dtype=np.float64) if knee_bend is not None else fwd0
     ground_down = -up0
-    for k, sign in enumerate((-1.0, 1.0)):
+    for k, sign in enumerate((-1.0, 1.0) if legs else ()):
         hip = p - spine * 0.04 * s + right * sign * 0.09 * s
         target = feet[k]
         if target is None:
@@ -357,3 +368,73 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
                                translation=ankle + foot_dir * 0.07 * s - up0 * 0.03 * s, part="subject", material=SHOES))
         frame.append(ankle)
     return Subject(prims, np.array(frame))
+
+
+# A person behind a hand stands this far (pelvis height) above a floor: legs reach it with bent knees.
+_STANDING = (0.72, 0.95)
+
+
+def with_body(subject: Subject, obstacles: np.ndarray, rng: np.random.Generator, *,
+              ground: float | None) -> tuple[Subject, Subject] | None:
+    """``subject`` (one or two hands with their arms) with the rest of a standing person behind it.
+
+    The torso, head and legs join the arms at their shoulders, the torso on
+    the far side from the ``obstacles [k, 3]`` (points of the object), facing
+    them; a hand of its own hangs on a free side. Over a floor at ``ground``
+    the feet stand on it; too low for that (a table top, which the renderer
+    then cuts the body at) the legs are left out.
+
+    Returns:
+        ``(subject with the body, the body alone)``: the body's frame points
+        (head, pelvis, feet) let the camera keep the whole person in the
+        picture or not. None when the subject has no arm to join, its two
+        arms' shoulders do not fit one torso, the torso would pass through the
+        obstacles, or it would be below the ground but for its neck.
+    """
+    if len(subject.shoulders) == 0 or len(subject.shoulders) > 2:
+        return None
+    flat = np.array([1.0, 0.0, 1.0])  # the horizontal part of a vector
+    centre = obstacles.mean(axis=0)
+    if len(subject.shoulders) == 2:
+        if subject.sides[0] == subject.sides[1]:
+            return None
+        left, right_shoulder = (subject.shoulders[0], subject.shoulders[1]) if subject.sides[0] < 0 else (
+            subject.shoulders[1], subject.shoulders[0])
+        across = (right_shoulder - left) * flat
+        if not 0.2 < float(np.linalg.norm(across)) < 0.6:
+            return None
+        right = _unit(across)
+        neck_point = (left + right_shoulder) / 2
+        arms = (False, False)
+    else:
+        sign = float(subject.sides[0])
+        away = (subject.shoulders[0] - centre) * flat
+        if float(np.linalg.norm(away)) < 1e-3:
+            away = np.array([math.cos(a := rng.uniform(0, 2 * math.pi)), 0.0, math.sin(a)])
+        # The torso's centre lies 0.19 m beside the shoulder, on the side away from the object.
+        right = -_unit(away) * sign
+        neck_point = subject.shoulders[0] - right * sign * 0.19
+        arms = (sign > 0, sign < 0)  # the free side's arm hangs
+    up = np.array([0.0, 1.0, 0.0])
+    forward = np.cross(up, right)
+    pelvis = neck_point - up * 0.46
+    legs, feet = True, (None, None)
+    if ground is not None:
+        height = float(pelvis[1] - ground)
+        if height < -0.3:  # the shoulders at the table top: too little of a person above it
+            return None
+        if _STANDING[0] <= height <= _STANDING[1]:
+            feet = tuple(pelvis + right * side * 0.1 - up * height + forward * rng.uniform(-0.05, 0.1) for side in (-1.0, 1.0))
+        else:
+            legs = False  # behind a table, or above a floor too low to stand on: the table or the frame cuts them
+    # The torso (an ellipsoid about the spine) must clear the object.
+    spine_points = pelvis + up * np.linspace(-0.05, 0.55, 13)[:, None]
+    gaps = np.linalg.norm(obstacles[:, None, :] - spine_points[None], axis=2).min()
+    if gaps < 0.2:
+        return None
+    body = figure(pelvis, forward, hands=(None, None), feet=feet, arms=arms, legs=legs,
+                  head_turn=_unit(forward + (centre - pelvis) * flat * 0.5 - up * 0.3))
+    if not legs and ground is not None:
+        body = Subject(body.primitives, body.frame[body.frame[:, 1] >= ground])  # the feet's frame points are cut away
+    joined = Subject(subject.primitives + body.primitives, subject.frame, subject.arms, subject.shoulders, subject.sides)
+    return joined, body
