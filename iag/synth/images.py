@@ -320,6 +320,22 @@ def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
             and n_sub >= _MIN_PIXELS[SUBJECT] * area and _touching(obj_box, sub_box, max(_TOUCH_PX * scale, 1.0)))
 
 
+def _shoot(scene: Scene, items: list[RenderItem], frame_points: np.ndarray, rng: np.random.Generator
+           ) -> tuple[Camera, np.ndarray, np.ndarray]:
+    """A camera and its render ``(camera, rgb, layer)``: the first of :data:`_ATTEMPTS` random views that
+    shows enough of both the subject and the object (else the last one tried)."""
+    for attempt in range(_ATTEMPTS):
+        camera = _camera(scene, frame_points, rng)
+        # A quarter-resolution preview weeds out views that hide the subject or the object.
+        last = attempt == _ATTEMPTS - 1
+        if not last and not _usable(*render_items(items, camera.scaled(0.25), rng), scale=0.25):
+            continue
+        rgb, layer = render_items(items, camera, rng)
+        if _usable(rgb, layer, scale=1.0) or last:
+            break
+    return camera, rgb, layer
+
+
 def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
     textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
@@ -361,6 +377,7 @@ def render_interaction(
             f"{obj.class_name} does not afford {affordance!r}, expected one of {', '.join(OBJECT_AFFORDANCES[obj.class_name])}"
         )
     scene = build_scene(obj, affordance, rng)
+    plain_scene = scene
     body_frame, cut, body = None, None, None
     if photo_like and bodies is not None:
         joined = with_body(scene.subject, sample_surface(scene.obj, 300, bodies).points, bodies, ground=scene.ground)
@@ -375,20 +392,20 @@ def render_interaction(
         palette.update(_dress(rng))
     items = _items(scene, palette, rng, textures if photo_like else None, cut, body, bodies)
     coarse = sample_surface(scene.obj, 400, rng).points
-    frame_points = [coarse, scene.subject.frame] + ([body_frame] if body_frame is not None else [])
+    frame_points = [coarse, scene.subject.frame]
     framed_props = [p for p in scene.props if p.part != "setting"]
     if framed_props:
         frame_points.append(sample_surface(framed_props, 200, rng).points)
     frame_points = np.concatenate(frame_points)
-    for attempt in range(_ATTEMPTS):
-        camera = _camera(scene, frame_points, rng)
-        # A quarter-resolution preview weeds out views that hide the subject or the object.
-        last = attempt == _ATTEMPTS - 1
-        if not last and not _usable(*render_items(items, camera.scaled(0.25), rng), scale=0.25):
-            continue
-        rgb, layer = render_items(items, camera, rng)
-        if _usable(rgb, layer, scale=1.0) or last:
-            break
+    if body_frame is not None:
+        camera, rgb, layer = _shoot(scene, items, np.concatenate([frame_points, body_frame]), rng)
+    else:
+        camera, rgb, layer = _shoot(scene, items, frame_points, rng)
+    if body is not None and not _usable(rgb, layer, scale=1.0):
+        # The person hides the object or the hands from every view tried: the scene without them.
+        scene = plain_scene
+        items = [item for item in items if id(item.primitive) not in body]
+        camera, rgb, layer = _shoot(scene, items, frame_points, rng)
     obj_box, _ = _bbox(layer, OBJECT)
     sub_box, _ = _bbox(layer, SUBJECT)
     bg = _background(camera, scene, coarse, rng, photo=photo_like and rng.random() < PHOTO_BACKGROUND_SHARE)
