@@ -443,6 +443,10 @@ def test_cli_prints_errors_without_traceback_and_exits_2(tmp_path, capsys):
     assert synth_main(["--out", str(busy), "-q"]) == 2
     err = capsys.readouterr().err
     assert "not empty" in err and "--overwrite" in err and "Traceback" not in err
+    assert synth_main(["--out", str(tmp_path / "y"), "--bodies", "0.5", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "bodies 0.5: applies to photo-like images only" in err and "Traceback" not in err
+    assert not (tmp_path / "y").exists()
 
 
 # ------------------------------------------------------------ generated tiny
@@ -583,6 +587,10 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
     assert json.loads((bodies / "synth_config.json").read_text())["bodies"] == 1.0
     with pytest.raises(InputError, match="bodies"):
         generate_dataset(tmp_path / "bad", scale="tiny", bodies=2, progress=False)
+    for option in ("textured", "bodies"):  # without photo-like images they would do nothing: said, not ignored
+        with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
+            generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})
+    assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.slow

@@ -336,6 +336,9 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     for name, share in (("photo_like", photo_like), ("textured", textured), ("bodies", bodies)):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
             raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
+    for name, share in (("textured", textured), ("bodies", bodies)):
+        if share > 0 and photo_like == 0:
+            raise InputError(f"{name} {share!r}: applies to photo-like images only; give photo_like a share above 0 too")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed {seed!r}: expected a non-negative integer")
     out = Path(out)
