@@ -127,10 +127,10 @@ def _dress(rng: np.random.Generator) -> dict:
 
 
 def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.random.Generator | None = None,
-           cut: tuple[set[int], float] | None = None, body: set[int] | None = None,
-           body_rng: np.random.Generator | None = None) -> list[RenderItem]:
-    """Render items of the scene. ``cut``: (ids of primitives, height) drawn only above that height;
-    ``body``: ids of primitives whose probes come from ``body_rng`` (so that ``rng`` draws what it would without them)."""
+           body: set[int] | None = None, body_rng: np.random.Generator | None = None) -> list[RenderItem]:
+    """Render items of the scene. ``body``: ids of the primitives of a person added behind the hands
+    (:func:`~iag.synth.subjects.with_body`): drawn only above the scene's ground (a table top hides the rest),
+    their probes drawn from ``body_rng`` so that ``rng`` draws what it would without them."""
     out = []
     for layer, prims in ((OBJECT, scene.obj), (SUBJECT, scene.subject.primitives), (PROP, scene.props)):
         for p in prims:
@@ -141,9 +141,9 @@ def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.r
             else:  # clothes are skin-coloured unless the palette dresses the figure (see _dress)
                 colour = palette.get(p.material, palette["skin"])
             shine = 0.35 if p.material in ("metal", "liquid") else (0.12 if layer == OBJECT else 0.0)
-            above = cut[1] if cut is not None and id(p) in cut[0] else None
+            in_body = body is not None and id(p) in body
             out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"])),
-                                  probe=p.sample(48, body_rng if body is not None and id(p) in body else rng)[0], above=above))
+                                  probe=p.sample(48, body_rng if in_body else rng)[0], above=scene.ground if in_body else None))
     return out
 
 
@@ -378,29 +378,25 @@ def render_interaction(
         )
     scene = build_scene(obj, affordance, rng)
     plain_scene = scene
-    body_frame, cut, body = None, None, None
+    body_frame, body = None, None
     if photo_like and bodies is not None:
         joined = with_body(scene.subject, sample_surface(scene.obj, 300, bodies).points, bodies, ground=scene.ground)
         if joined is not None:
             scene = dataclasses.replace(scene, subject=joined[0])
             body_frame = joined[1].frame if bodies.random() < WHOLE_BODY_SHARE else None
             body = {id(p) for p in joined[1].primitives}
-            if scene.ground is not None:
-                cut = (body, scene.ground)
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
-    items = _items(scene, palette, rng, textures if photo_like else None, cut, body, bodies)
+    items = _items(scene, palette, rng, textures if photo_like else None, body, bodies)
     coarse = sample_surface(scene.obj, 400, rng).points
     frame_points = [coarse, scene.subject.frame]
     framed_props = [p for p in scene.props if p.part != "setting"]
     if framed_props:
         frame_points.append(sample_surface(framed_props, 200, rng).points)
     frame_points = np.concatenate(frame_points)
-    if body_frame is not None:
-        camera, rgb, layer = _shoot(scene, items, np.concatenate([frame_points, body_frame]), rng)
-    else:
-        camera, rgb, layer = _shoot(scene, items, frame_points, rng)
+    framed = frame_points if body_frame is None else np.concatenate([frame_points, body_frame])
+    camera, rgb, layer = _shoot(scene, items, framed, rng)
     if body is not None and not _usable(rgb, layer, scale=1.0):
         # The person hides the object or the hands from every view tried: the scene without them.
         scene = plain_scene

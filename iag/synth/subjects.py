@@ -379,8 +379,8 @@ def with_body(subject: Subject, obstacles: np.ndarray, rng: np.random.Generator,
     """``subject`` (one or two hands with their arms) with the rest of a standing person behind it.
 
     The torso, head and legs join the arms at their shoulders, the torso on
-    the far side from the ``obstacles [k, 3]`` (points of the object), facing
-    them; a hand of its own hangs on a free side. Over a floor at ``ground``
+    the far side from the ``obstacles [k, 3]`` (points of the object), the
+    head turned to them; a hand of its own hangs on a free side. Over a floor at ``ground``
     the feet stand on it; too low for that (a table top, which the renderer
     then cuts the body at) the legs are left out.
 
@@ -434,7 +434,7 @@ def with_body(subject: Subject, obstacles: np.ndarray, rng: np.random.Generator,
         return None
     body = figure(pelvis, forward, hands=(None, None), feet=feet, arms=arms, legs=legs,
                   head_turn=_unit(forward + (centre - pelvis) * flat * 0.5 - up * 0.3))
-    if not legs and ground is not None:
-        body = Subject(body.primitives, body.frame[body.frame[:, 1] >= ground])  # the feet's frame points are cut away
+    if not legs:  # behind a table top: frame points under it (the pelvis, a hanging hand) are hidden, not framed
+        body = Subject(body.primitives, body.frame[body.frame[:, 1] >= ground])
     joined = Subject(subject.primitives + body.primitives, subject.frame, subject.arms, subject.shoulders, subject.sides)
     return joined, body
