@@ -267,6 +267,55 @@ def test_a_body_joins_the_arm_at_its_shoulder_clear_of_the_object():
     assert with_body(scene.subject, around, np.random.default_rng(2), ground=scene.ground) is None
 
 
+def _torso_shoulder(body, sign: float) -> np.ndarray:
+    """Where a figure's shoulder on side ``sign`` is, from its torso (centre 0.27 m up the spine, shoulders at 0.46 m)."""
+    torso = body.primitives[0]
+    right, spine = torso.rotation[:, 0], torso.rotation[:, 1]
+    return np.asarray(torso.translation) + spine * 0.19 + right * sign * 0.19
+
+
+@pytest.mark.parametrize("name, affordance, hands", [("Mug", "grasp", 1), ("Vase", "wrapgrasp", 1), ("Bag", "open", 2)])
+def test_where_the_arm_as_built_fits_no_torso_the_upper_arm_turns_to_a_leaning_one(name, affordance, hands):
+    from iag.synth.geometry import sample_surface
+    from iag.synth.scenes import build_scene
+    from iag.synth.subjects import _torso_as_built, _place_body, with_body
+
+    scene = build_scene(make_object(name, np.random.default_rng(0)), affordance, np.random.default_rng(0))
+    subject = scene.subject
+    assert len(subject.shoulders) == hands
+    points = sample_surface(scene.obj, 300, np.random.default_rng(1)).points
+    upright = _torso_as_built(subject, points.mean(axis=0), np.random.default_rng(2))
+    assert upright is None or _place_body(subject, points, upright, np.random.default_rng(2), scene.ground) is None
+    joined, body = with_body(subject, points, np.random.default_rng(2), ground=scene.ground)
+    # Each upper arm (and nothing else of the hands and forearms) now runs from its elbow to a new shoulder,
+    # an upper arm's length away, and that is where the torso's shoulder on its side is.
+    n = len(subject.primitives)
+    kept = [k for k in range(n) if k not in set(subject.upper_arms.tolist())]
+    assert [joined.primitives[k] for k in kept] == [subject.primitives[k] for k in kept]
+    assert joined.primitives[n:] == body.primitives
+    for index, elbow, shoulder, sign in zip(subject.upper_arms, subject.elbows, joined.shoulders, subject.sides):
+        limb = joined.primitives[int(index)]
+        assert not np.allclose(shoulder, subject.shoulders[list(subject.upper_arms).index(index)])
+        assert abs(np.linalg.norm(shoulder - elbow) - 0.29) < 1e-9
+        assert np.allclose(limb.translation, elbow)
+        assert np.allclose(np.asarray(limb.translation) + limb.rotation[:, 1] * limb.length, shoulder)
+        assert np.allclose(_torso_shoulder(body, sign), shoulder)
+    torso = np.asarray(body.primitives[0].translation)
+    assert np.linalg.norm(points - torso, axis=1).min() > 0.2  # clear of the object
+    spine = body.primitives[0].rotation[:, 1]
+    assert 0.0 <= np.degrees(np.arccos(spine[1])) <= np.degrees(0.8) + 1e-9  # upright or leaning, never past 46 degrees
+    assert (torso - spine * 0.27)[1] - scene.ground >= -0.3  # enough of the person above the table top
+
+
+def test_a_two_handed_wrap_grasp_has_a_right_and_a_left_hand():
+    from iag.synth.scenes import build_scene
+
+    for seed in range(8):
+        scene = build_scene(make_object("Bowl", np.random.default_rng(seed)), "wrapgrasp", np.random.default_rng(seed))
+        if len(scene.subject.sides) == 2:
+            assert sorted(scene.subject.sides.tolist()) == [-1.0, 1.0]
+
+
 def test_a_render_with_a_body_widens_the_subject_box_to_the_person():
     def render(bodies):
         return render_interaction(make_object("Bag", np.random.default_rng(11)), "lift", np.random.default_rng(11),

@@ -204,9 +204,11 @@ def _wrapgrasp(obj, rng, *, spread_around=None, two_hands: bool = False, lift: f
     pose = _Pose(obj)
     a = pose.a("body")
     side = _random_side(rng, spread_around if spread_around is not None else a.normal, 70)
-    hand = _wrap(a, side, rng)
-    if two_hands:
-        hand = hand + _wrap(a, -side, rng, left=True)
+    if two_hands:  # a right hand and a left one (the draw that picks a single hand's side is spent all the same)
+        rng.random()
+        hand = _wrap(a, side, rng, left=False) + _wrap(a, -side, rng, left=True)
+    else:
+        hand = _wrap(a, side, rng)
     if lift is None:
         lift = rng.uniform(0.0, 0.1) if rng.random() < 0.5 else 0.0
     if lift:

@@ -38,23 +38,28 @@ class Subject:
     ``arms [m, 3]``: the directions its forearms run from the wrist (a camera
     looking down an arm would see little but the arm), and for a hand with its
     arm, where the arm ends: ``shoulders [m, 3]`` and ``sides [m]`` (+1 a right
-    arm, -1 a left one), so that :func:`with_body` can put a person behind it."""
+    arm, -1 a left one), so that :func:`with_body` can put a person behind it.
+    ``elbows [m, 3]`` and ``upper_arms [m]`` (indices into ``primitives``) let it
+    turn an upper arm about its elbow to reach a shoulder elsewhere."""
 
     primitives: list[Primitive]
     frame: np.ndarray
     arms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     shoulders: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     sides: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    elbows: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    upper_arms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __add__(self, other: Subject) -> Subject:
         return Subject(self.primitives + other.primitives, np.concatenate([self.frame, other.frame]),
                        np.concatenate([self.arms, other.arms]), np.concatenate([self.shoulders, other.shoulders]),
-                       np.concatenate([self.sides, other.sides]))
+                       np.concatenate([self.sides, other.sides]), np.concatenate([self.elbows, other.elbows]),
+                       np.concatenate([self.upper_arms, other.upper_arms + len(self.primitives)]))
 
     def moved(self, rotation: np.ndarray, translation: Sequence[float] = (0.0, 0.0, 0.0)) -> Subject:
         t = np.asarray(translation, dtype=np.float64)
         return Subject([p.moved(rotation, t) for p in self.primitives], self.frame @ rotation.T + t, self.arms @ rotation.T,
-                       self.shoulders @ rotation.T + t, self.sides)
+                       self.shoulders @ rotation.T + t, self.sides, self.elbows @ rotation.T + t, self.upper_arms)
 
 
 def _unit(v) -> np.ndarray:
@@ -138,7 +143,8 @@ def hand(palm: Sequence[float], fingers: Sequence[float], palm_normal: Sequence[
                       bend=None if arm_bend is None else np.asarray(arm_bend, dtype=np.float64))
     prims += arm
     frame = np.array([palm, wrist, tip, *tips, wrist + (elbow - wrist) * 0.2])
-    return Subject(prims, frame, _unit(elbow - wrist)[None], shoulder[None], np.array([-1.0 if left else 1.0]))
+    return Subject(prims, frame, _unit(elbow - wrist)[None], shoulder[None], np.array([-1.0 if left else 1.0]),
+                   elbow[None], np.array([len(prims) - 1]))  # the upper arm is the arm's last primitive
 
 
 def grip_hand(bar: Sequence[float], axis: Sequence[float], approach: Sequence[float], radius: float, *,
@@ -372,69 +378,172 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
 
 # A person behind a hand stands this far (pelvis height) above a floor: legs reach it with bent knees.
 _STANDING = (0.72, 0.95)
+# Lower than that, down to this, the person crouches: feet further forward, knees well bent.
+_CROUCHING = 0.45
+_UPPER_ARM, _HALF_SHOULDERS, _SHOULDER_HEIGHT = 0.29, 0.19, 0.46  # as in :func:`_arm` and :func:`figure`
+_BODY_TRIES = 32  # turned upper arms and leaning torsos tried when the arms as built fit no torso
+_MAX_LEAN = 0.8  # radians forwards
 
 
-def with_body(subject: Subject, obstacles: np.ndarray, rng: np.random.Generator, *,
-              ground: float | None) -> tuple[Subject, Subject] | None:
-    """``subject`` (one or two hands with their arms) with the rest of a standing person behind it.
+@dataclasses.dataclass
+class _Torso:
+    """Where a body goes: the point between its shoulders, its right, its lean, and
+    the shoulders its arms reach (None: the arms' own)."""
 
-    The torso, head and legs join the arms at their shoulders, the torso on
-    the far side from the ``obstacles [k, 3]`` (points of the object), the
-    head turned to them; a hand of its own hangs on a free side. Over a floor at ``ground``
-    the feet stand on it; too low for that (a table top, which the renderer
-    then cuts the body at) the legs are left out.
+    mid: np.ndarray
+    right: np.ndarray
+    lean: float = 0.0
+    shoulders: np.ndarray | None = None
 
-    Returns:
-        ``(subject with the body, the body alone)``: the body's frame points
-        (head, pelvis, feet) let the camera keep the whole person in the
-        picture or not. None when the subject has no arm to join, its two
-        arms' shoulders do not fit one torso, the torso would pass through the
-        obstacles, or it would be below the ground but for its neck.
-    """
-    if len(subject.shoulders) == 0 or len(subject.shoulders) > 2:
-        return None
-    flat = np.array([1.0, 0.0, 1.0])  # the horizontal part of a vector
-    centre = obstacles.mean(axis=0)
+
+def _horizontal(v) -> np.ndarray:
+    return np.asarray(v, dtype=np.float64) * np.array([1.0, 0.0, 1.0])
+
+
+def _turned(v: np.ndarray, angle: float) -> np.ndarray:
+    """``v`` turned about the vertical by ``angle``."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * v[0] + s * v[2], v[1], -s * v[0] + c * v[2]])
+
+
+def _torso_as_built(subject: Subject, centre: np.ndarray, rng: np.random.Generator) -> _Torso | None:
+    """Upright, the shoulders where the arms end."""
     if len(subject.shoulders) == 2:
-        if subject.sides[0] == subject.sides[1]:
-            return None
-        left, right_shoulder = (subject.shoulders[0], subject.shoulders[1]) if subject.sides[0] < 0 else (
-            subject.shoulders[1], subject.shoulders[0])
-        across = (right_shoulder - left) * flat
+        left, right_shoulder = subject.shoulders[np.argsort(subject.sides)]
+        across = _horizontal(right_shoulder - left)
         if not 0.2 < float(np.linalg.norm(across)) < 0.6:
             return None
-        right = _unit(across)
-        neck_point = (left + right_shoulder) / 2
-        arms = (False, False)
-    else:
-        sign = float(subject.sides[0])
-        away = (subject.shoulders[0] - centre) * flat
-        if float(np.linalg.norm(away)) < 1e-3:
-            away = np.array([math.cos(a := rng.uniform(0, 2 * math.pi)), 0.0, math.sin(a)])
-        # The torso's centre lies 0.19 m beside the shoulder, on the side away from the object.
-        right = -_unit(away) * sign
-        neck_point = subject.shoulders[0] - right * sign * 0.19
-        arms = (sign > 0, sign < 0)  # the free side's arm hangs
+        return _Torso((left + right_shoulder) / 2, _unit(across))
+    sign = float(subject.sides[0])
+    away = _horizontal(subject.shoulders[0] - centre)
+    if float(np.linalg.norm(away)) < 1e-3:
+        away = np.array([math.cos(a := rng.uniform(0, 2 * math.pi)), 0.0, math.sin(a)])
+    # The torso's centre lies 0.19 m beside the shoulder, on the side away from the object.
+    right = -_unit(away) * sign
+    return _Torso(subject.shoulders[0] - right * sign * _HALF_SHOULDERS, right)
+
+
+def _torso_turned(subject: Subject, centre: np.ndarray, rng: np.random.Generator) -> _Torso | None:
+    """A random torso facing about towards the object, leaning forwards, each
+    upper arm turned about its elbow to reach its shoulder."""
     up = np.array([0.0, 1.0, 0.0])
+    lean = rng.uniform(0.0, _MAX_LEAN)
+    if len(subject.shoulders) == 1:
+        elbow, sign = subject.elbows[0], float(subject.sides[0])
+        away = _horizontal(elbow - centre)
+        away = _unit(away) if float(np.linalg.norm(away)) > 1e-3 else np.array([1.0, 0.0, 0.0])
+        elevation = rng.uniform(0.25, 1.35)
+        arm = np.cos(elevation) * _turned(away, rng.uniform(-0.7, 0.7)) + np.sin(elevation) * up
+        shoulder = elbow + arm * _UPPER_ARM
+        facing = _horizontal(centre - shoulder)
+        if float(np.linalg.norm(facing)) < 1e-3:
+            return None
+        right = np.cross(_turned(_unit(facing), rng.uniform(-0.5, 0.5)), up)
+        return _Torso(shoulder - right * sign * _HALF_SHOULDERS, right, lean, shoulder[None])
+    order = np.argsort(subject.sides)  # left, right
+    left_elbow, right_elbow = subject.elbows[order]
+    across = _horizontal(right_elbow - left_elbow)
+    if float(np.linalg.norm(across)) < 1e-3:
+        return None
+    right = _turned(_unit(across), rng.uniform(-0.4, 0.4))
     forward = np.cross(up, right)
-    pelvis = neck_point - up * 0.46
+    # The point between the shoulders is an upper arm's length from both elbows, each moved in by half the
+    # shoulders' width: a circle where two spheres meet. Of it, a point up and back from the elbows.
+    a, b = left_elbow + right * _HALF_SHOULDERS, right_elbow - right * _HALF_SHOULDERS
+    gap = float(np.linalg.norm(b - a))
+    if not 1e-6 < gap < 2 * _UPPER_ARM * 0.98:
+        return None
+    axis = (b - a) / gap
+    towards = up * rng.uniform(0.5, 1.0) - forward * rng.uniform(0.0, 1.0)
+    towards = towards - axis * float(towards @ axis)
+    if float(np.linalg.norm(towards)) < 1e-6:
+        return None
+    mid = (a + b) / 2 + _unit(towards) * math.sqrt(_UPPER_ARM**2 - (gap / 2) ** 2)
+    shoulders = np.stack([mid - right * _HALF_SHOULDERS, mid + right * _HALF_SHOULDERS])[np.argsort(order)]
+    return _Torso(mid, right, lean, shoulders)
+
+
+def _clearance(points: np.ndarray, obstacles: np.ndarray) -> float:
+    return float(np.linalg.norm(obstacles[:, None, :] - points[None], axis=2).min())
+
+
+def _place_body(subject: Subject, obstacles: np.ndarray, torso: _Torso, rng: np.random.Generator,
+                ground: float | None) -> tuple[Subject, Subject] | None:
+    up = np.array([0.0, 1.0, 0.0])
+    forward = np.cross(up, torso.right)
+    spine = up * math.cos(torso.lean) + forward * math.sin(torso.lean)
+    pelvis = torso.mid - spine * _SHOULDER_HEIGHT
     legs, feet = True, (None, None)
     if ground is not None:
         height = float(pelvis[1] - ground)
         if height < -0.3:  # the shoulders at the table top: too little of a person above it
             return None
         if _STANDING[0] <= height <= _STANDING[1]:
-            feet = tuple(pelvis + right * side * 0.1 - up * height + forward * rng.uniform(-0.05, 0.1) for side in (-1.0, 1.0))
+            feet = tuple(pelvis + torso.right * side * 0.1 - up * height + forward * rng.uniform(-0.05, 0.1) for side in (-1.0, 1.0))
+        elif torso.shoulders is not None and _CROUCHING <= height < _STANDING[0]:
+            feet = tuple(pelvis + torso.right * side * 0.12 - up * height + forward * rng.uniform(0.2, 0.35) for side in (-1.0, 1.0))
         else:
             legs = False  # behind a table, or above a floor too low to stand on: the table or the frame cuts them
     # The torso (an ellipsoid about the spine) must clear the object.
-    spine_points = pelvis + up * np.linspace(-0.05, 0.55, 13)[:, None]
-    gaps = np.linalg.norm(obstacles[:, None, :] - spine_points[None], axis=2).min()
-    if gaps < 0.2:
+    if _clearance(pelvis + spine * np.linspace(-0.05, 0.55, 13)[:, None], obstacles) < 0.2:
         return None
-    body = figure(pelvis, forward, hands=(None, None), feet=feet, arms=arms, legs=legs,
-                  head_turn=_unit(forward + (centre - pelvis) * flat * 0.5 - up * 0.3))
+    sides = (-1.0, 1.0) if len(subject.shoulders) == 2 else (float(subject.sides[0]),)
+    arms = (False, False) if len(sides) == 2 else (sides[0] > 0, sides[0] < 0)  # the free side's arm hangs
+    body = figure(pelvis, forward, lean=torso.lean, hands=(None, None), feet=feet, arms=arms, legs=legs,
+                  head_turn=_unit(forward + _horizontal(obstacles.mean(axis=0) - pelvis) * 0.5 - up * 0.3))
+    primitives, shoulders = list(subject.primitives), subject.shoulders
+    if torso.shoulders is not None:
+        # The upper arms run from the elbows to the new shoulders, clear of the object, and so do the legs.
+        t = np.linspace(0.3, 1.0, 8)[:, None, None]
+        reach = subject.elbows[None] + t * (torso.shoulders - subject.elbows)[None]
+        if _clearance(reach.reshape(-1, 3), obstacles) < 0.05:
+            return None
+        if feet[0] is not None:
+            hips = [pelvis - spine * 0.04 + torso.right * side * 0.09 for side in (-1.0, 1.0)]
+            knees = [two_link(hip, foot, 0.44, 0.43, forward)[0] for hip, foot in zip(hips, feet)]
+            leg_points = [h + t * (k - h) for h, k in zip(hips, knees) for t in (0.5, 1.0)] + [
+                k + t * (f - k) for k, f in zip(knees, feet) for t in (0.5, 1.0)]
+            if _clearance(np.array(leg_points), obstacles) < 0.08:
+                return None
+        for index, elbow, shoulder in zip(subject.upper_arms, subject.elbows, torso.shoulders):
+            primitives[int(index)] = _limb(elbow, shoulder, 0.041, SLEEVE)
+        shoulders = torso.shoulders
     if not legs:  # behind a table top: frame points under it (the pelvis, a hanging hand) are hidden, not framed
         body = Subject(body.primitives, body.frame[body.frame[:, 1] >= ground])
-    joined = Subject(subject.primitives + body.primitives, subject.frame, subject.arms, subject.shoulders, subject.sides)
+    joined = Subject(primitives + body.primitives, subject.frame, subject.arms, shoulders, subject.sides,
+                     subject.elbows, subject.upper_arms)
     return joined, body
+
+
+def with_body(subject: Subject, obstacles: np.ndarray, rng: np.random.Generator, *,
+              ground: float | None) -> tuple[Subject, Subject] | None:
+    """``subject`` (one or two hands with their arms) with the rest of a person behind it.
+
+    The torso, head and legs join the arms at their shoulders, the head
+    turned to the ``obstacles [k, 3]`` (points of the object). First upright,
+    the torso on the far side from the object and the shoulders where the
+    arms end; where that does not fit, up to :data:`_BODY_TRIES` random
+    poses: the torso facing about towards the object and leaning forwards,
+    each upper arm turned about its elbow to reach its shoulder. A hand of
+    its own hangs on a free side. Over a floor at ``ground`` the feet stand
+    on it (crouching, for a turned pose low over it); too low for that (a
+    table top, which the renderer then cuts the body at) the legs are left out.
+
+    Returns:
+        ``(subject with the body, the body alone)``: the body's frame points
+        (head, pelvis, feet) let the camera keep the whole person in the
+        picture or not. None when the subject has no arm to join or two of
+        one side, or no pose tried keeps the torso, the turned upper arms and
+        the legs clear of the object with enough of the person above the ground.
+    """
+    if len(subject.shoulders) not in (1, 2) or (len(subject.shoulders) == 2 and subject.sides[0] == subject.sides[1]):
+        return None
+    centre = obstacles.mean(axis=0)
+    torso = _torso_as_built(subject, centre, rng)
+    placed = None if torso is None else _place_body(subject, obstacles, torso, rng, ground)
+    for _ in range(_BODY_TRIES if placed is None else 0):
+        torso = _torso_turned(subject, centre, rng)
+        placed = None if torso is None else _place_body(subject, obstacles, torso, rng, ground)
+        if placed is not None:
+            break
+    return placed
