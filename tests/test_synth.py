@@ -307,6 +307,24 @@ def test_where_the_arm_as_built_fits_no_torso_the_upper_arm_turns_to_a_leaning_o
     assert (torso - spine * 0.27)[1] - scene.ground >= -0.3  # enough of the person above the table top
 
 
+def test_a_person_who_hides_the_object_is_left_out_with_the_upper_arm_as_built(monkeypatch):
+    from iag.synth import images
+    from iag.synth.scenes import build_scene
+
+    shots = []
+    shoot = images._shoot
+    monkeypatch.setattr(images, "_usable", lambda *a, **k: False)  # every view hides something: the fallback runs
+    monkeypatch.setattr(images, "_shoot", lambda scene, items, *a: shots.append(items) or shoot(scene, items, *a))
+    image, sub_box, obj_box = render_interaction(make_object("Mug", np.random.default_rng(0)), "grasp",
+                                                 np.random.default_rng(0), photo_like=True, bodies=np.random.default_rng(2))
+    plain = build_scene(make_object("Mug", np.random.default_rng(0)), "grasp", np.random.default_rng(0)).subject
+    first, last = ([it for it in items if it.layer == images.SUBJECT] for items in (shots[0], shots[-1]))
+    assert len(first) > len(plain.primitives) == len(last)  # a person was tried, then left out
+    upper = last[int(plain.upper_arms[0])].primitive
+    assert np.allclose(upper.translation + upper.rotation[:, 1] * upper.length, plain.shoulders[0])  # not the turned one
+    assert not np.allclose(first[int(plain.upper_arms[0])].primitive.rotation, upper.rotation)
+
+
 def test_a_two_handed_wrap_grasp_has_a_right_and_a_left_hand():
     from iag.synth.scenes import build_scene
 

@@ -378,13 +378,15 @@ def render_interaction(
         )
     scene = build_scene(obj, affordance, rng)
     plain_scene = scene
-    body_frame, body = None, None
+    body_frame, body, turned = None, None, {}
     if photo_like and bodies is not None:
         joined = with_body(scene.subject, sample_surface(scene.obj, 300, bodies).points, bodies, ground=scene.ground)
         if joined is not None:
             scene = dataclasses.replace(scene, subject=joined[0])
             body_frame = joined[1].frame if bodies.random() < WHOLE_BODY_SHARE else None
             body = {id(p) for p in joined[1].primitives}
+            # Upper arms turned to reach the body's shoulders, and what they were.
+            turned = {id(new): old for new, old in zip(joined[0].primitives, plain_scene.subject.primitives) if new is not old}
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
@@ -401,6 +403,8 @@ def render_interaction(
         # The person hides the object or the hands from every view tried: the scene without them.
         scene = plain_scene
         items = [item for item in items if id(item.primitive) not in body]
+        items = [dataclasses.replace(item, primitive=turned[id(item.primitive)], probe=turned[id(item.primitive)].sample(48, bodies)[0])
+                 if id(item.primitive) in turned else item for item in items]
         camera, rgb, layer = _shoot(scene, items, frame_points, rng)
     obj_box, _ = _bbox(layer, OBJECT)
     sub_box, _ = _bbox(layer, SUBJECT)
