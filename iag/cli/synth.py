@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "photograph (default: 0)")
     parser.add_argument("--bodies", type=float, default=0.0, metavar="SHARE",
                         help="share of the photo-like images (0-1) whose subject, when it is hands and arms only, "
-                             "gets the rest of a standing person behind it (default: 0)")
+                             "gets the rest of a person behind it (default: 0)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 

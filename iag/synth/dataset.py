@@ -321,8 +321,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             image from its own stream: with 0, the files of a dataset made
             without it.
         bodies: likewise, the share of the photo-like images whose subject,
-            when it is hands and arms only, gets the rest of a standing person
-            behind it (the subject box grows to cover it).
+            when it is hands and arms only, gets the rest of a person behind it,
+            upright or leaning (the subject box grows to cover it).
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.

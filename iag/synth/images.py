@@ -357,7 +357,7 @@ def render_interaction(
             camera, boxes and everything but the object's colours are those of
             the same render without it.
         bodies: with ``photo_like``, a subject that is only hands and arms
-            gets the rest of a standing person behind it
+            gets the rest of a person behind it
             (:func:`~iag.synth.subjects.with_body`), drawn from this
             generator; :data:`WHOLE_BODY_SHARE` of the time the whole person
             is framed, else only what falls in the picture around the hand. The subject box then
