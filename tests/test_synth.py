@@ -334,6 +334,33 @@ def test_a_two_handed_wrap_grasp_has_a_right_and_a_left_hand():
             assert sorted(scene.subject.sides.tolist()) == [-1.0, 1.0]
 
 
+@pytest.mark.parametrize("name, affordance", [("Mug", "grasp"), ("Chair", "sit"), ("TrashCan", "open")])
+def test_clutter_stands_on_the_ground_beside_the_object_and_clear_of_the_subject(name, affordance):
+    from iag.synth.images import CLUTTER_COUNT, clutter
+    from iag.synth.scenes import build_scene
+
+    counts = []
+    for seed in range(4):
+        scene = build_scene(make_object(name, np.random.default_rng(seed)), affordance, np.random.default_rng(seed))
+        objects = clutter(scene, name, np.random.default_rng(seed + 10))
+        counts.append(len(objects))
+        obj = sample_surface(scene.obj, 2000, np.random.default_rng(0)).points
+        subject = sample_surface(scene.subject.primitives, 2000, np.random.default_rng(0)).points
+        extent = max(0.4, 1.3 * float(np.ptp(obj, axis=0).max())) + 0.05
+        for prims in objects:
+            assert all(p.part != "subject" for p in prims)
+            points = sample_surface(prims, 2000, np.random.default_rng(1)).points
+            assert abs(points[:, 1].min() - scene.ground) < 0.01  # standing on the ground, not in it or above it
+            assert float(np.ptp(points, axis=0).max()) <= extent
+            # Footprints apart: no point of it within 2 cm of the object, seen from above.
+            assert np.linalg.norm(obj[:, None, [0, 2]] - points[None, :, [0, 2]], axis=2).min() > 0.02
+            assert np.linalg.norm(subject[:, None] - points[None], axis=2).min() > 0.03
+    assert max(counts) >= 1 and all(0 <= c <= CLUTTER_COUNT[1] for c in counts)
+    # An object held in the air has no ground to stand things on.
+    held = build_scene(make_object("Knife", np.random.default_rng(0)), "grasp", np.random.default_rng(0))
+    assert held.ground is None and clutter(held, "Knife", np.random.default_rng(0)) == []
+
+
 def test_a_render_with_a_body_widens_the_subject_box_to_the_person():
     def render(bodies):
         return render_interaction(make_object("Bag", np.random.default_rng(11)), "lift", np.random.default_rng(11),
@@ -466,7 +493,7 @@ def _stub_make(fail_after: int | None = None):
     calls = []
 
     def make(task):
-        root, _, item, _photo_like, _textured, _bodies = task
+        root, _, item, _photo_like, _textured, _bodies, _clutter = task
         calls.append(item)
         if fail_after is not None and len(calls) > fail_after:
             raise OSError(errno.ENOSPC, "No space left on device")
@@ -654,7 +681,15 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
     assert json.loads((bodies / "synth_config.json").read_text())["bodies"] == 1.0
     with pytest.raises(InputError, match="bodies"):
         generate_dataset(tmp_path / "bad", scale="tiny", bodies=2, progress=False)
-    for option in ("textured", "bodies"):  # without photo-like images they would do nothing: said, not ignored
+    # Clutter likewise: only photo-like images change (those with a ground to stand on), never the clouds or lists.
+    cluttered = generate_dataset(tmp_path / "clutter", scale="tiny", seed=0, progress=False, photo_like=0.5, clutter=1.0)
+    cluttered_images = files(cluttered, "*.jpg")
+    assert files(cluttered, "*.txt") == files(tiny, "*.txt")
+    assert set() < {k for k, v in photo_images.items() if cluttered_images[k] != v} <= photo_like
+    assert json.loads((cluttered / "synth_config.json").read_text())["clutter"] == 1.0
+    with pytest.raises(InputError, match="clutter"):
+        generate_dataset(tmp_path / "bad", scale="tiny", clutter=1.5, progress=False)
+    for option in ("textured", "bodies", "clutter"):  # without photo-like images they would do nothing: said, not ignored
         with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})
     assert not (tmp_path / "bad").exists()

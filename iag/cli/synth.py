@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--bodies", type=float, default=0.0, metavar="SHARE",
                         help="share of the photo-like images (0-1) whose subject, when it is hands and arms only, "
                              "gets the rest of a person behind it (default: 0)")
+    parser.add_argument("--clutter", type=float, default=0.0, metavar="SHARE",
+                        help="share of the photo-like images (0-1) with one to three other objects standing beside "
+                             "the object (default: 0)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -50,7 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     def run():
         started = time.monotonic()
         out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite, photo_like=args.photo_like,
-                               textured=args.textured, bodies=args.bodies, progress=not args.quiet, workers=args.workers)
+                               textured=args.textured, bodies=args.bodies, clutter=args.clutter,
+                               progress=not args.quiet, workers=args.workers)
         yield f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s"
 
     return run_command(run, interrupted="interrupted (no dataset was written)")

@@ -51,10 +51,11 @@ __all__ = ["ScaleConfig", "SCALES", "GENERATOR_VERSION", "generate_dataset", "pl
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"  # 1.1: bodies in more poses, two-handed grasps with a right hand, --clutter
 _PHOTO_STREAM = 0x9E0
 _TEXTURE_STREAM = 0x7E7
 _BODY_STREAM = 0xB0D
+_CLUTTER_STREAM = 0xC1A
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -255,9 +256,9 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float, float, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float, float, float, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share, textured_share, body_share = task
+    root, seed, item, photo_share, textured_share, body_share, clutter_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
@@ -266,8 +267,9 @@ def _make(task: tuple[str, int, _Item, float, float, float]) -> tuple[int, int]:
         photo_like = photo_share > 0 and np.random.default_rng([seed, *item.key, _PHOTO_STREAM]).random() < photo_share
         textures = _stream_if(photo_like, textured_share, [seed, *item.key, _TEXTURE_STREAM])
         bodies = _stream_if(photo_like, body_share, [seed, *item.key, _BODY_STREAM])
+        clutters = _stream_if(photo_like, clutter_share, [seed, *item.key, _CLUTTER_STREAM])
         image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures,
-                                                 bodies=bodies)
+                                                 bodies=bodies, clutters=clutters)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -285,7 +287,7 @@ def _make(task: tuple[str, int, _Item, float, float, float]) -> tuple[int, int]:
 
 
 def _stream_if(photo_like: bool, share: float, key: list[int]) -> np.random.Generator | None:
-    """A photo-like image's own random stream for one extra (textures, a body), with probability ``share``."""
+    """A photo-like image's own random stream for one extra (textures, a body, clutter), with probability ``share``."""
     if not photo_like or share <= 0:
         return None
     stream = np.random.default_rng(key)
@@ -300,7 +302,7 @@ def _pool_context():
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
                      *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0,
-                     bodies: float = 0.0) -> Path:
+                     bodies: float = 0.0, clutter: float = 0.0) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -323,6 +325,9 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
         bodies: likewise, the share of the photo-like images whose subject,
             when it is hands and arms only, gets the rest of a person behind it,
             upright or leaning (the subject box grows to cover it).
+        clutter: likewise, the share of the photo-like images with one to
+            three other objects standing beside the object
+            (:func:`~iag.synth.images.clutter`).
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.
@@ -333,10 +338,11 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
-    for name, share in (("photo_like", photo_like), ("textured", textured), ("bodies", bodies)):
+    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter))
+    for name, share in (("photo_like", photo_like), *extras):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
             raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
-    for name, share in (("textured", textured), ("bodies", bodies)):
+    for name, share in extras:
         if share > 0 and photo_like == 0:
             raise InputError(f"{name} {share!r}: applies to photo-like images only; give photo_like a share above 0 too")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -348,7 +354,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     workers = max(1, min(int(workers), len(items)))
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies)) for item in items]
+        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies), float(clutter))
+                 for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
             if workers == 1 or len(tasks) < 16:
@@ -377,6 +384,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "photo_like": float(photo_like),
             "textured": float(textured),
             "bodies": float(bodies),
+            "clutter": float(clutter),
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

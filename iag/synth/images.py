@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter
 
-from iag.constants import OBJECT_AFFORDANCES
+from iag.constants import OBJECT_AFFORDANCES, OBJECTS
 from iag.errors import InputError
-from iag.synth.geometry import Primitive, apply_rotation, sample_surface
-from iag.synth.objects import SynthObject
+from iag.synth.geometry import Primitive, apply_rotation, rotation_about, sample_surface
+from iag.synth.objects import SynthObject, object_primitives
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
 from iag.synth.subjects import with_body
@@ -40,6 +40,8 @@ PHOTO_BACKGROUND_SHARE = 0.6
 TEXTURED_MATERIALS = frozenset({"main", "accent", "fabric", "board", "white", "dark"})
 # A render with a body behind the hands frames the whole person this share of the time (else the view of the hands).
 WHOLE_BODY_SHARE = 0.35
+CLUTTER_COUNT = (1, 3)  # other objects beside the object in a cluttered image
+_CLUTTER_GAP = (0.04, 0.45)  # metres between the object's and a neighbour's footprints
 _BACKGROUND_DIR = Path(__file__).with_name("backgrounds")
 _MIN_PIXELS = {OBJECT: 500, SUBJECT: 120}
 _ATTEMPTS = 8
@@ -145,6 +147,70 @@ def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.r
             out.append(RenderItem(p, layer, colour, shine=shine, emissive=(p.material == "screen" and callable(palette["screen"])),
                                   probe=p.sample(48, body_rng if in_body else rng)[0], above=scene.ground if in_body else None))
     return out
+
+
+def _footprint(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre (on the ground plane) and radius of the smallest upright cylinder about the points' mean."""
+    centre = points.mean(axis=0) * np.array([1.0, 0.0, 1.0])
+    return centre, float(np.linalg.norm((points - centre)[:, [0, 2]], axis=1).max())
+
+
+def clutter(scene: Scene, class_name: str, rng: np.random.Generator) -> list[list[Primitive]]:
+    """Other objects standing on the scene's ground beside its object, as in a real room or on a real table.
+
+    :data:`CLUTTER_COUNT` objects of other SynthPIAD classes, each no larger
+    than the larger of 0.4 m and 1.3 times the object, turned at random, their
+    footprints :data:`_CLUTTER_GAP` from the object's and apart from each
+    other, and 5 cm clear of the subject. None for a scene without a ground
+    (an object held in the air). All the draws come from ``rng``.
+
+    Returns:
+        One list of primitives per object placed (fewer than drawn where none
+        of 8 tries fits).
+    """
+    if scene.ground is None:
+        return []
+    obj_points = sample_surface(scene.obj, 300, rng).points
+    limit = max(0.4, 1.3 * float(np.ptp(obj_points, axis=0).max()))
+    centre, radius = _footprint(obj_points)
+    subject_points = sample_surface(scene.subject.primitives, 400, rng).points
+    others = [name for name in OBJECTS if name != class_name]
+    placed: list[list[Primitive]] = []
+    taken = [(centre, radius)]
+    for _ in range(int(rng.integers(CLUTTER_COUNT[0], CLUTTER_COUNT[1] + 1))):
+        for _ in range(8):
+            prims = object_primitives(others[int(rng.integers(len(others)))], rng)
+            rot = rotation_about((0.0, 1.0, 0.0), rng.uniform(0.0, 2.0 * math.pi))
+            points = sample_surface(prims, 150, rng).points @ rot.T
+            if float(np.ptp(points, axis=0).max()) > limit:
+                continue
+            own_centre, own_radius = _footprint(points)
+            a = rng.uniform(0.0, 2.0 * math.pi)
+            spot = centre + np.array([math.cos(a), 0.0, math.sin(a)]) * (radius + own_radius + rng.uniform(*_CLUTTER_GAP))
+            shift = spot - own_centre + np.array([0.0, scene.ground - float(points[:, 1].min()), 0.0])
+            if any(np.linalg.norm(spot - c) < r + own_radius + 0.02 for c, r in taken[1:]):
+                continue
+            if float(np.linalg.norm(subject_points[:, None] - (points + shift)[None], axis=2).min()) < 0.05:
+                continue
+            placed.append([p.moved(rot, shift) for p in prims])
+            taken.append((spot, own_radius))
+            break
+    return placed
+
+
+def _clutter_items(objects: list[list[Primitive]], palette: dict, rng: np.random.Generator) -> list[RenderItem]:
+    """Render items of :func:`clutter`'s objects, each in colours of its own."""
+    items = []
+    for prims in objects:
+        own = dict(palette, main=_random_colour(rng), accent=_random_colour(rng),
+                   fabric=colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.05, 0.4), rng.uniform(0.5, 0.95)))
+        for p in prims:
+            colour = _colour_of(p, own, rng)
+            if callable(colour):  # a screen: switched off
+                colour = (0.05, 0.06, 0.09)
+            shine = 0.35 if p.material in ("metal", "liquid") else 0.12
+            items.append(RenderItem(p, PROP, colour, shine=shine, probe=p.sample(48, rng)[0]))
+    return items
 
 
 def _view(scene: Scene, rng: np.random.Generator) -> tuple[float, float, np.ndarray]:
@@ -339,6 +405,7 @@ def _shoot(scene: Scene, items: list[RenderItem], frame_points: np.ndarray, rng:
 def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
     textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
+    clutters: np.random.Generator | None = None,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -362,6 +429,9 @@ def render_interaction(
             generator; :data:`WHOLE_BODY_SHARE` of the time the whole person
             is framed, else only what falls in the picture around the hand. The subject box then
             covers the person's visible body, as PIAD's boxes do.
+        clutters: with ``photo_like``, other objects stand beside the object
+            (:func:`clutter`), drawn from this generator; where they hide the
+            subject or the object from every view tried, they are left out.
 
     Returns:
         ``(image, subject_box, object_box)``: an RGB image with sides in
@@ -391,6 +461,11 @@ def render_interaction(
     if photo_like:
         palette.update(_dress(rng))
     items = _items(scene, palette, rng, textures if photo_like else None, body, bodies)
+    extra: set[int] = set()
+    if photo_like and clutters is not None:
+        extra_items = _clutter_items(clutter(scene, obj.class_name, clutters), palette, clutters)
+        items += extra_items
+        extra = {id(item) for item in extra_items}
     coarse = sample_surface(scene.obj, 400, rng).points
     frame_points = [coarse, scene.subject.frame]
     framed_props = [p for p in scene.props if p.part != "setting"]
@@ -399,6 +474,10 @@ def render_interaction(
     frame_points = np.concatenate(frame_points)
     framed = frame_points if body_frame is None else np.concatenate([frame_points, body_frame])
     camera, rgb, layer = _shoot(scene, items, framed, rng)
+    if extra and not _usable(rgb, layer, scale=1.0):
+        # The other objects hide the object or the subject from every view tried: the scene without them.
+        items = [item for item in items if id(item) not in extra]
+        camera, rgb, layer = _shoot(scene, items, framed, rng)
     if body is not None and not _usable(rgb, layer, scale=1.0):
         # The person hides the object or the hands from every view tried: the scene without them.
         scene = plain_scene

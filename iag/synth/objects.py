@@ -922,6 +922,20 @@ GENERATORS: dict[str, Callable[[np.random.Generator, _Parts], None]] = {
 }
 
 
+def _generate(class_name: str, rng: np.random.Generator) -> _Parts:
+    if class_name not in GENERATORS:
+        raise InputError(f"unknown object class {class_name!r}, expected one of {', '.join(OBJECTS)}")
+    parts = _Parts()
+    GENERATORS[class_name](rng, parts)
+    return parts
+
+
+def object_primitives(class_name: str, rng: np.random.Generator) -> tuple[Primitive, ...]:
+    """The primitives of a random instance of a class, without its point cloud (what
+    :func:`make_object` draws first from ``rng``)."""
+    return tuple(_generate(class_name, rng).prims)
+
+
 def make_object(class_name: str, rng: np.random.Generator, *, num_points: int = NUM_POINTS) -> SynthObject:
     """Generate one random instance of a PIAD class with its point cloud.
 
@@ -939,10 +953,7 @@ def make_object(class_name: str, rng: np.random.Generator, *, num_points: int = 
     Raises:
         InputError: unknown class name.
     """
-    if class_name not in GENERATORS:
-        raise InputError(f"unknown object class {class_name!r}, expected one of {', '.join(OBJECTS)}")
-    parts = _Parts()
-    GENERATORS[class_name](rng, parts)
+    parts = _generate(class_name, rng)
     missing = set(OBJECT_AFFORDANCES[class_name]) - set(parts.functional)
     assert not missing, f"{class_name} generator lacks regions for {missing}"
     prims = tuple(parts.prims)
