@@ -361,6 +361,32 @@ def test_clutter_stands_on_the_ground_beside_the_object_and_clear_of_the_subject
     assert held.ground is None and clutter(held, "Knife", np.random.default_rng(0)) == []
 
 
+def test_a_drawn_light_shades_by_its_direction_and_the_default_is_the_fixed_one():
+    from iag.synth.images import LIGHT_ELEVATION, lighting
+    from iag.synth.raster import OBJECT, RenderItem, look_at_camera, render_items
+
+    # A flat board seen from above: lit from overhead it is brighter than lit from low on the horizon.
+    board = Box(size=(1.0, 0.02, 1.0), rotation=np.eye(3), translation=np.zeros(3), part="body", material="main")
+    camera = look_at_camera(np.zeros(3), 0.3, np.radians(70), 2.0, width=64, height=64,
+                            frame_points=np.array([[-0.5, 0, -0.5], [0.5, 0, 0.5]]), fill=0.6)
+    item = [RenderItem(board, OBJECT, (0.6, 0.6, 0.6))]
+
+    def brightness(**light):
+        rgb, layer = render_items(item, camera, np.random.default_rng(0), **light)
+        return float(rgb[layer == OBJECT].mean())
+
+    assert brightness() == brightness(light=(0.4, 0.8, 0.45), ambient=0.38, key=0.62)  # the fixed light
+    overhead, low = brightness(light=(0, 1, 0)), brightness(light=(1, 0.05, 0))
+    assert overhead > low + 0.2
+    assert brightness(light=(0, 1, 0), ambient=0.2) < overhead
+    for seed in range(20):
+        drawn = lighting(np.random.default_rng(seed))
+        direction = np.asarray(drawn["light"])
+        assert abs(np.linalg.norm(direction) - 1) < 1e-9
+        assert LIGHT_ELEVATION[0] - 1e-9 <= np.degrees(np.arcsin(direction[1])) <= LIGHT_ELEVATION[1] + 1e-9
+        assert 0 < drawn["ambient"] < 1 and 0 < drawn["key"] < 1
+
+
 def test_a_render_with_a_body_widens_the_subject_box_to_the_person():
     def render(bodies):
         return render_interaction(make_object("Bag", np.random.default_rng(11)), "lift", np.random.default_rng(11),
@@ -493,7 +519,7 @@ def _stub_make(fail_after: int | None = None):
     calls = []
 
     def make(task):
-        root, _, item, _photo_like, _textured, _bodies, _clutter = task
+        root, _, item, _photo_like, _textured, _bodies, _clutter, _lighting = task
         calls.append(item)
         if fail_after is not None and len(calls) > fail_after:
             raise OSError(errno.ENOSPC, "No space left on device")
@@ -689,7 +715,13 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
     assert json.loads((cluttered / "synth_config.json").read_text())["clutter"] == 1.0
     with pytest.raises(InputError, match="clutter"):
         generate_dataset(tmp_path / "bad", scale="tiny", clutter=1.5, progress=False)
-    for option in ("textured", "bodies", "clutter"):  # without photo-like images they would do nothing: said, not ignored
+    # A drawn light likewise changes only photo-like images (every one of them), never the clouds or lists.
+    lit = generate_dataset(tmp_path / "lit", scale="tiny", seed=0, progress=False, photo_like=0.5, lighting=1.0)
+    lit_images = files(lit, "*.jpg")
+    assert files(lit, "*.txt") == files(tiny, "*.txt")
+    assert {k for k, v in photo_images.items() if lit_images[k] != v} == photo_like
+    assert json.loads((lit / "synth_config.json").read_text())["lighting"] == 1.0
+    for option in ("textured", "bodies", "clutter", "lighting"):  # without photo-like images they would do nothing: said, not ignored
         with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})
     assert not (tmp_path / "bad").exists()

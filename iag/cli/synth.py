@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--clutter", type=float, default=0.0, metavar="SHARE",
                         help="share of the photo-like images (0-1) with one to three other objects standing beside "
                              "the object (default: 0)")
+    parser.add_argument("--lighting", type=float, default=0.0, metavar="SHARE",
+                        help="share of the photo-like images (0-1) lit from a random side, harder or softer, "
+                             "instead of the fixed light (default: 0)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -53,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def run():
         started = time.monotonic()
         out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite, photo_like=args.photo_like,
-                               textured=args.textured, bodies=args.bodies, clutter=args.clutter,
+                               textured=args.textured, bodies=args.bodies, clutter=args.clutter, lighting=args.lighting,
                                progress=not args.quiet, workers=args.workers)
         yield f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s"
 

@@ -51,11 +51,12 @@ __all__ = ["ScaleConfig", "SCALES", "GENERATOR_VERSION", "generate_dataset", "pl
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "1.1"  # 1.1: bodies in more poses, two-handed grasps with a right hand, --clutter
+GENERATOR_VERSION = "1.1"  # 1.1: bodies in more poses, two-handed grasps with a right hand, clutter, lighting
 _PHOTO_STREAM = 0x9E0
 _TEXTURE_STREAM = 0x7E7
 _BODY_STREAM = 0xB0D
 _CLUTTER_STREAM = 0xC1A
+_LIGHT_STREAM = 0x119
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -256,9 +257,9 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float, float, float, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float, float, float, float, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share, textured_share, body_share, clutter_share = task
+    root, seed, item, photo_share, textured_share, body_share, clutter_share, light_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
@@ -268,8 +269,9 @@ def _make(task: tuple[str, int, _Item, float, float, float, float]) -> tuple[int
         textures = _stream_if(photo_like, textured_share, [seed, *item.key, _TEXTURE_STREAM])
         bodies = _stream_if(photo_like, body_share, [seed, *item.key, _BODY_STREAM])
         clutters = _stream_if(photo_like, clutter_share, [seed, *item.key, _CLUTTER_STREAM])
+        lights = _stream_if(photo_like, light_share, [seed, *item.key, _LIGHT_STREAM])
         image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures,
-                                                 bodies=bodies, clutters=clutters)
+                                                 bodies=bodies, clutters=clutters, lights=lights)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -287,7 +289,7 @@ def _make(task: tuple[str, int, _Item, float, float, float, float]) -> tuple[int
 
 
 def _stream_if(photo_like: bool, share: float, key: list[int]) -> np.random.Generator | None:
-    """A photo-like image's own random stream for one extra (textures, a body, clutter), with probability ``share``."""
+    """A photo-like image's own random stream for one extra (textures, a body, clutter, a light), with probability ``share``."""
     if not photo_like or share <= 0:
         return None
     stream = np.random.default_rng(key)
@@ -302,7 +304,7 @@ def _pool_context():
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
                      *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0,
-                     bodies: float = 0.0, clutter: float = 0.0) -> Path:
+                     bodies: float = 0.0, clutter: float = 0.0, lighting: float = 0.0) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -328,6 +330,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
         clutter: likewise, the share of the photo-like images with one to
             three other objects standing beside the object
             (:func:`~iag.synth.images.clutter`).
+        lighting: likewise, the share of the photo-like images lit from a
+            random side, harder or softer (:func:`~iag.synth.images.lighting`).
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.
@@ -338,7 +342,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
-    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter))
+    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter), ("lighting", lighting))
     for name, share in (("photo_like", photo_like), *extras):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
             raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
@@ -354,7 +358,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     workers = max(1, min(int(workers), len(items)))
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies), float(clutter))
+        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies), float(clutter),
+                  float(lighting))
                  for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
@@ -385,6 +390,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "textured": float(textured),
             "bodies": float(bodies),
             "clutter": float(clutter),
+            "lighting": float(lighting),
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

@@ -40,6 +40,7 @@ PHOTO_BACKGROUND_SHARE = 0.6
 TEXTURED_MATERIALS = frozenset({"main", "accent", "fabric", "board", "white", "dark"})
 # A render with a body behind the hands frames the whole person this share of the time (else the view of the hands).
 WHOLE_BODY_SHARE = 0.35
+LIGHT_ELEVATION = (15.0, 80.0)  # degrees above the horizon of a photo-like image's drawn light
 CLUTTER_COUNT = (1, 3)  # other objects beside the object in a cluttered image
 _CLUTTER_GAP = (0.04, 0.45)  # metres between the object's and a neighbour's footprints
 _BACKGROUND_DIR = Path(__file__).with_name("backgrounds")
@@ -386,17 +387,25 @@ def _usable(rgb: np.ndarray, layer: np.ndarray, *, scale: float) -> bool:
             and n_sub >= _MIN_PIXELS[SUBJECT] * area and _touching(obj_box, sub_box, max(_TOUCH_PX * scale, 1.0)))
 
 
-def _shoot(scene: Scene, items: list[RenderItem], frame_points: np.ndarray, rng: np.random.Generator
-           ) -> tuple[Camera, np.ndarray, np.ndarray]:
+def lighting(rng: np.random.Generator) -> dict:
+    """A random light for :func:`~iag.synth.raster.render_items`: from any side, :data:`LIGHT_ELEVATION`
+    above the horizon, harder or softer (the key's strength against the ambient level)."""
+    az, el = rng.uniform(0.0, 2.0 * math.pi), math.radians(rng.uniform(*LIGHT_ELEVATION))
+    return {"light": (math.cos(el) * math.sin(az), math.sin(el), math.cos(el) * math.cos(az)),
+            "ambient": rng.uniform(0.22, 0.5), "key": rng.uniform(0.5, 0.85)}
+
+
+def _shoot(scene: Scene, items: list[RenderItem], frame_points: np.ndarray, rng: np.random.Generator,
+           light: dict | None = None) -> tuple[Camera, np.ndarray, np.ndarray]:
     """A camera and its render ``(camera, rgb, layer)``: the first of :data:`_ATTEMPTS` random views that
     shows enough of both the subject and the object (else the last one tried)."""
     for attempt in range(_ATTEMPTS):
         camera = _camera(scene, frame_points, rng)
         # A quarter-resolution preview weeds out views that hide the subject or the object.
         last = attempt == _ATTEMPTS - 1
-        if not last and not _usable(*render_items(items, camera.scaled(0.25), rng), scale=0.25):
+        if not last and not _usable(*render_items(items, camera.scaled(0.25), rng, **(light or {})), scale=0.25):
             continue
-        rgb, layer = render_items(items, camera, rng)
+        rgb, layer = render_items(items, camera, rng, **(light or {}))
         if _usable(rgb, layer, scale=1.0) or last:
             break
     return camera, rgb, layer
@@ -405,7 +414,7 @@ def _shoot(scene: Scene, items: list[RenderItem], frame_points: np.ndarray, rng:
 def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
     textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
-    clutters: np.random.Generator | None = None,
+    clutters: np.random.Generator | None = None, lights: np.random.Generator | None = None,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -432,6 +441,8 @@ def render_interaction(
         clutters: with ``photo_like``, other objects stand beside the object
             (:func:`clutter`), drawn from this generator; where they hide the
             subject or the object from every view tried, they are left out.
+        lights: with ``photo_like``, the scene is lit by a light drawn from
+            this generator (:func:`lighting`) instead of the fixed one.
 
     Returns:
         ``(image, subject_box, object_box)``: an RGB image with sides in
@@ -473,18 +484,19 @@ def render_interaction(
         frame_points.append(sample_surface(framed_props, 200, rng).points)
     frame_points = np.concatenate(frame_points)
     framed = frame_points if body_frame is None else np.concatenate([frame_points, body_frame])
-    camera, rgb, layer = _shoot(scene, items, framed, rng)
+    light = lighting(lights) if photo_like and lights is not None else None
+    camera, rgb, layer = _shoot(scene, items, framed, rng, light)
     if extra and not _usable(rgb, layer, scale=1.0):
         # The other objects hide the object or the subject from every view tried: the scene without them.
         items = [item for item in items if id(item) not in extra]
-        camera, rgb, layer = _shoot(scene, items, framed, rng)
+        camera, rgb, layer = _shoot(scene, items, framed, rng, light)
     if body is not None and not _usable(rgb, layer, scale=1.0):
         # The person hides the object or the hands from every view tried: the scene without them.
         scene = plain_scene
         items = [item for item in items if id(item.primitive) not in body]
         items = [dataclasses.replace(item, primitive=turned[id(item.primitive)], probe=turned[id(item.primitive)].sample(48, bodies)[0])
                  if id(item.primitive) in turned else item for item in items]
-        camera, rgb, layer = _shoot(scene, items, frame_points, rng)
+        camera, rgb, layer = _shoot(scene, items, frame_points, rng, light)
     obj_box, _ = _bbox(layer, OBJECT)
     sub_box, _ = _bbox(layer, SUBJECT)
     bg = _background(camera, scene, coarse, rng, photo=photo_like and rng.random() < PHOTO_BACKGROUND_SHARE)

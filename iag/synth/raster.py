@@ -108,8 +108,10 @@ class RenderItem:
 
 
 def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Generator, *,
-                 light: Sequence[float] = (0.4, 0.8, 0.45)) -> tuple[np.ndarray, np.ndarray]:
-    """Render ``items``.
+                 light: Sequence[float] = (0.4, 0.8, 0.45), ambient: float = 0.38,
+                 key: float = 0.62) -> tuple[np.ndarray, np.ndarray]:
+    """Render ``items`` lit by a light from direction ``light`` (world frame) of
+    strength ``key`` over an ``ambient`` level.
 
     Returns:
         ``rgb [H, W, 3]`` float in ``[0, 1]`` (undefined where nothing was
@@ -151,7 +153,7 @@ def render_items(items: Sequence[RenderItem], camera: Camera, rng: np.random.Gen
             # Two-sided surfaces: a normal facing away from the camera is flipped.
             nrm = normals * np.where(facing < 0, -1.0, 1.0)[:, None]
             diffuse = np.clip(nrm[:, 0] * light[0] + nrm[:, 1] * light[1] + nrm[:, 2] * light[2], 0.0, 1.0)[:, None]
-            shade = base * (0.38 + 0.12 * nrm[:, 1:2] + 0.62 * diffuse)
+            shade = base * (ambient + 0.12 * nrm[:, 1:2] + key * diffuse)
             if item.shine:
                 half = to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True) + light
                 half /= np.linalg.norm(half, axis=1, keepdims=True)
