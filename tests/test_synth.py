@@ -699,28 +699,20 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
     assert json.loads((textured / "synth_config.json").read_text())["textured"] == 1.0
     with pytest.raises(InputError, match="textured"):
         generate_dataset(tmp_path / "bad", scale="tiny", textured=-0.1, progress=False)
-    # Bodies likewise change only photo-like images (those whose subject is hands), and the clouds and lists not at all.
-    bodies = generate_dataset(tmp_path / "bodies", scale="tiny", seed=0, progress=False, photo_like=0.5, bodies=1.0)
-    body_images = files(bodies, "*.jpg")
-    assert files(bodies, "*.txt") == files(tiny, "*.txt")
-    assert set() < {k for k, v in photo_images.items() if body_images[k] != v} <= photo_like
-    assert json.loads((bodies / "synth_config.json").read_text())["bodies"] == 1.0
-    with pytest.raises(InputError, match="bodies"):
-        generate_dataset(tmp_path / "bad", scale="tiny", bodies=2, progress=False)
-    # Clutter likewise: only photo-like images change (those with a ground to stand on), never the clouds or lists.
-    cluttered = generate_dataset(tmp_path / "clutter", scale="tiny", seed=0, progress=False, photo_like=0.5, clutter=1.0)
-    cluttered_images = files(cluttered, "*.jpg")
-    assert files(cluttered, "*.txt") == files(tiny, "*.txt")
-    assert set() < {k for k, v in photo_images.items() if cluttered_images[k] != v} <= photo_like
-    assert json.loads((cluttered / "synth_config.json").read_text())["clutter"] == 1.0
-    with pytest.raises(InputError, match="clutter"):
-        generate_dataset(tmp_path / "bad", scale="tiny", clutter=1.5, progress=False)
-    # A drawn light likewise changes only photo-like images (every one of them), never the clouds or lists.
-    lit = generate_dataset(tmp_path / "lit", scale="tiny", seed=0, progress=False, photo_like=0.5, lighting=1.0)
-    lit_images = files(lit, "*.jpg")
-    assert files(lit, "*.txt") == files(tiny, "*.txt")
-    assert {k for k, v in photo_images.items() if lit_images[k] != v} == photo_like
-    assert json.loads((lit / "synth_config.json").read_text())["lighting"] == 1.0
+    # Bodies, clutter and a drawn light likewise change only photo-like images, never the clouds or lists: bodies
+    # those whose subject is hands, clutter those with a ground to stand on, a light every one.
+    for option, bad_share, every_one in (("bodies", 2, False), ("clutter", 1.5, False), ("lighting", -0.5, True)):
+        extra = generate_dataset(tmp_path / option, scale="tiny", seed=0, progress=False, photo_like=0.5, **{option: 1.0})
+        extra_images = files(extra, "*.jpg")
+        assert files(extra, "*.txt") == files(tiny, "*.txt")
+        changed = {k for k, v in photo_images.items() if extra_images[k] != v}
+        if every_one:
+            assert changed == photo_like
+        else:
+            assert set() < changed <= photo_like
+        assert json.loads((extra / "synth_config.json").read_text())[option] == 1.0
+        with pytest.raises(InputError, match=option):
+            generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: bad_share})
     for option in ("textured", "bodies", "clutter", "lighting"):  # without photo-like images they would do nothing: said, not ignored
         with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})

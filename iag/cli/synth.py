@@ -23,6 +23,15 @@ from iag.cli import run_command
 from iag.synth.dataset import SCALES, generate_dataset
 
 
+# Options that change only photo-like images, and what they do to that share of them.
+_EXTRAS = {
+    "textured": "whose object wears the grain of a bundled photograph",
+    "bodies": "whose subject, when it is hands and arms only, gets the rest of a person behind it",
+    "clutter": "with one to three other objects standing beside the object",
+    "lighting": "lit from a random side, harder or softer, instead of the fixed light",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="iag-synth", description="Generate SynthPIAD, a procedural dataset in PIAD's format.")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder to create (must not exist or be empty)")
@@ -33,18 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--photo-like", type=float, default=0.0, metavar="SHARE",
                         help="share of images (0-1) rendered closer to photographs: skin tones, clothes, "
                              "photographic backgrounds (CC0 / public domain) (default: 0)")
-    parser.add_argument("--textured", type=float, default=0.0, metavar="SHARE",
-                        help="share of the photo-like images (0-1) whose object wears the grain of a bundled "
-                             "photograph (default: 0)")
-    parser.add_argument("--bodies", type=float, default=0.0, metavar="SHARE",
-                        help="share of the photo-like images (0-1) whose subject, when it is hands and arms only, "
-                             "gets the rest of a person behind it (default: 0)")
-    parser.add_argument("--clutter", type=float, default=0.0, metavar="SHARE",
-                        help="share of the photo-like images (0-1) with one to three other objects standing beside "
-                             "the object (default: 0)")
-    parser.add_argument("--lighting", type=float, default=0.0, metavar="SHARE",
-                        help="share of the photo-like images (0-1) lit from a random side, harder or softer, "
-                             "instead of the fixed light (default: 0)")
+    for name, what in _EXTRAS.items():
+        parser.add_argument(f"--{name}", type=float, default=0.0, metavar="SHARE",
+                            help=f"share of the photo-like images (0-1) {what} (default: 0)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -56,8 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def run():
         started = time.monotonic()
         out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite, photo_like=args.photo_like,
-                               textured=args.textured, bodies=args.bodies, clutter=args.clutter, lighting=args.lighting,
-                               progress=not args.quiet, workers=args.workers)
+                               progress=not args.quiet, workers=args.workers, **{name: getattr(args, name) for name in _EXTRAS})
         yield f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s"
 
     return run_command(run, interrupted="interrupted (no dataset was written)")
