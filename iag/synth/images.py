@@ -151,7 +151,7 @@ def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.r
 
 
 def _footprint(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Centre (on the ground plane) and radius of the smallest upright cylinder about the points' mean."""
+    """Centre (the points' mean, on the ground plane) and radius of the upright cylinder about it that holds them all."""
     centre = points.mean(axis=0) * np.array([1.0, 0.0, 1.0])
     return centre, float(np.linalg.norm((points - centre)[:, [0, 2]], axis=1).max())
 
