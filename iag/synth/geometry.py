@@ -22,7 +22,7 @@ import numpy as np
 __all__ = [
     "Primitive", "Box", "Revolve", "Ellipsoid", "Torus", "Capsule", "Prism",
     "SurfaceSample", "rotation_about", "frame_with_y", "box", "tube", "disc",
-    "capsule", "sample_surface", "allocate_counts", "apply_rotation",
+    "capsule", "sample_surface", "allocate_counts", "apply_rotation", "clearance",
 ]
 
 _FACES = ("+x", "-x", "+y", "-y", "+z", "-z")
@@ -470,6 +470,11 @@ def allocate_counts(n: int, weights: np.ndarray, minimum: int = 0) -> np.ndarray
     order = np.argsort(-(share - counts), kind="stable")
     counts[order[: rest - counts.sum()]] += 1
     return counts + floor_min
+
+
+def clearance(points: np.ndarray, others: np.ndarray) -> float:
+    """The smallest distance between any of ``points [n, 3]`` and any of ``others [m, 3]``."""
+    return float(np.linalg.norm(others[:, None, :] - points[None], axis=2).min())
 
 
 def sample_surface(prims: Sequence[Primitive], n: int, rng: np.random.Generator, *, min_per_part: int = 0) -> SurfaceSample:

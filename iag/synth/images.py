@@ -22,7 +22,7 @@ from PIL import Image, ImageDraw, ImageFilter
 
 from iag.constants import OBJECT_AFFORDANCES, OBJECTS
 from iag.errors import InputError
-from iag.synth.geometry import Primitive, apply_rotation, rotation_about, sample_surface
+from iag.synth.geometry import Primitive, apply_rotation, clearance, rotation_about, sample_surface
 from iag.synth.objects import SynthObject, object_primitives
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
@@ -177,7 +177,7 @@ def clutter(scene: Scene, class_name: str, rng: np.random.Generator) -> list[lis
     subject_points = sample_surface(scene.subject.primitives, 400, rng).points
     others = [name for name in OBJECTS if name != class_name]
     placed: list[list[Primitive]] = []
-    taken = [(centre, radius)]
+    taken: list[tuple[np.ndarray, float]] = []  # the footprints of the objects placed so far
     for _ in range(int(rng.integers(CLUTTER_COUNT[0], CLUTTER_COUNT[1] + 1))):
         for _ in range(8):
             prims = object_primitives(others[int(rng.integers(len(others)))], rng)
@@ -189,9 +189,9 @@ def clutter(scene: Scene, class_name: str, rng: np.random.Generator) -> list[lis
             a = rng.uniform(0.0, 2.0 * math.pi)
             spot = centre + np.array([math.cos(a), 0.0, math.sin(a)]) * (radius + own_radius + rng.uniform(*_CLUTTER_GAP))
             shift = spot - own_centre + np.array([0.0, scene.ground - float(points[:, 1].min()), 0.0])
-            if any(np.linalg.norm(spot - c) < r + own_radius + 0.02 for c, r in taken[1:]):
+            if any(np.linalg.norm(spot - c) < r + own_radius + 0.02 for c, r in taken):
                 continue
-            if float(np.linalg.norm(subject_points[:, None] - (points + shift)[None], axis=2).min()) < 0.05:
+            if clearance(points + shift, subject_points) < 0.05:
                 continue
             placed.append([p.moved(rot, shift) for p in prims])
             taken.append((spot, own_radius))

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from iag.synth.geometry import Capsule, Ellipsoid, Primitive, Revolve, capsule, frame_with_y
+from iag.synth.geometry import Capsule, Ellipsoid, Primitive, Revolve, capsule, clearance, frame_with_y
 
 __all__ = ["Subject", "hand", "grip_hand", "press_hand", "push_hand", "pinch_hand", "figure", "two_link", "with_body"]
 
@@ -463,10 +463,6 @@ def _torso_turned(subject: Subject, centre: np.ndarray, rng: np.random.Generator
     return _Torso(mid, right, lean, shoulders)
 
 
-def _clearance(points: np.ndarray, obstacles: np.ndarray) -> float:
-    return float(np.linalg.norm(obstacles[:, None, :] - points[None], axis=2).min())
-
-
 def _place_body(subject: Subject, obstacles: np.ndarray, torso: _Torso, rng: np.random.Generator,
                 ground: float | None) -> tuple[Subject, Subject] | None:
     up = np.array([0.0, 1.0, 0.0])
@@ -485,7 +481,7 @@ def _place_body(subject: Subject, obstacles: np.ndarray, torso: _Torso, rng: np.
         else:
             legs = False  # behind a table, or above a floor too low to stand on: the table or the frame cuts them
     # The torso (an ellipsoid about the spine) must clear the object.
-    if _clearance(pelvis + spine * np.linspace(-0.05, 0.55, 13)[:, None], obstacles) < 0.2:
+    if clearance(pelvis + spine * np.linspace(-0.05, 0.55, 13)[:, None], obstacles) < 0.2:
         return None
     sides = (-1.0, 1.0) if len(subject.shoulders) == 2 else (float(subject.sides[0]),)
     arms = (False, False) if len(sides) == 2 else (sides[0] > 0, sides[0] < 0)  # the free side's arm hangs
@@ -496,14 +492,14 @@ def _place_body(subject: Subject, obstacles: np.ndarray, torso: _Torso, rng: np.
         # The upper arms run from the elbows to the new shoulders, clear of the object, and so do the legs.
         t = np.linspace(0.3, 1.0, 8)[:, None, None]
         reach = subject.elbows[None] + t * (torso.shoulders - subject.elbows)[None]
-        if _clearance(reach.reshape(-1, 3), obstacles) < 0.05:
+        if clearance(reach.reshape(-1, 3), obstacles) < 0.05:
             return None
         if feet[0] is not None:
             hips = [pelvis - spine * 0.04 + torso.right * side * 0.09 for side in (-1.0, 1.0)]
             knees = [two_link(hip, foot, 0.44, 0.43, forward)[0] for hip, foot in zip(hips, feet)]
             leg_points = [h + t * (k - h) for h, k in zip(hips, knees) for t in (0.5, 1.0)] + [
                 k + t * (f - k) for k, f in zip(knees, feet) for t in (0.5, 1.0)]
-            if _clearance(np.array(leg_points), obstacles) < 0.08:
+            if clearance(np.array(leg_points), obstacles) < 0.08:
                 return None
         for index, elbow, shoulder in zip(subject.upper_arms, subject.elbows, torso.shoulders):
             primitives[int(index)] = _limb(elbow, shoulder, 0.041, SLEEVE)
