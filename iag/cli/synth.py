@@ -21,6 +21,7 @@ from pathlib import Path
 
 from iag.cli import run_command
 from iag.synth.dataset import SCALES, generate_dataset
+from iag.synth.images import WHOLE_BODY_SHARE
 
 
 # Options that change only photo-like images, and what they do to that share of them.
@@ -45,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     for name, what in _EXTRAS.items():
         parser.add_argument(f"--{name}", type=float, default=0.0, metavar="SHARE",
                             help=f"share of the photo-like images (0-1) {what} (default: 0)")
+    parser.add_argument("--whole-body", type=float, default=None, metavar="SHARE",
+                        help=f"share of the images given a person by --bodies (0-1) that frame the whole person "
+                             f"(default: {WHOLE_BODY_SHARE})")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -56,7 +60,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     def run():
         started = time.monotonic()
         out = generate_dataset(args.out, scale=args.scale, seed=args.seed, overwrite=args.overwrite, photo_like=args.photo_like,
-                               progress=not args.quiet, workers=args.workers, **{name: getattr(args, name) for name in _EXTRAS})
+                               progress=not args.quiet, workers=args.workers, whole_body=args.whole_body,
+                               **{name: getattr(args, name) for name in _EXTRAS})
         yield f"wrote {out} ({args.scale}, seed {args.seed}) in {time.monotonic() - started:.1f} s"
 
     return run_command(run, interrupted="interrupted (no dataset was written)")

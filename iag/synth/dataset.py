@@ -43,7 +43,7 @@ from tqdm import tqdm
 from iag.atomic import atomic_directory
 from iag.constants import AFFORDANCES, NUM_POINTS, OBJECT_AFFORDANCES, OBJECTS, SETTINGS, UNSEEN_TEST_OBJECTS
 from iag.errors import InputError
-from iag.synth.images import render_interaction
+from iag.synth.images import WHOLE_BODY_SHARE, render_interaction
 from iag.synth.labels import LABEL_WIDTH, affordance_labels
 from iag.synth.objects import make_object
 
@@ -257,9 +257,9 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float, float, float, float, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float, float, float, float, float, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share, textured_share, body_share, clutter_share, light_share = task
+    root, seed, item, photo_share, textured_share, body_share, clutter_share, light_share, whole_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
@@ -271,7 +271,7 @@ def _make(task: tuple[str, int, _Item, float, float, float, float, float]) -> tu
         clutters = _stream_if(photo_like, clutter_share, [seed, *item.key, _CLUTTER_STREAM])
         lights = _stream_if(photo_like, light_share, [seed, *item.key, _LIGHT_STREAM])
         image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures,
-                                                 bodies=bodies, clutters=clutters, lights=lights)
+                                                 bodies=bodies, clutters=clutters, lights=lights, whole_body=whole_share)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -304,7 +304,8 @@ def _pool_context():
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
                      *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0,
-                     bodies: float = 0.0, clutter: float = 0.0, lighting: float = 0.0) -> Path:
+                     bodies: float = 0.0, clutter: float = 0.0, lighting: float = 0.0,
+                     whole_body: float | None = None) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -332,6 +333,11 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             (:func:`~iag.synth.images.clutter`).
         lighting: likewise, the share of the photo-like images lit from a
             random side, harder or softer (:func:`~iag.synth.images.lighting`).
+        whole_body: the share (0 to 1) of the images given a person by
+            ``bodies`` that frame the whole person, not only the part of them
+            around the hands. ``None`` is
+            :data:`~iag.synth.images.WHOLE_BODY_SHARE`, the files of a dataset
+            made without it; it needs ``bodies`` above 0.
 
     The dataset is built in a temporary folder beside ``out`` and renamed at
     the end: a crash or a full disk leaves no partial dataset behind.
@@ -349,6 +355,12 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     for name, share in extras:
         if share > 0 and photo_like == 0:
             raise InputError(f"{name} {share!r}: applies to photo-like images only; give photo_like a share above 0 too")
+    if whole_body is not None:
+        if isinstance(whole_body, bool) or not isinstance(whole_body, (int, float)) or not 0.0 <= whole_body <= 1.0:
+            raise InputError(f"whole_body {whole_body!r}: expected a share between 0 and 1")
+        if bodies == 0:
+            raise InputError(f"whole_body {whole_body!r}: frames the people that bodies adds; give bodies a share above 0 too")
+    whole_body = WHOLE_BODY_SHARE if whole_body is None else float(whole_body)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed {seed!r}: expected a non-negative integer")
     out = Path(out)
@@ -359,7 +371,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
         tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies), float(clutter),
-                  float(lighting))
+                  float(lighting), whole_body)
                  for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
@@ -391,6 +403,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "bodies": float(bodies),
             "clutter": float(clutter),
             "lighting": float(lighting),
+            "whole_body": whole_body,
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

@@ -415,6 +415,7 @@ def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
     textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
     clutters: np.random.Generator | None = None, lights: np.random.Generator | None = None,
+    whole_body: float = WHOLE_BODY_SHARE,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -435,7 +436,7 @@ def render_interaction(
         bodies: with ``photo_like``, a subject that is only hands and arms
             gets the rest of a person behind it
             (:func:`~iag.synth.subjects.with_body`), drawn from this
-            generator; :data:`WHOLE_BODY_SHARE` of the time the whole person
+            generator; ``whole_body`` of the time the whole person
             is framed, else only what falls in the picture around the hand. The subject box then
             covers the person's visible body, as PIAD's boxes do.
         clutters: with ``photo_like``, other objects stand beside the object
@@ -443,6 +444,10 @@ def render_interaction(
             subject or the object from every view tried, they are left out.
         lights: with ``photo_like``, the scene is lit by a light drawn from
             this generator (:func:`lighting`) instead of the fixed one.
+        whole_body: the share (0 to 1) of the renders with a person behind
+            the hands that frame the whole person (default
+            :data:`WHOLE_BODY_SHARE`). It reuses the same draw of ``bodies``,
+            so other values change only which renders are framed whole.
 
     Returns:
         ``(image, subject_box, object_box)``: an RGB image with sides in
@@ -464,7 +469,7 @@ def render_interaction(
         joined = with_body(scene.subject, sample_surface(scene.obj, 300, bodies).points, bodies, ground=scene.ground)
         if joined is not None:
             scene = dataclasses.replace(scene, subject=joined[0])
-            body_frame = joined[1].frame if bodies.random() < WHOLE_BODY_SHARE else None
+            body_frame = joined[1].frame if bodies.random() < whole_body else None
             body = {id(p) for p in joined[1].primitives}
             # Upper arms turned to reach the body's shoulders, and what they were.
             turned = {id(new): old for new, old in zip(joined[0].primitives, plain_scene.subject.primitives) if new is not old}
