@@ -27,6 +27,7 @@ from iag.synth import affordance_labels, generate_dataset, make_object, plan_lis
 from iag.synth import dataset as synth_dataset
 from iag.synth.dataset import format_point_file, labelme_json
 from iag.synth.geometry import Box, sample_surface
+from iag.synth.images import WHOLE_BODY_SHARE
 from iag.synth.labels import LABEL_FLOOR, LABEL_WIDTH, surface_distances
 
 IMG_RE = re.compile(r"^(Seen|Unseen)/Img/(Train|Test)/(\w+)/(\w+)/Img_(Train|Test)_(\w+?)_([a-z]+)_(\d+)\.jpg$")
@@ -403,6 +404,28 @@ def test_a_render_with_a_body_widens_the_subject_box_to_the_person():
     assert gap(with_body[1], with_body[2]) <= 2.0  # still in contact
 
 
+def test_whole_body_decides_how_often_the_whole_person_is_framed():
+    """The share reuses the body stream's one draw: 0 never frames the whole person, 1 always does, and any share
+    gives, render by render, the share-0 or the share-1 picture (0.35, the default, those of earlier versions)."""
+    def render(seed, share):
+        return render_interaction(make_object("Bag", np.random.default_rng(seed)), "lift", np.random.default_rng(seed),
+                                  photo_like=True, bodies=np.random.default_rng(seed + 100), whole_body=share)
+
+    def person_over_object(result):  # the subject box's height over the object box's
+        return (result[1][3] - result[1][1]) / (result[2][3] - result[2][1])
+
+    framed = 0
+    for seed in range(4):
+        near, whole, half, default = (render(seed, share) for share in (0.0, 1.0, 0.5, WHOLE_BODY_SHARE))
+        for result in (half, default):
+            assert any(np.array_equal(np.asarray(result[0]), np.asarray(r[0])) and result[1:] == r[1:] for r in (near, whole))
+        if near[1] != whole[1]:
+            # Framed whole, the head is in the picture and the person stands well over the bag.
+            framed += whole[1][1] > 0 and person_over_object(whole) > 1.5 * person_over_object(near)
+            assert gap(whole[1], whole[2]) <= 2.0
+    assert framed == 4
+
+
 def test_the_background_photos_are_bundled_with_their_licences():
     from iag.synth.images import _BACKGROUND_DIR, _background_photos
 
@@ -713,6 +736,10 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
         assert json.loads((extra / "synth_config.json").read_text())[option] == 1.0
         with pytest.raises(InputError, match=option):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: bad_share})
+    for bad, message in ((dict(photo_like=0.5, bodies=0.5, whole_body=1.2), "whole_body 1.2: expected a share"),
+                         (dict(photo_like=0.5, whole_body=0.6), "whole_body 0.6: frames the people that bodies adds")):
+        with pytest.raises(InputError, match=message):
+            generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **bad)
     for option in ("textured", "bodies", "clutter", "lighting"):  # without photo-like images they would do nothing: said, not ignored
         with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})
