@@ -24,6 +24,7 @@ from iag.backbones import EfficientNetLite0
 from iag.folded_trunk import FoldedTrunk, fold_batch_norm
 from iag.grouped_mlp import grouped_mlp_max
 from iag.image_ops import adaptive_grid, roi_align_maps
+from iag.mixstyle import MixStyle
 from iag.ops import NearestNeighbours, ball_query, farthest_point_sample, gather_points, square_distance, weighted_rows
 
 # ---------------------------------------------------------------------------
@@ -345,6 +346,7 @@ class ImageEncoder(nn.Module):
         self._folded = FoldedTrunk(backbone, self.model) if FoldedTrunk.supports(backbone) else None
         self._stages = tuple(self._build_stages())  # a tuple: not registered again
         self.frozen_stages = 0  # leading trunk stages that run without gradients, their BNs in eval mode
+        self.mix_style: MixStyle | None = None  # training only: feature statistics mixed after MIX_STYLE_AFTER (set_mix_style)
         self.proj = None
         if channels != dim:
             self.proj = nn.Sequential(nn.Conv2d(channels, dim, 1, bias=False), nn.BatchNorm2d(dim), nn.ReLU(inplace=True))
@@ -370,6 +372,12 @@ class ImageEncoder(nn.Module):
         if self.backbone == "mobilenet_v3_small":
             return list(m.features)
         return [_Stages([m._conv_stem, m._bn0, nn.ReLU6()]), *m._blocks, _Stages([m._conv_head, m._bn1, nn.ReLU6()])]
+
+    def set_mix_style(self, p: float) -> None:
+        """In training, mix feature statistics between the batch's images with probability ``p`` after each of
+        the trunk's first three stages (:class:`~iag.mixstyle.MixStyle`, :data:`MIX_STYLE_AFTER`); 0 turns it off.
+        It changes no weight and no state-dict key, and evaluation never applies it."""
+        self.mix_style = MixStyle(p) if p > 0 else None
 
     def freeze_trunk(self, frozen: bool = True, *, trainable_stages: int = 0) -> None:
         """Freeze (or release) the trunk: no gradients, and its batch norms keep their statistics.
@@ -407,6 +415,9 @@ class ImageEncoder(nn.Module):
         return x if self.proj is None else self.proj(x)
 
     def _trunk(self, img: Tensor) -> Tensor:
+        mixing = self.mix_style is not None and self.training
+        if mixing:
+            return self._mixed_trunk(img)
         if self._folded is not None and (self.trunk_frozen or not (self.training or torch.is_grad_enabled())):
             # Nothing to train and no gradient wanted: BatchNorms folded into their convolutions.
             with torch.no_grad():
@@ -420,6 +431,23 @@ class ImageEncoder(nn.Module):
         for stage in stages[self.frozen_stages :]:
             x = stage(x)
         return x
+
+    def _mixed_trunk(self, img: Tensor) -> Tensor:
+        """The trunk stage by stage, feature statistics mixed after the stages :data:`MIX_STYLE_AFTER` names."""
+        after = MIX_STYLE_AFTER[self.backbone]
+        x = img
+        for index, stage in enumerate(self._stages):
+            with torch.set_grad_enabled(torch.is_grad_enabled() and index >= self.frozen_stages):
+                x = stage(x)
+                if index in after:
+                    x = self.mix_style(x)
+        return x
+
+
+# Indices into ImageEncoder.trunk_stages() after which MixStyle mixes: the ends of the trunk's first three
+# resolution stages (resnet18: layer1-3; mobilenet_v3_small: its 16-, 24- and 40-channel blocks;
+# efficientnet_lite0: its 16-, 24- and 40-channel stages), where the statistics are still mostly style.
+MIX_STYLE_AFTER = {"resnet18": (2, 4, 6), "mobilenet_v3_small": (1, 3, 6), "efficientnet_lite0": (1, 3, 5)}
 
 
 class _Stages(nn.Module):

@@ -206,6 +206,21 @@ def uninterrupted(tiny, tmp_path_factory):
     return out, result, splits
 
 
+def test_mix_style_changes_the_training_steps_not_the_validation(tiny, tmp_path, uninterrupted):
+    """--mix-style 1 on the same seed: the steps' losses differ from a run without it (the trunk's statistics are
+    mixed), the saved weights keep the same keys, and the run folder records the setting."""
+    out, _, _ = uninterrupted
+    mixed = tmp_path / "mixed"
+    train(small_config(tiny, mixed, mix_style=1.0, max_steps=2), progress=False)
+    plain_losses = [r["loss"] for r in read_log(out) if r["kind"] == "step"][:2]
+    mixed_losses = [r["loss"] for r in read_log(mixed) if r["kind"] == "step"]
+    assert len(mixed_losses) == 2 and all(abs(a - b) > 1e-6 for a, b in zip(plain_losses, mixed_losses))
+    plain_state = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
+    mixed_state = torch.load(mixed / "last.pt", map_location="cpu", weights_only=True)
+    assert plain_state["model"].keys() == mixed_state["model"].keys()
+    assert json.loads((mixed / "train_config.json").read_text())["mix_style"] == 1.0
+
+
 @pytest.mark.slow
 def test_resume_continues_exactly(tiny, tmp_path, uninterrupted):
     run_a, result_a, _ = uninterrupted

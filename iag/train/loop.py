@@ -123,6 +123,7 @@ class _Trainer:
         _seed_everything(c.seed)
         train_set, val_set = self._datasets()
         model = build_model(c).to(self.device)
+        model.img_encoder.set_mix_style(c.mix_style)
         optimizer = torch.optim.Adam(optimizer_groups(model, c.lr, c.trunk_lr_scale), lr=c.lr, betas=c.betas, eps=c.eps, weight_decay=c.weight_decay)
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=c.epochs, eta_min=c.lr_min)
         state = {"step": 0, "completed": 0, "epoch_step": 0, "epoch_loss": 0.0, "best": None, "val": None}
