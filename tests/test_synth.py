@@ -426,6 +426,24 @@ def test_whole_body_decides_how_often_the_whole_person_is_framed():
     assert framed == 4
 
 
+def test_prints_change_only_the_clothes():
+    """Printed clothes: the same boxes, and the pixels that change are the figure's (inside its box, give or
+    take the blur), with the grain of a photograph: more variation across the top than a flat cloth has."""
+    def render(prints):
+        return render_interaction(make_object("Bag", np.random.default_rng(5)), "lift", np.random.default_rng(5),
+                                  photo_like=True, bodies=np.random.default_rng(105), whole_body=1.0, prints=prints)
+
+    plain, printed = render(None), render(np.random.default_rng(9))
+    assert printed[1:] == plain[1:]
+    a, b = np.asarray(plain[0], dtype=np.int16), np.asarray(printed[0], dtype=np.int16)
+    changed = np.abs(a - b).max(axis=2) > 3
+    x1, y1, x2, y2 = (int(round(v)) for v in printed[1])
+    inside = np.zeros_like(changed)
+    inside[max(0, y1 - 2) : y2 + 2, max(0, x1 - 2) : x2 + 2] = True
+    assert changed.sum() > 200 and not (changed & ~inside).any()
+    assert b[changed].std(axis=0).mean() > a[changed].std(axis=0).mean()
+
+
 def test_the_background_photos_are_bundled_with_their_licences():
     from iag.synth.images import _BACKGROUND_DIR, _background_photos
 
@@ -724,7 +742,8 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
         generate_dataset(tmp_path / "bad", scale="tiny", textured=-0.1, progress=False)
     # Bodies, clutter and a drawn light likewise change only photo-like images, never the clouds or lists: bodies
     # those whose subject is hands, clutter those with a ground to stand on, a light every one.
-    for option, bad_share, every_one in (("bodies", 2, False), ("clutter", 1.5, False), ("lighting", -0.5, True)):
+    for option, bad_share, every_one in (("bodies", 2, False), ("clutter", 1.5, False), ("lighting", -0.5, True),
+                                         ("prints", 3, False)):
         extra = generate_dataset(tmp_path / option, scale="tiny", seed=0, progress=False, photo_like=0.5, **{option: 1.0})
         extra_images = files(extra, "*.jpg")
         assert files(extra, "*.txt") == files(tiny, "*.txt")
@@ -740,7 +759,7 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
                          (dict(photo_like=0.5, whole_body=0.6), "whole_body 0.6: frames the people that bodies adds")):
         with pytest.raises(InputError, match=message):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **bad)
-    for option in ("textured", "bodies", "clutter", "lighting"):  # without photo-like images they would do nothing: said, not ignored
+    for option in ("textured", "bodies", "clutter", "lighting", "prints"):  # without photo-like images they would do nothing: said, not ignored
         with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})
     assert not (tmp_path / "bad").exists()

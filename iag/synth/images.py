@@ -129,6 +129,14 @@ def _dress(rng: np.random.Generator) -> dict:
     return {"skin": skin, "top": top, "sleeve": top if rng.random() < 0.7 else skin, "bottoms": bottoms, "shoes": shoes}
 
 
+def _prints(dress: dict, rng: np.random.Generator) -> dict:
+    """The clothes of a dressed figure (:func:`_dress`) in the grain of photographs: one print for the top (its
+    sleeves too, when they are not bare), one for the trousers, each over the cloth's own colour."""
+    top = _photo_texture(dress["top"], rng)
+    return {"top": top, "sleeve": top if dress["sleeve"] == dress["top"] else dress["sleeve"],
+            "bottoms": _photo_texture(dress["bottoms"], rng)}
+
+
 def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.random.Generator | None = None,
            body: set[int] | None = None, body_rng: np.random.Generator | None = None) -> list[RenderItem]:
     """Render items of the scene. ``body``: ids of the primitives of a person added behind the hands
@@ -415,7 +423,7 @@ def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
     textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
     clutters: np.random.Generator | None = None, lights: np.random.Generator | None = None,
-    whole_body: float = WHOLE_BODY_SHARE,
+    whole_body: float = WHOLE_BODY_SHARE, prints: np.random.Generator | None = None,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -444,6 +452,10 @@ def render_interaction(
             subject or the object from every view tried, they are left out.
         lights: with ``photo_like``, the scene is lit by a light drawn from
             this generator (:func:`lighting`) instead of the fixed one.
+        prints: with ``photo_like``, the figure's clothes (top, sleeves,
+            trousers) wear the grain of a patch of the bundled photographs
+            (:func:`_prints`), drawn from this generator; everything else is
+            the render without it.
         whole_body: the share (0 to 1) of the renders with a person behind
             the hands that frame the whole person (default
             :data:`WHOLE_BODY_SHARE`). It reuses the same draw of ``bodies``,
@@ -476,6 +488,8 @@ def render_interaction(
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
+        if prints is not None:
+            palette.update(_prints(palette, prints))
     items = _items(scene, palette, rng, textures if photo_like else None, body, bodies)
     extra: set[int] = set()
     if photo_like and clutters is not None:
