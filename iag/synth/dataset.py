@@ -58,6 +58,7 @@ _BODY_STREAM = 0xB0D
 _CLUTTER_STREAM = 0xC1A
 _LIGHT_STREAM = 0x119
 _PRINT_STREAM = 0x9A1
+_HAIR_STREAM = 0x4A1
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -258,9 +259,9 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float, float, float, float, float, float, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, float, float, float, float, float, float, float, float]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share, textured_share, body_share, clutter_share, light_share, whole_share, print_share = task
+    root, seed, item, photo_share, textured_share, body_share, clutter_share, light_share, whole_share, print_share, hair_share = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
@@ -272,9 +273,10 @@ def _make(task: tuple[str, int, _Item, float, float, float, float, float, float,
         clutters = _stream_if(photo_like, clutter_share, [seed, *item.key, _CLUTTER_STREAM])
         lights = _stream_if(photo_like, light_share, [seed, *item.key, _LIGHT_STREAM])
         prints = _stream_if(photo_like, print_share, [seed, *item.key, _PRINT_STREAM])
+        hair = _stream_if(photo_like, hair_share, [seed, *item.key, _HAIR_STREAM])
         image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures,
                                                  bodies=bodies, clutters=clutters, lights=lights, whole_body=whole_share,
-                                                 prints=prints)
+                                                 prints=prints, hair=hair)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -308,7 +310,7 @@ def _pool_context():
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
                      *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0,
                      bodies: float = 0.0, clutter: float = 0.0, lighting: float = 0.0, prints: float = 0.0,
-                     whole_body: float | None = None) -> Path:
+                     hair: float = 0.0, whole_body: float | None = None) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -338,6 +340,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             random side, harder or softer (:func:`~iag.synth.images.lighting`).
         prints: likewise, the share of the photo-like images whose figure's
             clothes wear the grain of a bundled photograph (prints, weave).
+        hair: likewise, the share of the photo-like images whose people get
+            hair (not under a worn hat or earphones).
         whole_body: the share (0 to 1) of the images given a person by
             ``bodies`` that frame the whole person, not only the part of them
             around the hands. ``None`` is
@@ -353,7 +357,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
-    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter), ("lighting", lighting), ("prints", prints))
+    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter), ("lighting", lighting), ("prints", prints),
+              ("hair", hair))
     for name, share in (("photo_like", photo_like), *extras):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
             raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
@@ -376,7 +381,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
         tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies), float(clutter),
-                  float(lighting), whole_body, float(prints))
+                  float(lighting), whole_body, float(prints), float(hair))
                  for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
@@ -409,6 +414,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "clutter": float(clutter),
             "lighting": float(lighting),
             "prints": float(prints),
+            "hair": float(hair),
             "whole_body": whole_body,
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
