@@ -15,10 +15,13 @@ from PIL import Image, ImageDraw
 import iag.data
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
 from iag.data import (
+    OCCLUDER_AREA,
+    OCCLUDER_MAX_COVER,
     ZOOM_OUT_MAX,
     PiadDataset,
     collate,
     mirror_with_boxes,
+    occlude,
     parse_image_name,
     random_crop_keeping_boxes,
     zoom_out_with_boxes,
@@ -495,6 +498,32 @@ def test_zoom_out_places_the_image_and_its_boxes_on_a_larger_canvas():
     assert len(sizes) > 10
 
 
+def test_an_occluder_hides_one_rectangle_and_leaves_the_interaction_in_view():
+    rng = np.random.default_rng(0)
+    image = Image.fromarray(rng.integers(0, 256, (90, 120, 3), dtype=np.uint8))
+    boxes = BoxPair(object=(30.0, 20.0, 70.0, 60.0), subject=(60.0, 10.0, 110.0, 85.0), image_size=(120, 90))
+    flat = 0
+    for seed in range(60):
+        out = np.asarray(occlude(image, boxes, np.random.default_rng(seed))).astype(int)
+        changed = np.abs(out - np.asarray(image).astype(int)).max(axis=2) > 0
+        ys, xs = np.nonzero(changed)
+        y1, y2, x1, x2 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        # One rectangle: what changed fills its bounding rectangle (a copied patch may match a pixel here and there).
+        assert changed[y1:y2, x1:x2].mean() > 0.97 and not changed[:y1].any() and not changed[y2:].any()
+        share = (y2 - y1) * (x2 - x1) / (120 * 90)
+        assert OCCLUDER_AREA[0] * 0.8 <= share <= OCCLUDER_AREA[1] * 1.2
+        for name, (bx1, by1, bx2, by2) in (("object", boxes.object), ("subject", boxes.subject)):
+            cover = changed[int(by1):int(by2), int(bx1):int(bx2)].mean()
+            assert cover <= OCCLUDER_MAX_COVER[name] + 0.02, (seed, name, cover)
+        flat += len(np.unique(out[y1:y2, x1:x2].reshape(-1, 3), axis=0)) == 1
+    assert 5 < flat < 35  # a flat colour about 30% of the time, else a patch of the image
+    # Where no place keeps the boxes in view, nothing is hidden.
+    whole = BoxPair(object=(0.0, 0.0, 120.0, 90.0), subject=None, image_size=(120, 90))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setitem(OCCLUDER_MAX_COVER, "object", 0.0)
+        assert np.array_equal(np.asarray(occlude(image, whole, np.random.default_rng(1))), np.asarray(image))
+
+
 @needs_samples
 def test_flip_mirrors_training_images_and_boxes(tmp_path):
     root = tmp_path / "Data"
@@ -514,6 +543,11 @@ def test_flip_mirrors_training_images_and_boxes(tmp_path):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, flip=1.5)
     with pytest.raises(InputError, match="zoom_out"):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, zoom_out=-0.1)
+    occluded = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False, occluder=1.0)[0]
+    assert not torch.equal(occluded["img"], plain["img"])
+    assert torch.equal(occluded["obj_box"], plain["obj_box"]) and torch.equal(occluded["sub_box"], plain["sub_box"])
+    with pytest.raises(InputError, match="occluder"):
+        PiadDataset(root, "Seen", "train", val_fraction=0.0, occluder=2)
     zoomed = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False, zoom_out=1.0)[0]
     for key in ("obj_box", "sub_box"):  # smaller in the 224 frame
         x1, y1, x2, y2 = zoomed[key].tolist()

@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("--flip", type=float, default=keep, help="probability of mirroring a training image left to right, boxes too (default: 0)")
     add("--zoom-out", type=float, default=keep, help="probability of a looser crop: the image placed on a larger, "
         "blurred copy of itself, boxes moved (default: 0)")
+    add("--occluder", type=float, default=keep, help="probability of a rectangle hiding part of a training image "
+        "(another part of it, or a flat colour; at most 35%% of the object box), the boxes unchanged (default: 0)")
     add("--mix-style", type=float, default=keep, help="probability, after each of the image trunk's first three stages, "
         "of mixing feature statistics between a step's images (MixStyle, against the render-to-photo gap) (default: 0)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk: "

@@ -68,6 +68,7 @@ class TrainConfig:
     photometric: float = 0.0  # strength of the photo-like augmentation (iag.augment); 0 = off
     flip: float = 0.0  # probability of mirroring a training image left to right (boxes too); 0 = off
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
+    occluder: float = 0.0  # probability of a rectangle hiding part of a training image (iag.data.occlude); 0 = off
     mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
     skip_bad: bool = False
     device: str = "auto"  # auto (CUDA when available) | cpu | cuda | cuda:K
@@ -125,6 +126,7 @@ class TrainConfig:
         need(0 <= self.flip <= 1, "flip", "a probability in [0, 1]")
         need(0 <= self.zoom_out <= 1, "zoom_out", "a probability in [0, 1]")
         need(0 <= self.mix_style <= 1, "mix_style", "a probability in [0, 1]")
+        need(0 <= self.occluder <= 1, "occluder", "a probability in [0, 1]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
         need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")
