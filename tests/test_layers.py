@@ -20,7 +20,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("iag.errors", "iag.constants", "iag.atomic", "iag.colours", "iag.corrupt", "iag.corrupt_pointcloud_c", "iag.metrics",
      "iag.piad_files", "iag.augment", "iag.orientation"),
     ("iag.ops", "iag.image_ops", "iag.grouped_mlp"),
-    ("iag.backbones", "iag.folded_trunk", "iag.modules", "iag.model", "iag.losses"),
+    ("iag.backbones", "iag.folded_trunk", "iag.mixstyle", "iag.modules", "iag.model", "iag.losses"),
     ("iag.checkpoint",),
     ("iag.io", "iag.data", "iag.piad_c", "iag.synth", "iag.render"),
     ("iag.inference",),

@@ -602,7 +602,7 @@ def _stub_make(fail_after: int | None = None):
     calls = []
 
     def make(task):
-        root, _, item, _photo_like, _textured, _bodies, _clutter, _lighting = task
+        root, _, item, *_shares = task  # the shares of photo-like images and of each extra
         calls.append(item)
         if fail_after is not None and len(calls) > fail_after:
             raise OSError(errno.ENOSPC, "No space left on device")
