@@ -53,12 +53,24 @@ log = logging.getLogger(__name__)
 
 GENERATOR_VERSION = "1.1"  # 1.1: bodies in more poses, two-handed grasps with a right hand, clutter, lighting
 _PHOTO_STREAM = 0x9E0
-_TEXTURE_STREAM = 0x7E7
-_BODY_STREAM = 0xB0D
-_CLUTTER_STREAM = 0xC1A
-_LIGHT_STREAM = 0x119
-_PRINT_STREAM = 0x9A1
-_HAIR_STREAM = 0x4A1
+# The extras of photo-like images: option -> (the key of its own random stream, render_interaction's keyword).
+_EXTRAS = {
+    "textured": (0x7E7, "textures"),
+    "bodies": (0xB0D, "bodies"),
+    "clutter": (0xC1A, "clutters"),
+    "lighting": (0x119, "lights"),
+    "prints": (0x9A1, "prints"),
+    "hair": (0x4A1, "hair"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Looks:
+    """How a dataset's images look: the photo-like share, each extra's share of those, the whole-body framing."""
+
+    photo_like: float
+    extras: dict[str, float]
+    whole_body: float
 JPEG_QUALITY = 90
 _KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
@@ -259,24 +271,19 @@ def _normalise(points: np.ndarray) -> np.ndarray:
     return centred / np.linalg.norm(centred, axis=1).max()
 
 
-def _make(task: tuple[str, int, _Item, float, float, float, float, float, float, float, float]) -> tuple[int, int]:
+def _make(task: tuple[str, int, _Item, _Looks]) -> tuple[int, int]:
     """Generate one item and write it to all its destinations under ``root``."""
-    root, seed, item, photo_share, textured_share, body_share, clutter_share, light_share, whole_share, print_share, hair_share = task
+    root, seed, item, looks = task
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=item.key))
     obj = make_object(item.class_name, rng)
     base = Path(root)
     if item.kind in (_KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE):
         # Its own stream decides the look, so that plain renders are those of a plain dataset.
-        photo_like = photo_share > 0 and np.random.default_rng([seed, *item.key, _PHOTO_STREAM]).random() < photo_share
-        textures = _stream_if(photo_like, textured_share, [seed, *item.key, _TEXTURE_STREAM])
-        bodies = _stream_if(photo_like, body_share, [seed, *item.key, _BODY_STREAM])
-        clutters = _stream_if(photo_like, clutter_share, [seed, *item.key, _CLUTTER_STREAM])
-        lights = _stream_if(photo_like, light_share, [seed, *item.key, _LIGHT_STREAM])
-        prints = _stream_if(photo_like, print_share, [seed, *item.key, _PRINT_STREAM])
-        hair = _stream_if(photo_like, hair_share, [seed, *item.key, _HAIR_STREAM])
-        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, textures=textures,
-                                                 bodies=bodies, clutters=clutters, lights=lights, whole_body=whole_share,
-                                                 prints=prints, hair=hair)
+        photo_like = looks.photo_like > 0 and np.random.default_rng([seed, *item.key, _PHOTO_STREAM]).random() < looks.photo_like
+        streams = {keyword: _stream_if(photo_like, looks.extras[name], [seed, *item.key, key])
+                   for name, (key, keyword) in _EXTRAS.items()}
+        image, subject, box = render_interaction(obj, item.affordance, rng, photo_like=photo_like, whole_body=looks.whole_body,
+                                                 **streams)
         buffer = io.BytesIO()
         image.save(buffer, format="JPEG", quality=JPEG_QUALITY)
         data = buffer.getvalue()
@@ -380,9 +387,8 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     workers = max(1, min(int(workers), len(items)))
     started = time.monotonic()
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        tasks = [(str(tmp), int(seed), item, float(photo_like), float(textured), float(bodies), float(clutter),
-                  float(lighting), whole_body, float(prints), float(hair))
-                 for item in items]
+        looks = _Looks(float(photo_like), {name: float(share) for name, share in extras}, whole_body)
+        tasks = [(str(tmp), int(seed), item, looks) for item in items]
         bar = tqdm(total=len(tasks), desc=f"SynthPIAD {scale}", unit="item", disable=not progress)
         try:
             if workers == 1 or len(tasks) < 16:
