@@ -415,31 +415,19 @@ class ImageEncoder(nn.Module):
         return x if self.proj is None else self.proj(x)
 
     def _trunk(self, img: Tensor) -> Tensor:
-        mixing = self.mix_style is not None and self.training
-        if mixing:
-            return self._mixed_trunk(img)
-        if self._folded is not None and (self.trunk_frozen or not (self.training or torch.is_grad_enabled())):
+        # In training with MixStyle, the stages after which it mixes feature statistics (MIX_STYLE_AFTER).
+        mix_after = MIX_STYLE_AFTER[self.backbone] if self.mix_style is not None and self.training else ()
+        if not mix_after and self._folded is not None and (self.trunk_frozen or not (self.training or torch.is_grad_enabled())):
             # Nothing to train and no gradient wanted: BatchNorms folded into their convolutions.
             with torch.no_grad():
                 return self._folded(img)
-        stages = self._stages
-        x = img
-        if self.frozen_stages:
-            with torch.no_grad():  # nothing to store for a backward pass
-                for stage in stages[: self.frozen_stages]:
-                    x = stage(x)
-        for stage in stages[self.frozen_stages :]:
-            x = stage(x)
-        return x
-
-    def _mixed_trunk(self, img: Tensor) -> Tensor:
-        """The trunk stage by stage, feature statistics mixed after the stages :data:`MIX_STYLE_AFTER` names."""
-        after = MIX_STYLE_AFTER[self.backbone]
+        grad = torch.is_grad_enabled()
         x = img
         for index, stage in enumerate(self._stages):
-            with torch.set_grad_enabled(torch.is_grad_enabled() and index >= self.frozen_stages):
+            # A frozen stage runs without gradients: nothing to store for a backward pass.
+            with torch.set_grad_enabled(grad and index >= self.frozen_stages):
                 x = stage(x)
-                if index in after:
+                if index in mix_after:
                     x = self.mix_style(x)
         return x
 

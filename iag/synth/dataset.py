@@ -63,6 +63,9 @@ _EXTRAS = {
     "hair": (0x4A1, "hair"),
 }
 
+JPEG_QUALITY = 90
+_KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
+
 
 @dataclasses.dataclass(frozen=True)
 class _Looks:
@@ -71,8 +74,6 @@ class _Looks:
     photo_like: float
     extras: dict[str, float]
     whole_body: float
-JPEG_QUALITY = 90
-_KIND_TRAIN_IMAGE, _KIND_TEST_IMAGE, _KIND_TRAIN_CLOUD, _KIND_TEST_CLOUD = 0, 1, 2, 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,7 +302,7 @@ def _make(task: tuple[str, int, _Item, _Looks]) -> tuple[int, int]:
 
 
 def _stream_if(photo_like: bool, share: float, key: list[int]) -> np.random.Generator | None:
-    """A photo-like image's own random stream for one extra (textures, a body, clutter, a light), with probability ``share``."""
+    """A photo-like image's own random stream for one extra of :data:`_EXTRAS`, with probability ``share``."""
     if not photo_like or share <= 0:
         return None
     stream = np.random.default_rng(key)
@@ -366,17 +367,15 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
     config = _scale_config(scale)
     extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter), ("lighting", lighting), ("prints", prints),
               ("hair", hair))
-    for name, share in (("photo_like", photo_like), *extras):
+    framing = () if whole_body is None else (("whole_body", whole_body),)
+    for name, share in (("photo_like", photo_like), *extras, *framing):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
             raise InputError(f"{name} {share!r}: expected a share between 0 and 1")
     for name, share in extras:
         if share > 0 and photo_like == 0:
             raise InputError(f"{name} {share!r}: applies to photo-like images only; give photo_like a share above 0 too")
-    if whole_body is not None:
-        if isinstance(whole_body, bool) or not isinstance(whole_body, (int, float)) or not 0.0 <= whole_body <= 1.0:
-            raise InputError(f"whole_body {whole_body!r}: expected a share between 0 and 1")
-        if bodies == 0:
-            raise InputError(f"whole_body {whole_body!r}: frames the people that bodies adds; give bodies a share above 0 too")
+    if whole_body is not None and bodies == 0:
+        raise InputError(f"whole_body {whole_body!r}: frames the people that bodies adds; give bodies a share above 0 too")
     whole_body = WHOLE_BODY_SHARE if whole_body is None else float(whole_body)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed {seed!r}: expected a non-negative integer")
@@ -414,14 +413,9 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             "generator_version": GENERATOR_VERSION,
             "scale": scale,
             "seed": int(seed),
-            "photo_like": float(photo_like),
-            "textured": float(textured),
-            "bodies": float(bodies),
-            "clutter": float(clutter),
-            "lighting": float(lighting),
-            "prints": float(prints),
-            "hair": float(hair),
-            "whole_body": whole_body,
+            "photo_like": looks.photo_like,
+            **looks.extras,
+            "whole_body": looks.whole_body,
             "scale_config": dataclasses.asdict(config),
             "num_points": NUM_POINTS,
             "affordances": list(AFFORDANCES),

@@ -26,7 +26,7 @@ from iag.synth.geometry import Primitive, apply_rotation, clearance, rotation_ab
 from iag.synth.objects import SynthObject, object_primitives
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
-from iag.synth.subjects import HEAD, with_body
+from iag.synth.subjects import HEAD, HEAD_RADII, with_body
 
 __all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR", "SKIN_TONES", "PHOTO_BACKGROUND_SHARE", "TEXTURED_MATERIALS"]
 
@@ -159,7 +159,7 @@ def _hair(items: list[RenderItem], rng: np.random.Generator) -> list[RenderItem]
         reach = rng.uniform(-0.45, -0.1)  # how far down the sides and back it comes (y / r_y)
         hair = dataclasses.replace(
             head, radii=tuple(r * f for r, f in zip(head.radii, (1.09, 1.07, 1.06))), y_range=(reach, 1.0), material="hair",
-            translation=np.asarray(head.translation) + rotation @ np.array([0.0, 0.006, -0.016]) * head.radii[1] / 0.105,
+            translation=np.asarray(head.translation) + rotation @ np.array([0.0, 0.006, -0.016]) * head.radii[1] / HEAD_RADII[1],
         )
         out.append(RenderItem(hair, SUBJECT, colour, probe=hair.sample(48, rng)[0], above=item.above))
     return out

@@ -26,6 +26,7 @@ SKIN = "skin"
 # Clothing: coloured like skin unless the renderer dresses the figure (photo-like renders).
 TOP, SLEEVE, BOTTOMS, SHOES = "top", "sleeve", "bottoms", "shoes"
 HEAD = "head"  # the head's skin: coloured as skin, and where a render can add hair
+HEAD_RADII = (0.078, 0.105, 0.092)  # the head's semi-axes (across, up the spine, towards the face) at scale 1
 _FINGER_OFFSETS = (0.028, 0.0095, -0.0095, -0.027)  # along the thumb side, index first
 _FINGER_LENGTHS = ((0.044, 0.027, 0.021), (0.047, 0.03, 0.022), (0.044, 0.028, 0.021), (0.034, 0.022, 0.018))
 _FINGER_RADII = (0.0092, 0.0096, 0.009, 0.0082)
@@ -331,7 +332,7 @@ def figure(pelvis: Sequence[float], forward: Sequence[float], *, up: Sequence[fl
         Ellipsoid(radii=(0.16 * s, 0.27 * s, 0.1 * s), rotation=torso_rot, translation=p + spine * 0.27 * s, part="subject", material=TOP),
         Ellipsoid(radii=(0.16 * s, 0.11 * s, 0.1 * s), rotation=torso_rot, translation=p + spine * 0.02 * s, part="subject", material=BOTTOMS),
         _limb(neck - spine * 0.03 * s, head, 0.045 * s),
-        Ellipsoid(radii=(0.078 * s, 0.105 * s, 0.092 * s), rotation=frame_with_y(spine, face), translation=head, part="subject", material=HEAD),
+        Ellipsoid(radii=tuple(r * s for r in HEAD_RADII), rotation=frame_with_y(spine, face), translation=head, part="subject", material=HEAD),
     ]
     frame = [head + spine * 0.11 * s, p]
     elbow_bend = np.asarray(elbow_bend, dtype=np.float64) if elbow_bend is not None else -fwd * 0.3 - spine * 1.0
