@@ -3,7 +3,9 @@
 Takes a folder of PIAD files named as PIAD names them (``Img_Test_<Object>_<affordance>_<k>.jpg``
 with its LabelMe ``.json`` beside it, ``Point_Test_<Object>_<k>.txt``), pairs every image with
 every cloud of its class, and grounds the image's affordance column. A pair's top-1 is right when
-the network's most probable affordance is the image's. Prints one JSON object.
+the network's most probable affordance is the image's; ``top1_in_object`` is the most probable among
+the affordances the cloud's class affords (the paper's table B.1), reported beside it, never instead
+of it. Prints one JSON object.
 
     python benchmarks/real_photos.py --samples ../shared/piad_samples --checkpoint assets/demo_model.pt
 
@@ -46,8 +48,11 @@ def measure(samples: Path, checkpoint: str | None) -> dict:
             truth = loaded.labels[:, AFFORDANCE_INDEX[affordance]]
             metrics = {k: float(v[0]) for k, v in per_sample_metrics(result.heatmap[None], truth[None]).items()}
             top1 = AFFORDANCES[int(np.argmax(result.logits))]
+            in_object = result.top_for(object_class)
             pairs.append({"image": image_path.name, "cloud": cloud_path.name, "affordance": affordance, **metrics,
                           "top1": top1, "top1_right": top1 == affordance,
+                          "top1_in_object": in_object[0][0], "top1_in_object_right": in_object[0][0] == affordance,
+                          "in_object": [[name, round(p, 3)] for name, p in in_object],
                           "top3": [[name, round(float(p), 3)] for name, p in result.top]})
             preds.append(result.heatmap)
             gts.append(truth)
@@ -57,6 +62,7 @@ def measure(samples: Path, checkpoint: str | None) -> dict:
     return {
         "samples": str(samples), "checkpoint": checkpoint, "pairs": pairs,
         "mean": summarize(per_pair), "top1_accuracy": float(np.mean([p["top1_right"] for p in pairs])),
+        "top1_in_object_accuracy": float(np.mean([p["top1_in_object_right"] for p in pairs])),
     }
 
 

@@ -36,6 +36,7 @@ import torch
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
+from iag.affordances import top1_in_object
 from iag.atomic import atomic_path, atomic_write_text
 from iag.checkpoint import checkpoint_config, load_weights, read_checkpoint
 from iag.constants import AFFORDANCES, OBJECTS, SETTINGS
@@ -59,7 +60,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 # Per-sample fields besides the metrics, in CSV column order.
-SAMPLE_FIELDS = ("index", "pair", "object", "affordance", "predicted_affordance", "image", "box", "cloud")
+SAMPLE_FIELDS = ("index", "pair", "object", "affordance", "predicted_affordance", "predicted_in_object", "image", "box", "cloud")
 GROUP_FIELDS = ("pairs", "defined_pairs", *METRIC_NAMES)
 
 
@@ -73,7 +74,9 @@ class EvalResult:
     Attributes:
         samples: one dict per pair, in dataset order: ``index`` (dataset
             item), ``pair`` (cloud of that item), ``object``, ``affordance``,
-            ``predicted_affordance`` (arg-max of the logits), ``image``,
+            ``predicted_affordance`` (arg-max of the logits),
+            ``predicted_in_object`` (arg-max among the object's affordances,
+            :func:`iag.affordances.top1_in_object`), ``image``,
             ``box``, ``cloud`` paths and the metrics ``AUC``, ``aIOU`` (percent,
             NaN without a positive point), ``SIM``, ``MAE``.
         overall: dataset figures (see :func:`iag.metrics.summarize`).
@@ -254,7 +257,10 @@ def evaluate(
                 out = model(img, points, sub_box, obj_box)
                 heatmaps = out.heatmap.float().cpu().numpy()
                 labels = batch["labels"].reshape(b * p, -1).numpy()
-                predicted = out.logits.argmax(dim=1).cpu().tolist()
+                logits = out.logits.float().cpu().numpy()
+                predicted = logits.argmax(axis=1).tolist()
+                objects = [batch["object_class"][row // p] for row in range(b * p)]
+                in_object = top1_in_object(logits, objects) if logits.shape[1] == len(AFFORDANCES) else [""] * (b * p)
                 metrics = per_sample_metrics(heatmaps, labels)
                 for row in range(b * p):
                     i, j = divmod(row, p)
@@ -264,6 +270,7 @@ def evaluate(
                         "object": batch["object_class"][i],
                         "affordance": batch["affordance_name"][i],
                         "predicted_affordance": AFFORDANCES[predicted[row]] if predicted[row] < len(AFFORDANCES) else str(predicted[row]),
+                        "predicted_in_object": in_object[row],
                         "image": batch["image_path"][i],
                         "box": batch["box_path"][i],
                         "cloud": batch["cloud_paths"][i][j],

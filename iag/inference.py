@@ -8,6 +8,7 @@ The narrow interface the command line, the explorer and the studies use::
     result = grounder.ground(image, cloud)
     result.heatmap        # [N] for every point of the file, in file order
     result.top            # (("sit", 0.71), ("lay", 0.12), ("support", 0.05))
+    result.top_for("Chair")   # (("sit", 0.85), ("move", 0.15)): among what a chair affords
 
 Preprocessing follows the published test pipeline (see :mod:`iag.io`): the
 image is resized to 224x224 and ImageNet-normalised; boxes are checked
@@ -35,6 +36,7 @@ import torch
 from PIL import Image
 from torch import Tensor
 
+from iag.affordances import rank_in_object
 from iag.constants import AFFORDANCES, IMAGE_SIZE, NUM_POINTS
 from iag.errors import InputError
 from iag.io import (
@@ -153,6 +155,11 @@ class Grounding(NamedTuple):
     probabilities: np.ndarray  # [17] float32, softmax of the logits
     similarity: np.ndarray  # [64, 16] float32, JRA cross-similarity phi before either softmax
     top: tuple[tuple[str, float], ...]  # the top_k affordances as (name, probability), best first
+
+    def top_for(self, object_class: str, k: int | None = None) -> tuple[tuple[str, float], ...]:
+        """``object_class``'s affordances as (name, probability), best first, renormalised over them
+        (:func:`iag.affordances.rank_in_object`); :attr:`top` is the network's own ranking of all 17."""
+        return rank_in_object(self.probabilities, object_class, k)
 
 
 class Grounder:

@@ -17,7 +17,7 @@ from sklearn.metrics import roc_auc_score
 
 import iag
 from iag.cli.eval import main as eval_main
-from iag.constants import AFFORDANCES
+from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES
 from iag.data import PiadDataset
 from iag.evaluate import evaluate, output_paths
 from iag.metrics import piad_metrics
@@ -188,6 +188,8 @@ def test_evaluate_batches_and_groups_like_single_pairs(tree, small_checkpoint):
             out = model(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
             np.testing.assert_allclose(result.heatmaps[k], out.heatmap[0].numpy(), atol=1e-5)
             assert result.samples[k]["predicted_affordance"] == AFFORDANCES[int(out.logits.argmax())]
+            own = [AFFORDANCES.index(name) for name in OBJECT_AFFORDANCES[item["object_class"]]]
+            assert result.samples[k]["predicted_in_object"] == AFFORDANCES[own[int(out.logits[0, own].argmax())]]
     expected = piad_metrics(result.heatmaps, result.labels)
     assert {m: result.overall[m] for m in METRICS} == pytest.approx({m: expected[m] for m in METRICS})
     bag = piad_metrics(result.heatmaps[[0, 2]], result.labels[[0, 2]])

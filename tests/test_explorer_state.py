@@ -21,6 +21,7 @@ from iag.model import IAG, IAGConfig
 from explorer.catalog import ALL, DatasetCatalog
 from explorer.colors import heat_colors, mask_colors
 from explorer.figures import object_regions, region_of_pixel
+from explorer.panels.grounding import summary_text
 from explorer.state import (
     IMAGE_AFFORDANCE,
     MAX_UPLOAD_BYTES,
@@ -222,6 +223,26 @@ def test_grounding_matches_the_grounder_and_follows_box_changes(context, checkpo
     )
     np.testing.assert_allclose(second.grounding.heatmap, expected_box.heatmap, atol=1e-5)
     assert not np.allclose(second.grounding.heatmap, first.grounding.heatmap, atol=1e-4)
+
+
+def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
+    """The top line adds the cloud's class's affordances, renormalised; a cloud without a class gets none."""
+    state = _state_on(context)
+    result = state.ground()
+    logits = result.grounding.logits.astype(np.float64)
+    sit, move = logits[iag.AFFORDANCES.index("sit")], logits[iag.AFFORDANCES.index("move")]
+    p_sit = 1 / (1 + np.exp(move - sit))
+    best, other = (("sit", p_sit), ("move", 1 - p_sit)) if p_sit >= 0.5 else (("move", 1 - p_sit), ("sit", p_sit))
+    text = summary_text(state)
+    shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
+    assert text.startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + "  \nas a Chair: ")
+    assert f"as a Chair: **{best[0]} {100 * best[1]:.0f}%** · {other[0]} {100 * other[1]:.0f}%" in text
+    buffer = io.BytesIO()
+    np.save(buffer, read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points)
+    state.set_cloud(read_cloud_upload(buffer.getvalue(), "chair.npy", context.upload_key("chair.npy")))
+    state.ground()
+    text = summary_text(state)
+    assert text.startswith("**") and "\nas " not in text and "cloud `chair.npy`" in text
 
 
 def test_cloud_is_encoded_once_per_model(context, monkeypatch):

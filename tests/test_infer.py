@@ -189,9 +189,17 @@ def test_cli_end_to_end_on_the_bag_sample(tmp_path, capsys):
     # The printed top 3 are the three most probable affordances of the saved logits.
     probs = torch.softmax(torch.from_numpy(data["logits"]), 0).numpy()
     top = np.argsort(-probs)[:3]
-    rows = [line.split() for line in printed.out.splitlines() if line.startswith("  ")]
+    lines = printed.out.splitlines()
+    among = lines.index("among a Bag's affordances (the point file; renormalised over them):")
+    rows = [line.split() for line in lines[:among] if line.startswith("  ")]
     assert [r[0] for r in rows] == [AFFORDANCES[k] for k in top]
     assert [float(r[1]) for r in rows] == pytest.approx(probs[top].tolist(), abs=6e-4)
+    # Then the point file's class, Bag: its four affordances by a softmax over their own logits.
+    bag = [AFFORDANCES.index(name) for name in ("contain", "open", "grasp", "lift")]
+    own = torch.softmax(torch.from_numpy(data["logits"][bag]), 0).numpy()
+    rows = [line.split() for line in lines[among + 1 :] if line.startswith("  ")]
+    assert [r[0] for r in rows] == [AFFORDANCES[bag[k]] for k in np.argsort(-own)]
+    assert [float(r[1]) for r in rows] == pytest.approx(np.sort(own)[::-1].tolist(), abs=6e-4)
     # The PLY, read by trimesh: the same points, coloured by the formula from the saved heatmap.
     cloud = trimesh.load(ply)
     np.testing.assert_array_equal(np.asarray(cloud.vertices, dtype=np.float32), piad.points)
@@ -210,9 +218,31 @@ def test_cli_mesh_and_box_string(tmp_path, capsys):
          "--points", str(mesh), "--mesh-samples", "500", "--out", str(out)]
     )
     assert code == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out
     data = np.load(out)
     assert data["points"].shape == (500, 3) and data["heatmap"].shape == (500,)
     assert (np.abs(data["points"]) <= np.array([0.5, 1.0, 0.25]) + 1e-5).all()
+    assert "among" not in printed  # a mesh names no class
+
+
+def test_cli_object_names_the_class_to_rank_among(tmp_path, capsys):
+    """--object overrides the point file's class; the printed ranking is the renormalised one."""
+    out = tmp_path / "o.npz"
+    code = main(["--random-weights", "--image", str(BAG_IMAGE), "--boxes", str(BAG_BOXES), "--points", str(BAG_POINTS),
+                 "--object", "Chair", "--out", str(out)])
+    printed = capsys.readouterr().out.splitlines()
+    assert code == 0
+    among = printed.index("among a Chair's affordances (--object; renormalised over them):")
+    rows = dict(line.split() for line in printed[among + 1 :] if line.startswith("  "))
+    logits = np.load(out)["logits"].astype(np.float64)
+    sit, move = logits[AFFORDANCES.index("sit")], logits[AFFORDANCES.index("move")]
+    assert set(rows) == {"sit", "move"}
+    assert float(rows["sit"]) == pytest.approx(1 / (1 + np.exp(move - sit)), abs=6e-4)
+    code = main(["--random-weights", "--image", str(BAG_IMAGE), "--boxes", str(BAG_BOXES), "--points", str(BAG_POINTS),
+                 "--object", "Chiar", "--out", str(tmp_path / "p.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error: --object: ") and "'Chiar'" in err and "Traceback" not in err
+    assert not (tmp_path / "p.npz").exists()
 
 
 @pytest.mark.parametrize(

@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Layers of iag, lowest first (a module may import from its layer and those before it).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iag.errors", "iag.constants", "iag.atomic", "iag.colours", "iag.corrupt", "iag.corrupt_pointcloud_c", "iag.metrics",
+    ("iag.errors", "iag.constants", "iag.affordances", "iag.atomic", "iag.colours", "iag.corrupt", "iag.corrupt_pointcloud_c", "iag.metrics",
      "iag.piad_files", "iag.augment", "iag.orientation"),
     ("iag.ops", "iag.image_ops", "iag.grouped_mlp"),
     ("iag.backbones", "iag.folded_trunk", "iag.mixstyle", "iag.modules", "iag.model", "iag.losses"),
@@ -31,7 +31,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 LAYER_OF = {module: level for level, modules in enumerate(LAYERS) for module in modules}
 # What the explorer may import: the door (Grounder and its types) and the public readers, renders and studies.
 EXPLORER_MAY_USE = frozenset({
-    "iag", "iag.constants", "iag.errors", "iag.inference", "iag.io", "iag.colours", "iag.render", "iag.studies",
+    "iag", "iag.constants", "iag.affordances", "iag.errors", "iag.inference", "iag.io", "iag.colours", "iag.render", "iag.studies",
     "iag.corrupt", "iag.metrics", "iag.piad_files", "iag.orientation", "iag.share_page", "iag.results",
     "iag.result_charts",
 })

@@ -1,8 +1,9 @@
 """Live grounding: the heatmap on the cloud, the top-3 affordances, and how long grounding took.
 
 :func:`build_summary_panel` is the line at the top of the sidebar (top-3
-with probabilities, the server time of the last grounding, what is being
-grounded). :func:`build_grounding_panel` holds the display: the model (when
+with probabilities and, when the cloud's class is known, that class's
+affordances ranked among themselves; the server time of the last grounding,
+what is being grounded). :func:`build_grounding_panel` holds the display: the model (when
 several are loaded), the colour map with its colour bar, the binary mask at
 a threshold, and the point size.
 """
@@ -12,11 +13,24 @@ from __future__ import annotations
 import numpy as np
 import viser
 
+from iag.affordances import a_class
+from iag.constants import OBJECT_AFFORDANCES
+
 from explorer.colors import COLORMAPS, colorbar_image, heat_colors, mask_colors
 from explorer.panels import escape_markdown, user_event
 from explorer.session import ClientSession
+from explorer.state import ExplorerState, GroundingResult
 
-__all__ = ["build_summary_panel", "build_grounding_panel", "prediction_colors"]
+__all__ = ["build_summary_panel", "build_grounding_panel", "prediction_colors", "object_ranking", "summary_text"]
+
+
+def object_ranking(state: ExplorerState, result: GroundingResult) -> tuple[str, tuple[tuple[str, float], ...]] | None:
+    """The class of the cloud ``result`` was grounded on and its affordances ranked among themselves;
+    None when that cloud is not the current one or its class is unknown (a mesh, a plain cloud)."""
+    cloud = state.cloud
+    if cloud is None or cloud.key != result.cloud_key or cloud.object_class not in OBJECT_AFFORDANCES:
+        return None
+    return cloud.object_class, result.grounding.top_for(cloud.object_class)
 
 
 def prediction_colors(session: ClientSession) -> np.ndarray | None:
@@ -31,27 +45,34 @@ def prediction_colors(session: ClientSession) -> np.ndarray | None:
     return heat_colors(heatmap, state.colormap)
 
 
+def summary_text(state: ExplorerState) -> str:
+    """The sidebar's top line: the network's top-3 and, when the cloud's class is known, that class's
+    affordances ranked among themselves; the server time; what is grounded."""
+    image = state.image.name if state.image is not None else "none"
+    cloud = state.cloud.name if state.cloud is not None else "none"
+    inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
+    result = state.result
+    if state.problem is not None and not state.is_current:
+        return f"**Not grounded:** {escape_markdown(state.problem)}  \n{inputs}"
+    if result is None:
+        return f"Waiting for an image and a cloud.  \n{inputs}"
+    shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
+    top = " · ".join([f"**{shares[0]}**", *shares[1:]])
+    ranking = object_ranking(state, result)
+    if ranking is not None:
+        object_class, ranked = ranking
+        among = [f"{name} {100 * p:.0f}%" for name, p in ranked]
+        top += f"  \nas {a_class(object_class)}: " + " · ".join([f"**{among[0]}**", *among[1:]])
+    return f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
+
+
 def build_summary_panel(gui: viser.GuiApi, session: ClientSession) -> None:
-    state = session.state
     summary = gui.add_markdown("Loading ...")
 
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
-        if not changes & {"grounding", "image", "cloud"}:
-            return
-        image = state.image.name if state.image is not None else "none"
-        cloud = state.cloud.name if state.cloud is not None else "none"
-        inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
-        result = state.result
-        if state.problem is not None and not state.is_current:
-            summary.content = f"**Not grounded:** {escape_markdown(state.problem)}  \n{inputs}"
-            return
-        if result is None:
-            summary.content = f"Waiting for an image and a cloud.  \n{inputs}"
-            return
-        shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
-        top = " · ".join([f"**{shares[0]}**", *shares[1:]])
-        summary.content = f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
+        if changes & {"grounding", "image", "cloud"}:
+            summary.content = summary_text(session.state)
 
 
 def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
@@ -111,4 +132,10 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         result = state.result
         if result is not None:
             rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.top)
-            top.content = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"
+            text = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"
+            ranking = object_ranking(state, result)
+            if ranking is not None:
+                object_class, ranked = ranking
+                rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in ranked)
+                text += f"\n\n| as {a_class(object_class)} | renormalised |\n|---|---|\n{rows}"
+            top.content = text

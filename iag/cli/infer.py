@@ -12,8 +12,10 @@ y-up first, ``(x, y, z) -> (x, z, -y)``. Each ``--out`` is a ``.npz``
 (``heatmap [N]``, ``logits [17]``, ``probabilities [17]``, ``similarity
 [64, 16]``, ``points [N, 3]`` as read, y-up, ``affordances [17]``) or a ``.ply``
 of the points coloured from grey (190, 190, 190) at heatmap 0 to red
-(255, 0, 0) at 1, with the heatmap as a vertex property. The top-3
-affordances are printed. Bad input prints ``error: ...`` and exits 2.
+(255, 0, 0) at 1, with the heatmap as a vertex property. The network's top-3
+affordances are printed and, when the object's class is known (``--object``,
+or the class a PIAD point file names), that class's affordances ranked among
+themselves. Bad input prints ``error: ...`` and exits 2.
 """
 
 from __future__ import annotations
@@ -72,6 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the cloud's up axis: y (PIAD, default) or z (pybullet, MuJoCo, ROS, Blender); z-up is turned y-up by (x, y, z) -> (x, z, -y)",
     )
     parser.add_argument("--top-k", type=int, default=3, help="affordances to print (default: 3)")
+    parser.add_argument(
+        "--object", metavar="CLASS",
+        help="the object's PIAD class (e.g. Chair): also rank its affordances among themselves "
+        "(default: the class a PIAD point file names; none for other files)",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
     return parser
 
@@ -96,8 +103,10 @@ def run(args: argparse.Namespace) -> list[str]:
     from iag.atomic import atomic_path, atomic_write_bytes
     from iag.errors import InputError
     from iag.evaluate import check_writable_folder
+    from iag.affordances import a_class, object_mask
+    from iag.constants import OBJECT_AFFORDANCES
     from iag.inference import Grounder
-    from iag.io import load_image, read_cloud
+    from iag.io import load_image, read_cloud_with_labels
 
     for out in args.out:
         if out.suffix.lower() not in OUT_SUFFIXES:
@@ -111,10 +120,17 @@ def run(args: argparse.Namespace) -> list[str]:
         raise InputError(f"--mesh-samples: expected at least 3, got {args.mesh_samples}")
     if not 1 <= args.top_k <= len(iag.AFFORDANCES):
         raise InputError(f"--top-k: expected 1..{len(iag.AFFORDANCES)}, got {args.top_k}")
+    if args.object is not None:
+        try:
+            object_mask(args.object)
+        except InputError as exc:
+            raise InputError(f"--object: {exc}") from None
 
     image = load_image(args.image)
     boxes = read_boxes(args.boxes)
-    points = read_cloud(args.points, mesh_samples=args.mesh_samples, seed=args.seed, up=args.up)
+    loaded = read_cloud_with_labels(args.points, mesh_samples=args.mesh_samples, seed=args.seed, up=args.up)
+    points = loaded.points
+    object_class = args.object or (loaded.object_class if loaded.object_class in OBJECT_AFFORDANCES else None)
     model = iag.load_model(None if args.random_weights else args.checkpoint, device=args.device)
     grounder = Grounder(model, args.device, top_k=args.top_k)
     prepared_image = grounder.prepare_image(image, boxes, name=f"--boxes {args.boxes}")
@@ -139,6 +155,12 @@ def run(args: argparse.Namespace) -> list[str]:
     width = max(len(name) for name, _ in result.top)
     lines.append(f"top {len(result.top)} affordances:")
     lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)
+    if object_class is not None:
+        ranked = result.top_for(object_class)
+        given = "--object" if args.object else "the point file"
+        lines.append(f"among {a_class(object_class)}'s affordances ({given}; renormalised over them):")
+        width = max(len(name) for name, _ in ranked)
+        lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in ranked)
     if args.random_weights:
         lines.append("(random weights: these numbers mean nothing)")
     return lines
