@@ -202,6 +202,16 @@ class IAG(nn.Module):
         self.ARM = AffordanceRevealedModule(dim) if config.use_arm else None
         sa_channels = (self.point_encoder.sa1.out_channels, self.point_encoder.sa2.out_channels)
         self.decoder = Decoder(dim, sa_channels, config.point_width, num_affordances)
+        # Training only (iag.train.set_head_only): everything but the affordance head runs as at inference.
+        self.head_only = False
+
+    def train(self, mode: bool = True) -> IAG:
+        super().train(mode)
+        if mode and self.head_only:
+            for module in self.children():
+                module.eval()
+            self.decoder.cls_head.train()
+        return self
 
     # -- point branch -------------------------------------------------------
 

@@ -627,6 +627,14 @@ class AffordanceRevealedModule(nn.Module):
 # Decoder
 
 
+def swap_rows(x: Tensor, p: float) -> Tensor:
+    """``x [B, C]`` with each row, with probability ``p``, replaced by the row a random permutation
+    gives it (detached: no gradient flows back into the row it came from)."""
+    chosen = torch.rand(x.shape[0], device=x.device) < p
+    permuted = x[torch.randperm(x.shape[0], device=x.device)].detach()
+    return torch.where(chosen[:, None], permuted, x)
+
+
 class _SwapLastAxes(nn.Module):
     """``[B, N, C]`` <-> ``[B, C, N]``, so BatchNorm1d sees channels second."""
 
@@ -655,6 +663,9 @@ class Decoder(nn.Module):
             nn.Linear(2 * dim, 256), nn.BatchNorm1d(256), nn.ReLU(inplace=True),
             nn.Linear(256, num_affordances), nn.BatchNorm1d(num_affordances),
         )
+        # Training only: the probability per pair that the affordance head reads g_i of another pair of
+        # the batch (detached), so that it learns to classify from g_p, which the heatmap reads too.
+        self.image_swap = 0.0
 
     def forward(
         self,
@@ -679,6 +690,8 @@ class Decoder(nn.Module):
         up = self.fp2(up, neighbours[1], skips[1])
         up = self.fp1(up, neighbours[2], skips[2])  # [B, N, C]
         g_p = f_pa.mean(dim=1)
+        if self.image_swap > 0 and self.cls_head.training:
+            g_i = swap_rows(g_i, self.image_swap)
         logits = self.cls_head(torch.cat([g_p, g_i], dim=1))
         return self._heatmap(up, g_p), logits
 

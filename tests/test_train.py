@@ -221,6 +221,70 @@ def test_mix_style_changes_the_training_steps_not_the_validation(tiny, tmp_path,
     assert json.loads((mixed / "train_config.json").read_text())["mix_style"] == 1.0
 
 
+def test_head_only_trains_the_head_alone(tiny, tmp_path, uninterrupted):
+    """--head-only from a run's weights: every tensor but the affordance head's (batch-norm statistics too) is
+    unchanged, so the heatmaps are the same; the head's weights moved; best.pt is chosen on validation top-1."""
+    out, _, _ = uninterrupted
+    head = tmp_path / "head"
+    result = train(small_config(tiny, head, init=str(out / "last.pt"), head_only=True, head_image_swap=1.0,
+                                select_metric="top1", lr=1e-2), progress=False)
+    before = torch.load(out / "last.pt", map_location="cpu", weights_only=True)["model"]
+    after = torch.load(head / "last.pt", map_location="cpu", weights_only=True)["model"]
+    assert before.keys() == after.keys()
+    moved = sorted(k for k in before if not torch.equal(before[k], after[k]))
+    assert moved and all(k.startswith("decoder.cls_head.") for k in moved)
+    assert any(k.endswith("weight") and k.startswith("decoder.cls_head.0") for k in moved)
+    epochs = [r for r in read_log(head) if r["kind"] == "epoch"]
+    assert all(0 <= r["val"]["top1"] <= 1 for r in epochs)
+    assert result.select_metric == "top1"
+    a, b = iag.load_model(str(out / "last.pt")), iag.load_model(str(head / "last.pt"))
+    item = PiadDataset(tiny, "Seen", "test", augment=False)[0]
+    with torch.no_grad():
+        first = a(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
+        second = b(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
+    torch.testing.assert_close(first.heatmap, second.heatmap, rtol=0, atol=0)
+    assert not torch.equal(first.logits, second.logits)
+
+
+def test_swap_rows_takes_other_rows_without_their_gradient():
+    from iag.modules import swap_rows
+
+    torch.manual_seed(0)
+    x = torch.arange(4000, dtype=torch.float32).reshape(1000, 4).requires_grad_(True)
+    assert torch.equal(swap_rows(x, 0.0), x)
+    whole = swap_rows(x, 1.0)
+    assert sorted(whole[:, 0].tolist()) == x[:, 0].tolist()  # a permutation of the rows
+    whole.sum().backward()
+    assert x.grad is None or not x.grad.any()  # detached: nothing flows back to the rows taken
+    half = swap_rows(x.detach(), 0.5)
+    changed = float((half != x.detach()).any(dim=1).double().mean())
+    assert 0.44 < changed < 0.56  # about p of the rows (a few land on themselves)
+
+
+def test_the_head_swaps_only_while_it_trains():
+    model = build_model(TrainConfig(data="d", out="o", **SMALL)).eval()
+    torch.manual_seed(0)
+    img, points = torch.randn(4, 3, 224, 224), torch.randn(4, 3, 1024)
+    boxes = torch.tensor([[10.0, 10.0, 120.0, 150.0]]).repeat(4, 1)
+    with torch.no_grad():
+        plain = model(img, points, boxes, boxes).logits
+        model.decoder.image_swap = 1.0
+        assert torch.equal(model(img, points, boxes, boxes).logits, plain)  # at inference, never
+        model.decoder.cls_head.train()
+        for norm in (model.decoder.cls_head[1], model.decoder.cls_head[4]):
+            norm.momentum = 0.0  # batch statistics, the running ones left as they are
+        swapped = model(img, points, boxes, boxes).logits
+        model.decoder.image_swap = 0.0
+        unswapped = model(img, points, boxes, boxes).logits
+    assert not torch.allclose(swapped, unswapped)
+
+
+def test_head_image_swap_bad_values():
+    for value in (-0.1, 1.5):
+        with pytest.raises(InputError, match="head_image_swap"):
+            TrainConfig(data="d", out="o", head_image_swap=value).validate()
+
+
 @pytest.mark.slow
 def test_resume_continues_exactly(tiny, tmp_path, uninterrupted):
     run_a, result_a, _ = uninterrupted

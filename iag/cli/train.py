@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(another part of it, or a flat colour; at most 35%% of the object box), the boxes unchanged (default: 0)")
     add("--mix-style", type=float, default=keep, help="probability, after each of the image trunk's first three stages, "
         "of mixing feature statistics between a step's images (MixStyle, against the render-to-photo gap) (default: 0)")
+    add("--head-image-swap", type=float, default=keep, help="probability per pair that the affordance head reads the image half "
+        "(g_i) of another pair, so that it classifies from the point half the heatmap reads (default: 0)")
+    add("--head-only", action=argparse.BooleanOptionalAction, default=keep, help="train the affordance head alone, the rest "
+        "frozen and run as at inference: the heatmaps do not change (default: off)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk: "
         "then all but the trunk; fresh optimizer and schedule)")
     add("--image-backbone", default=keep, choices=("resnet18", "mobilenet_v3_small", "efficientnet_lite0"), help="image trunk (default: resnet18)")
@@ -74,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("--arm", dest="use_arm", action=argparse.BooleanOptionalAction, default=keep, help="Affordance Revealed Module (default: on)")
     add("--augment", action=argparse.BooleanOptionalAction, default=keep, help="random crops keeping the boxes (default: on)")
     add("--val-fraction", type=float, default=keep, help="share of training images held out for validation (default: 0.1)")
-    add("--select-metric", default=keep, choices=("AUC", "aIOU", "SIM", "MAE"), help="validation figure that picks best.pt (default: aIOU)")
+    add("--select-metric", default=keep, choices=("AUC", "aIOU", "SIM", "MAE", "top1"),
+        help="validation figure that picks best.pt; top1: the share of right top-1 affordances (default: aIOU)")
     add("--skip-bad", action="store_true", default=keep, help="warn about and leave out bad samples instead of stopping")
     add("--device", default=keep, help="auto (CUDA when available), cpu, cuda or cuda:K (default: auto)")
     add("--no-progress", dest="progress", action="store_false", help="no progress bars")

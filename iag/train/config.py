@@ -21,7 +21,7 @@ from iag.model import IAGConfig
 IMAGE_WEIGHT_CHOICES = ("none", "imagenet")
 
 
-SELECT_METRICS = METRIC_NAMES  # MAE is minimised, the others maximised
+SELECT_METRICS = (*METRIC_NAMES, "top1")  # MAE is minimised, the others maximised; top1: the share of right top-1 affordances
 
 
 # Fields a resumed run may change; any other change would break "continues exactly".
@@ -70,6 +70,8 @@ class TrainConfig:
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
     occluder: float = 0.0  # probability of a rectangle hiding part of a training image (iag.data.occlude); 0 = off
     mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
+    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
+    head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     skip_bad: bool = False
     device: str = "auto"  # auto (CUDA when available) | cpu | cuda | cuda:K
 
@@ -126,6 +128,7 @@ class TrainConfig:
         need(0 <= self.flip <= 1, "flip", "a probability in [0, 1]")
         need(0 <= self.zoom_out <= 1, "zoom_out", "a probability in [0, 1]")
         need(0 <= self.mix_style <= 1, "mix_style", "a probability in [0, 1]")
+        need(0 <= self.head_image_swap <= 1, "head_image_swap", "a probability in [0, 1]")
         need(0 <= self.occluder <= 1, "occluder", "a probability in [0, 1]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")

@@ -27,14 +27,13 @@ from iag.data import PiadDataset, collate
 from iag.errors import CheckpointError, DatasetError, InputError, OutputError
 from iag.evaluate import EvalResult, check_writable_folder, evaluate, pick_device
 from iag.grouped_mlp import release_buffers
-from iag.metrics import METRIC_NAMES
 from iag.model import IAG
-from iag.train.config import TrainConfig
+from iag.train.config import SELECT_METRICS, TrainConfig
 from iag.train.distributed import _Distributed, _distributed_from_env
 from iag.train.rng_state import _rng_state, _seed_everything, _set_rng_state, _SkipFirst
 from iag.train.run_files import _finite_or_none, _RunFiles
 from iag.train.step import train_step
-from iag.train.trunk_weights import build_model, optimizer_groups, set_trunk_frozen
+from iag.train.trunk_weights import build_model, optimizer_groups, set_head_only, set_trunk_frozen
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +123,7 @@ class _Trainer:
         train_set, val_set = self._datasets()
         model = build_model(c).to(self.device)
         model.img_encoder.set_mix_style(c.mix_style)
+        model.decoder.image_swap = c.head_image_swap
         optimizer = torch.optim.Adam(optimizer_groups(model, c.lr, c.trunk_lr_scale), lr=c.lr, betas=c.betas, eps=c.eps, weight_decay=c.weight_decay)
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=c.epochs, eta_min=c.lr_min)
         state = {"step": 0, "completed": 0, "epoch_step": 0, "epoch_loss": 0.0, "best": None, "val": None}
@@ -132,7 +132,7 @@ class _Trainer:
         self.files.start(c, state["step"] if resume else None, state["completed"])
         self.files.write({"kind": "resume" if resume else "start", "step": state["step"], "world_size": self.world.world_size,
                           "device": str(self.device), "malloc": os.environ.get("GLIBC_TUNABLES", ""), "train_items": len(train_set), "val_items": len(val_set) if val_set else 0})
-        set_trunk_frozen(model, state["completed"] < c.freeze_trunk_epochs, c.trunk_stages)  # before DDP sees the parameters
+        self._freeze(model, state["completed"])  # before DDP sees the parameters
         net: nn.Module = model
         if self.world.active:
             if 0 < c.freeze_trunk_epochs < c.epochs:
@@ -168,7 +168,7 @@ class _Trainer:
                     # Its own generator: creating the iterator must not draw from the global RNG.
                     generator=torch.Generator().manual_seed(c.seed * 100_003 + epoch),
                 )
-                set_trunk_frozen(model, epoch < c.freeze_trunk_epochs, c.trunk_stages)
+                self._freeze(model, epoch)
                 net.train()
                 bar = tqdm(total=batches, initial=state["epoch_step"], desc=f"epoch {epoch + 1}/{c.epochs}",
                            unit="step", disable=not self.progress, dynamic_ncols=True)
@@ -216,6 +216,13 @@ class _Trainer:
 
     # -- epochs, validation, checkpoints ---------------------------------------
 
+    def _freeze(self, model: IAG, epoch: int) -> None:
+        """What trains in ``epoch``: the trunk by freeze_trunk_epochs and trunk_stages, or the head alone."""
+        c = self.config
+        set_trunk_frozen(model, epoch < c.freeze_trunk_epochs, c.trunk_stages)
+        if c.head_only:
+            set_head_only(model)
+
     def _end_epoch(self, epoch, model, optimizer, scheduler, state, val_set, batches) -> None:
         c = self.config
         started = time.perf_counter()
@@ -242,7 +249,7 @@ class _Trainer:
         self.files.write(record)
         self.files.plot()
         if self.world.is_main:
-            shown = "" if metrics is None else " ".join(f"{k} {metrics[k]:.4g}" for k in METRIC_NAMES)
+            shown = "" if metrics is None else " ".join(f"{k} {metrics[k]:.4g}" for k in SELECT_METRICS)
             log.info("epoch %d/%d step %d: train loss %.4f; val %s%s", epoch + 1, c.epochs, state["step"], train_loss,
                      shown or "-", " (best)" if improved else "")
 
@@ -258,8 +265,9 @@ class _Trainer:
             dist.all_gather_object(gathered, samples)
             samples = sorted((s for part in gathered for s in part), key=lambda s: (s["index"], s["pair"]))
         if not samples:
-            return {name: math.nan for name in METRIC_NAMES}
-        return EvalResult.from_samples(samples).overall
+            return {name: math.nan for name in SELECT_METRICS}
+        top1 = sum(s["predicted_affordance"] == s["affordance"] for s in samples) / len(samples)
+        return {**EvalResult.from_samples(samples).overall, "top1": top1}
 
     def _save(self, model, optimizer, scheduler, state, path: Path | None = None) -> None:
         if not self.world.is_main:

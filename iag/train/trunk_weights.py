@@ -129,6 +129,15 @@ def set_trunk_frozen(model: IAG, frozen: bool, trainable_stages: int = 0) -> Non
             log.info("image trunk released for fine-tuning: its last %d of %d stages train", total - encoder.frozen_stages, total)
 
 
+def set_head_only(model: IAG) -> None:
+    """Train the affordance head alone: every other weight frozen and, in training mode, every other
+    module run as at inference (batch-norm statistics kept, no MixStyle), so the heatmaps cannot change."""
+    for name, parameter in model.named_parameters():
+        parameter.requires_grad_(name.startswith("decoder.cls_head."))
+    model.head_only = True
+    model.train(model.training)
+
+
 def optimizer_groups(model: IAG, lr: float, trunk_lr_scale: float) -> list[dict]:
     """Adam's parameter groups: one, or the image trunk apart at ``lr * trunk_lr_scale``."""
     if trunk_lr_scale == 1.0:

@@ -1,0 +1,111 @@
+"""Which half of the affordance head's input decides its top-1: the point half g_p or the image half g_i?
+
+IAG's head reads ``concat(g_p, g_i)``: ``g_p`` is the mean of the point tokens of the fused features
+(the heatmap reads it too), ``g_i`` the mean of the image tokens. This benchmark grounds a split's
+pairs, keeps the head's input, and measures the test top-1 of
+
+- the head itself; the head with ``g_i`` taken from another test pair (a seeded permutation), and
+  with ``g_p`` so taken: how much the head relies on each half;
+- linear probes (multinomial logistic regression, fitted on the training split's pairs) on ``g_p``
+  alone, ``g_i`` alone and both: how much of the affordance each half carries.
+
+Prints one JSON object.
+
+    python benchmarks/classifier_halves.py --data data/synth_small_photo14 --checkpoint assets/demo_model.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import iag  # noqa: E402
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES  # noqa: E402
+from iag.data import PiadDataset, collate  # noqa: E402
+
+
+def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """The head's inputs ``[K, 2C]`` and the true affordance ``[K]`` of every pair of ``dataset``."""
+    kept: list[torch.Tensor] = []
+    hook = model.decoder.cls_head.register_forward_hook(lambda module, args, out: kept.append(args[0].detach().clone()))
+    labels = []
+    try:
+        with torch.inference_mode():
+            for batch in tqdm(DataLoader(dataset, batch_size=batch_size, collate_fn=collate), desc=dataset.split, leave=False):
+                b, p = batch["points"].shape[:2]
+                model(batch["img"].repeat_interleave(p, dim=0), batch["points"].reshape(b * p, *batch["points"].shape[2:]),
+                      batch["sub_box"].repeat_interleave(p, dim=0), batch["obj_box"].repeat_interleave(p, dim=0))
+                labels += [AFFORDANCE_INDEX[name] for name in batch["affordance_name"] for _ in range(p)]
+    finally:
+        hook.remove()
+    return torch.cat(kept), torch.tensor(labels)
+
+
+def fit_probe(x: torch.Tensor, y: torch.Tensor, weight_decay: float = 1e-3) -> torch.nn.Linear:
+    """Multinomial logistic regression on standardised ``x`` (the standardisation folded into the layer)."""
+    mean, std = x.mean(0), x.std(0).clamp_min(1e-6)
+    z = (x - mean) / std
+    probe = torch.nn.Linear(x.shape[1], len(AFFORDANCES), dtype=x.dtype)
+    optimizer = torch.optim.LBFGS(probe.parameters(), max_iter=500, line_search_fn="strong_wolfe")
+
+    def closure():
+        optimizer.zero_grad()
+        loss = torch.nn.functional.cross_entropy(probe(z), y) + weight_decay * probe.weight.square().sum()
+        loss.backward()
+        return loss
+
+    optimizer.step(closure)
+    with torch.no_grad():
+        probe.weight /= std
+        probe.bias -= probe.weight @ mean
+    return probe
+
+
+def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> dict:
+    model = iag.load_model(checkpoint).eval()
+    train_x, train_y = head_inputs(model, PiadDataset(data, setting, "train", augment=False, val_fraction=0.0))
+    test_x, test_y = head_inputs(model, PiadDataset(data, setting, "test", augment=False))
+    half = test_x.shape[1] // 2
+    perm = torch.randperm(len(test_x), generator=torch.Generator().manual_seed(seed))
+    head = model.decoder.cls_head
+
+    def top1(logits: torch.Tensor) -> float:
+        return float((logits.argmax(1) == test_y).double().mean())
+
+    with torch.inference_mode():
+        own = top1(head(test_x))
+        swapped_image = top1(head(torch.cat([test_x[:, :half], test_x[perm, half:]], 1)))
+        swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1)))
+    probes = {}
+    for name, columns in (("g_p", slice(0, half)), ("g_i", slice(half, None)), ("both", slice(None))):
+        probe = fit_probe(train_x[:, columns].double(), train_y)
+        with torch.no_grad():
+            probes[name] = top1(probe(test_x[:, columns].double()))
+    return {
+        "data": data, "setting": setting, "checkpoint": checkpoint, "train_pairs": len(train_x), "test_pairs": len(test_x),
+        "head_top1": own, "head_top1_g_i_from_another_pair": swapped_image, "head_top1_g_p_from_another_pair": swapped_points,
+        "probe_top1": probes,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="a PIAD-format folder")
+    parser.add_argument("--setting", default="Seen", choices=("Seen", "Unseen"))
+    parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the permutation that swaps a half")
+    args = parser.parse_args(argv)
+    print(json.dumps(measure(args.data, args.setting, args.checkpoint, args.seed), indent=2))
+
+
+if __name__ == "__main__":
+    main()
