@@ -28,6 +28,7 @@ class Change(str, Enum):
     STUDY = "study"  # the study on show
     LAYOUT = "layout"  # the study grid's columns
     ORIENTATION = "orientation"  # the orientation controls (up axis, rotation rings), not the cloud
+    OBJECT_CLASS = "object_class"  # the class whose affordances the top line ranks: never the grounding
 
     def __str__(self) -> str:
         return self.value

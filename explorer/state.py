@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
 from iag.io import BoxPair
@@ -155,6 +155,8 @@ class ExplorerState:
         self.show_regions = True
         self.selected_row: int | None = None  # a row of phi: an sa3 centre
         self.selected_column: int | None = None  # a column of phi: an object-box region
+        # The class the user named for a cloud (CloudData.key, class or None), over the one its file names.
+        self._object_class: tuple[Hashable, str | None] | None = None
 
     # -- inputs ------------------------------------------------------------
 
@@ -212,6 +214,30 @@ class ExplorerState:
             if self.selected_row is not None and self.selected_row >= prepared.num_centres:
                 self.selected_row = None
             self._changed()
+
+    @property
+    def object_class(self) -> str | None:
+        """The current cloud's PIAD class: the one the user named for it, else the one its file names."""
+        with self.lock:
+            cloud, named = self.cloud, self._object_class
+        if cloud is None:
+            return None
+        if named is not None and named[0] == cloud.key:
+            return named[1]
+        return cloud.object_class if cloud.object_class in OBJECT_AFFORDANCES else None
+
+    def set_object_class(self, object_class: str | None) -> None:
+        """Name the current cloud's class (None: not known); it only changes how the affordances are ranked.
+
+        Raises:
+            InputError: no cloud yet, or not one of PIAD's 23 classes.
+        """
+        if object_class is not None and object_class not in OBJECT_AFFORDANCES:
+            raise InputError(f"object class: expected one of {', '.join(OBJECT_AFFORDANCES)}, got {object_class!r}")
+        with self.lock:
+            if self.cloud is None:
+                raise InputError("object class: choose or upload a cloud first")
+            self._object_class = (self.cloud.key, object_class)
 
     def set_model(self, model: str) -> None:
         """Ground with another of the context's models; the cloud is re-encoded by it."""

@@ -221,6 +221,20 @@ def test_image_upload_and_a_bad_upload(app, page):
     np.testing.assert_array_equal(shown_colours(session), heat_colors(state.result.grounding.heatmap))
 
 
+def test_object_class_ranks_the_affordances_of_the_class_named(app, page):
+    """The top line ranks the cloud file's class; naming another in the Heatmap tab re-ranks without re-grounding."""
+    session = open_explorer(app, page)
+    state = session.state
+    page.get_by_text("as a Bag:").first.wait_for(timeout=10_000)
+    grounded = state.result
+    page.get_by_role("tab", name="Heatmap").click()
+    choose(page, "Object class", "Chair")
+    wait_for(lambda: state.object_class == "Chair" and session.wait_idle(0.1), what="the class named")
+    best = grounded.grounding.top_for("Chair")[0][0]
+    page.get_by_text(f"as a Chair: {best}").first.wait_for(timeout=10_000)
+    assert state.result is grounded  # ranking again is not grounding again
+
+
 def test_phi_selection_and_the_binary_mask(app, page):
     session = open_explorer(app, page)
     state, view = session.state, session.view

@@ -21,7 +21,7 @@ from iag.model import IAG, IAGConfig
 from explorer.catalog import ALL, DatasetCatalog
 from explorer.colors import heat_colors, mask_colors
 from explorer.figures import object_regions, region_of_pixel
-from explorer.panels.grounding import summary_text
+from explorer.panels.grounding import affordance_table, summary_text
 from explorer.state import (
     IMAGE_AFFORDANCE,
     MAX_UPLOAD_BYTES,
@@ -243,6 +243,23 @@ def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     state.ground()
     text = summary_text(state)
     assert text.startswith("**") and "\nas " not in text and "cloud `chair.npy`" in text
+    # The user names the class of a cloud that has none; a new cloud forgets it, a model switch keeps it.
+    version = state.version
+    state.set_object_class("Chair")
+    assert state.version == version and state.object_class == "Chair"  # nothing to re-ground
+    grounded = state.result.grounding
+    assert f"as a Chair: **{grounded.top_for('Chair')[0][0]}" in summary_text(state)
+    assert "| as a Chair | renormalised |" in affordance_table(state)
+    state.set_model(state.model)
+    assert state.object_class == "Chair"
+    with pytest.raises(InputError, match="'Sofa'"):
+        state.set_object_class("Sofa")
+    state.set_object_class(None)
+    assert state.object_class is None and "\nas " not in summary_text(state)
+    state.set_object_class("Bag")
+    chair = context.dataset_cloud(context.catalog.default_cloud(context.catalog.image("Img_Test_Chair_sit_1")))
+    state.set_cloud(chair)
+    assert state.object_class == "Chair"  # the file's own class again
 
 
 def test_cloud_is_encoded_once_per_model(context, monkeypatch):

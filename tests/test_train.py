@@ -355,7 +355,15 @@ def test_run_folder_log_config_and_curves(tiny, uninterrupted):
         assert r["loss"] == pytest.approx(r["heatmap"] + 0.3 * r["ce"] + 0.5 * r["kl"], rel=1e-5)
     assert [r["epoch"] for r in epochs] == [1, 2]
     assert epochs[0]["train_loss"] == pytest.approx(np.mean(result.step_losses[:2]))
-    assert set(epochs[0]["val"]) == {"AUC", "aIOU", "SIM", "MAE", "pairs", "defined_pairs"} and epochs[0]["val"]["pairs"] == 2
+    assert set(epochs[0]["val"]) == {"AUC", "aIOU", "SIM", "MAE", "top1", "pairs", "defined_pairs"} and epochs[0]["val"]["pairs"] == 2
+    # Validation top-1: the share of held-out pairs whose arg-max logit is their affordance, for the last weights.
+    model = iag.load_model(str(run_dir / "last.pt")).eval()
+    right = []
+    for item in PiadDataset(tiny, "Seen", "val", augment=False, val_fraction=0.34):
+        with torch.no_grad():
+            logits = model(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None]).logits
+        right.append(AFFORDANCES[int(logits.argmax())] == item["affordance_name"])
+    assert epochs[1]["val"]["top1"] == pytest.approx(np.mean(right))
     saved = json.loads((run_dir / "train_config.json").read_text())
     assert TrainConfig.from_dict(saved) == small_config(tiny, run_dir)
     assert (run_dir / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -5,7 +5,9 @@ with probabilities and, when the cloud's class is known, that class's
 affordances ranked among themselves; the server time of the last grounding,
 what is being grounded). :func:`build_grounding_panel` holds the display: the model (when
 several are loaded), the colour map with its colour bar, the binary mask at
-a threshold, and the point size.
+a threshold, the point size, and the Object class whose affordances are
+ranked among themselves (the cloud file's own when it names one; the user
+may name one for a mesh or change it, which never re-grounds).
 """
 
 from __future__ import annotations
@@ -21,16 +23,22 @@ from explorer.panels import escape_markdown, user_event
 from explorer.session import ClientSession
 from explorer.state import ExplorerState, GroundingResult
 
-__all__ = ["build_summary_panel", "build_grounding_panel", "prediction_colors", "object_ranking", "summary_text"]
+__all__ = [
+    "build_summary_panel", "build_grounding_panel", "prediction_colors", "object_ranking", "summary_text", "affordance_table",
+    "NOT_KNOWN",
+]
+
+NOT_KNOWN = "not known"  # the Object class dropdown's value for a cloud of no known class
 
 
 def object_ranking(state: ExplorerState, result: GroundingResult) -> tuple[str, tuple[tuple[str, float], ...]] | None:
     """The class of the cloud ``result`` was grounded on and its affordances ranked among themselves;
-    None when that cloud is not the current one or its class is unknown (a mesh, a plain cloud)."""
-    cloud = state.cloud
-    if cloud is None or cloud.key != result.cloud_key or cloud.object_class not in OBJECT_AFFORDANCES:
+    None when that cloud is not the current one or its class is not known (a mesh or plain cloud the user
+    has named no class for)."""
+    cloud, object_class = state.cloud, state.object_class
+    if cloud is None or cloud.key != result.cloud_key or object_class is None:
         return None
-    return cloud.object_class, result.grounding.top_for(cloud.object_class)
+    return object_class, result.grounding.top_for(object_class)
 
 
 def prediction_colors(session: ClientSession) -> np.ndarray | None:
@@ -66,12 +74,27 @@ def summary_text(state: ExplorerState) -> str:
     return f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
 
 
+def affordance_table(state: ExplorerState) -> str:
+    """The Heatmap folder's table: the network's top-3 and, for a cloud of known class, its affordances."""
+    result = state.result
+    if result is None:
+        return ""
+    rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.top)
+    text = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"
+    ranking = object_ranking(state, result)
+    if ranking is not None:
+        object_class, ranked = ranking
+        rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in ranked)
+        text += f"\n\n| as {a_class(object_class)} | renormalised |\n|---|---|\n{rows}"
+    return text
+
+
 def build_summary_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     summary = gui.add_markdown("Loading ...")
 
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
-        if changes & {"grounding", "image", "cloud"}:
+        if changes & {"grounding", "image", "cloud", "object_class"}:
             summary.content = summary_text(session.state)
 
 
@@ -87,6 +110,10 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         show_mask = gui.add_checkbox("Binary mask", state.show_mask, hint="colour points at or above the threshold only")
         threshold = gui.add_slider("Threshold", 0.0, 1.0, 0.01, state.threshold)
         point_size = gui.add_slider("Point size", 0.005, 0.08, 0.0025, state.point_size)
+        object_class = gui.add_dropdown(
+            "Object class", (NOT_KNOWN, *OBJECT_AFFORDANCES), initial_value=state.object_class or NOT_KNOWN,
+            hint="rank this class's affordances among themselves too; a PIAD point file names its own",
+        )
         top = gui.add_markdown("")
 
     @model.on_update
@@ -115,10 +142,20 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         state.point_size = float(point_size.value)
         session.changed("display", "compare")
 
+    @object_class.on_update
+    def _(event) -> None:
+        if user_event(event):
+            state.set_object_class(None if object_class.value == NOT_KNOWN else object_class.value)
+            session.changed("object_class")
+
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
+        if "cloud" in changes:
+            object_class.value = state.object_class or NOT_KNOWN
         if "display" in changes:
             colorbar.image = colorbar_image(state.colormap, threshold=state.threshold if state.show_mask else None)
+        if changes & {"grounding", "cloud", "object_class"}:
+            top.content = affordance_table(state)
         if not changes & {"grounding", "display", "cloud"}:
             return
         prepared = state.prepared
@@ -129,13 +166,3 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if colours is None or colours.shape[0] != points.shape[0]:
             colours = np.full((points.shape[0], 3), 190, dtype=np.uint8)
         view.show_prediction(points, colours, state.point_size)
-        result = state.result
-        if result is not None:
-            rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.top)
-            text = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"
-            ranking = object_ranking(state, result)
-            if ranking is not None:
-                object_class, ranked = ranking
-                rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in ranked)
-                text += f"\n\n| as {a_class(object_class)} | renormalised |\n|---|---|\n{rows}"
-            top.content = text
