@@ -7,7 +7,10 @@ pairs, keeps the head's input, and measures the test top-1 of
 - the head itself; the head with ``g_i`` taken from another test pair (a seeded permutation), and
   with ``g_p`` so taken: how much the head relies on each half;
 - linear probes (multinomial logistic regression, fitted on the training split's pairs) on ``g_p``
-  alone, ``g_i`` alone and both: how much of the affordance each half carries.
+  alone, ``g_i`` alone and both: how much of the affordance each half carries;
+- each test cloud paired with the image of a test pair of another class (a seeded partner): the share
+  of those pairs whose top-1 is an affordance the cloud's class affords (``in_cloud_class_mismatched``).
+  A head that reads the object from the cloud keeps it high when the image says something else.
 
 Prints one JSON object.
 
@@ -29,7 +32,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES  # noqa: E402
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES  # noqa: E402
 from iag.data import PiadDataset, collate  # noqa: E402
 
 
@@ -48,6 +51,22 @@ def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch
     finally:
         hook.remove()
     return torch.cat(kept), torch.tensor(labels)
+
+
+def mismatched_in_class(model, dataset: PiadDataset, seed: int = 0) -> tuple[float, int]:
+    """The share of (image of another class, test cloud) pairs whose top-1 the cloud's class affords, and their count."""
+    items = [dataset[i] for i in range(len(dataset))]
+    rng = np.random.default_rng(seed)
+    inside = []
+    with torch.inference_mode():
+        for item in items:
+            others = [o for o in items if o["object_class"] != item["object_class"]]
+            if not others:
+                continue
+            other = others[int(rng.integers(len(others)))]
+            logits = model(other["img"][None], item["points"][:1], other["sub_box"][None], other["obj_box"][None]).logits
+            inside.append(AFFORDANCES[int(logits.argmax())] in OBJECT_AFFORDANCES[item["object_class"]])
+    return (float(np.mean(inside)) if inside else float("nan")), len(inside)
 
 
 def fit_probe(x: torch.Tensor, y: torch.Tensor, weight_decay: float = 1e-3) -> torch.nn.Linear:
@@ -85,6 +104,7 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
         own = top1(head(test_x))
         swapped_image = top1(head(torch.cat([test_x[:, :half], test_x[perm, half:]], 1)))
         swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1)))
+    in_class, mismatched = mismatched_in_class(model, PiadDataset(data, setting, "test", augment=False), seed)
     probes = {}
     for name, columns in (("g_p", slice(0, half)), ("g_i", slice(half, None)), ("both", slice(None))):
         probe = fit_probe(train_x[:, columns].double(), train_y)
@@ -93,7 +113,7 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
     return {
         "data": data, "setting": setting, "checkpoint": checkpoint, "train_pairs": len(train_x), "test_pairs": len(test_x),
         "head_top1": own, "head_top1_g_i_from_another_pair": swapped_image, "head_top1_g_p_from_another_pair": swapped_points,
-        "probe_top1": probes,
+        "probe_top1": probes, "mismatched_pairs": mismatched, "in_cloud_class_mismatched": in_class,
     }
 
 

@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
         "of mixing feature statistics between a step's images (MixStyle, against the render-to-photo gap) (default: 0)")
     add("--head-image-swap", type=float, default=keep, help="probability per pair that the affordance head reads the image half "
         "(g_i) of another pair, so that it classifies from the point half the heatmap reads (default: 0)")
+    add("--mismatch", type=float, default=keep, help="probability that an item's cloud is also paired with the image of "
+        "another class, trained only to keep the affordance mass inside what the cloud's class affords (default: 0)")
     add("--head-only", action=argparse.BooleanOptionalAction, default=keep, help="train the affordance head alone, the rest "
         "frozen and run as at inference: the heatmaps do not change (default: off)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk: "

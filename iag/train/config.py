@@ -71,6 +71,7 @@ class TrainConfig:
     occluder: float = 0.0  # probability of a rectangle hiding part of a training image (iag.data.occlude); 0 = off
     mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
     head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
+    mismatch: float = 0.0  # probability an item's cloud also meets another class's image, trained to keep the mass in its class (iag.train.step)
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     skip_bad: bool = False
     device: str = "auto"  # auto (CUDA when available) | cpu | cuda | cuda:K
@@ -129,6 +130,7 @@ class TrainConfig:
         need(0 <= self.zoom_out <= 1, "zoom_out", "a probability in [0, 1]")
         need(0 <= self.mix_style <= 1, "mix_style", "a probability in [0, 1]")
         need(0 <= self.head_image_swap <= 1, "head_image_swap", "a probability in [0, 1]")
+        need(0 <= self.mismatch <= 1, "mismatch", "a probability in [0, 1]")
         need(0 <= self.occluder <= 1, "occluder", "a probability in [0, 1]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")

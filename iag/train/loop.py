@@ -175,7 +175,7 @@ class _Trainer:
                 hit_max = False
                 for batch in loader:
                     lr = optimizer.param_groups[0]["lr"]
-                    terms = train_step(net, optimizer, batch, loss_weights=c.loss_weights, device=self.device)
+                    terms = train_step(net, optimizer, batch, loss_weights=c.loss_weights, device=self.device, mismatch=c.mismatch)
                     state["step"] += 1
                     state["epoch_step"] += 1
                     state["epoch_loss"] += terms["loss"]

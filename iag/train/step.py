@@ -6,11 +6,13 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
 
-from iag.losses import iag_loss
+from iag.affordances import object_mask
+from iag.losses import iag_loss, outside_class_loss
 
 
 def train_step(
@@ -20,6 +22,7 @@ def train_step(
     *,
     loss_weights: Sequence[float] = (1.0, 0.3, 0.5),
     device: torch.device | str = "cpu",
+    mismatch: float = 0.0,
 ) -> dict[str, float]:
     """One optimisation step on a training batch.
 
@@ -35,9 +38,14 @@ def train_step(
             ``labels [B, P, N]``, ``sub_box`` / ``obj_box [B, 4]``, ``affordance [B]``.
         loss_weights: heatmap, CE and KL weights.
         device: where the batch goes.
+        mismatch: the probability that an item's first cloud is also paired with the image of an item of
+            another class (a random partner; none when the partner is of the same class). Those pairs join
+            the same forward pass, add only :func:`~iag.losses.outside_class_loss` (the mass outside the
+            cloud's class's affordances) at the CE weight, and never the heatmap or KL terms.
 
     Returns:
-        ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs.
+        ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs, and ``"outside"`` (the mismatched
+        pairs' term, 0 without any) when ``mismatch`` is above 0.
     """
     b, p = batch["points"].shape[:2]
     non_blocking = torch.device(device).type == "cuda"
@@ -51,15 +59,43 @@ def train_step(
     sub_box = to(batch["sub_box"]).repeat_interleave(p, dim=0)
     obj_box = to(batch["obj_box"]).repeat_interleave(p, dim=0)
     affordance = to(batch["affordance"]).repeat_interleave(p, dim=0)
+    images, clouds = mismatched_pairs(batch["object_class"], mismatch) if mismatch > 0 else ([], [])
+    if clouds:
+        img = torch.cat([img, to(batch["img"][images])])
+        points = torch.cat([points, to(batch["points"][clouds, 0])])
+        sub_box = torch.cat([sub_box, to(batch["sub_box"][images])])
+        obj_box = torch.cat([obj_box, to(batch["obj_box"][images])])
     output = model(img, points, sub_box, obj_box)
-    terms = iag_loss(output, labels, affordance, tuple(loss_weights))
+    pairs = b * p
+    terms = iag_loss(type(output)(*(t[:pairs] for t in output)), labels, affordance, tuple(loss_weights))
     total = terms.total * p
+    outside = torch.zeros((), device=total.device)
+    if clouds:
+        allowed = torch.from_numpy(np.stack([object_mask(batch["object_class"][i]) for i in clouds])).to(output.logits.device)
+        outside = outside_class_loss(output.logits[pairs:], allowed)
+        total = total + loss_weights[1] * outside
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     optimizer.step()
-    values = torch.stack([total.detach(), terms.heatmap.detach() * p, terms.ce.detach() * p, terms.kl.detach() * p])
+    values = torch.stack([total.detach(), terms.heatmap.detach() * p, terms.ce.detach() * p, terms.kl.detach() * p, outside.detach()])
     if dist.is_available() and dist.is_initialized():
         dist.all_reduce(values)  # log the mean over processes
         values /= dist.get_world_size()
-    loss, heatmap, ce, kl = values.tolist()
-    return {"loss": loss, "heatmap": heatmap, "ce": ce, "kl": kl}
+    loss, heatmap, ce, kl, outside_value = values.tolist()
+    logged = {"loss": loss, "heatmap": heatmap, "ce": ce, "kl": kl}
+    if mismatch > 0:
+        logged["outside"] = outside_value
+    return logged
+
+
+def mismatched_pairs(object_classes: Sequence[str], p: float) -> tuple[list[int], list[int]]:
+    """Items to pair across classes: (the item giving the image, the item giving its first cloud), each
+    cloud's item chosen with probability ``p`` and given a random partner (dropped when of its own class).
+    Draws from torch's global generator, so a seeded run repeats it."""
+    n = len(object_classes)
+    if n < 2:
+        return [], []
+    partner = torch.randperm(n).tolist()
+    chosen = (torch.rand(n) < p).tolist()
+    pairs = [(partner[i], i) for i in range(n) if chosen[i] and object_classes[partner[i]] != object_classes[i]]
+    return [a for a, _ in pairs], [c for _, c in pairs]
