@@ -46,3 +46,17 @@ class CloudData:
     @property
     def num_points(self) -> int:
         return int(self.points.shape[0])
+
+
+ORIENTED = "oriented"  # first field of an oriented cloud's key (explorer.orientation)
+
+
+def source_key(cloud: CloudData | None) -> Hashable | None:
+    """The key of the cloud as read: an oriented cloud's source key, any other cloud's own."""
+    if cloud is None:
+        return None
+    key = cloud.key
+    if isinstance(key, tuple) and len(key) == 4 and key[0] == ORIENTED:
+        return key[1]
+    return key
+

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections.abc import Hashable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import viser.transforms as vtf
@@ -31,12 +31,11 @@ import viser.transforms as vtf
 from iag.errors import InputError
 from iag.orientation import check_rotation, check_up, rotate_points, to_y_up, up_to_y_rotation
 
-from explorer.inputs import CloudData
+from explorer.inputs import ORIENTED, CloudData, source_key
 from explorer.state import ExplorerState
 
 __all__ = ["Orientation", "CloudOrientation", "source_key", "quaternion_to_matrix", "describe", "ORIENTED"]
 
-ORIENTED = "oriented"  # first field of an oriented cloud's key
 _KEY_DIGITS = 9  # turns equal to this many decimals share an encoding
 _NO_TURN = 1e-7  # a drag that turned less than this (radians) is no turn
 
@@ -91,16 +90,6 @@ def quaternion_to_matrix(wxyz: Sequence[float]) -> np.ndarray:
     if not (math.isfinite(norm) and norm > 1e-12):
         raise InputError(f"rotation: the quaternion {q.tolist()} is not a rotation (NaN, infinite or zero)")
     return vtf.SO3(q / norm).as_matrix()
-
-
-def source_key(cloud: CloudData | None) -> Hashable | None:
-    """The key of the cloud as read: an oriented cloud's source key, any other cloud's own."""
-    if cloud is None:
-        return None
-    key = cloud.key
-    if isinstance(key, tuple) and len(key) == 4 and key[0] == ORIENTED:
-        return key[1]
-    return key
 
 
 def describe(orientation: Orientation) -> str:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from iag.affordances import object_mask
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
@@ -36,7 +37,7 @@ from iag.metrics import per_sample_metrics
 
 from explorer.colors import COLORMAPS
 from explorer.context import ExplorerContext
-from explorer.inputs import CloudData, ImageData
+from explorer.inputs import CloudData, ImageData, source_key
 from explorer.uploads import (
     MAX_UPLOAD_BYTES,
     MAX_UPLOAD_PIXELS,
@@ -155,7 +156,8 @@ class ExplorerState:
         self.show_regions = True
         self.selected_row: int | None = None  # a row of phi: an sa3 centre
         self.selected_column: int | None = None  # a column of phi: an object-box region
-        # The class the user named for a cloud (CloudData.key, class or None), over the one its file names.
+        # The class the user named for a cloud (its source_key, so that turning it keeps the name; class or None),
+        # over the one its file names.
         self._object_class: tuple[Hashable, str | None] | None = None
 
     # -- inputs ------------------------------------------------------------
@@ -222,7 +224,7 @@ class ExplorerState:
             cloud, named = self.cloud, self._object_class
         if cloud is None:
             return None
-        if named is not None and named[0] == cloud.key:
+        if named is not None and named[0] == source_key(cloud):
             return named[1]
         return cloud.object_class if cloud.object_class in OBJECT_AFFORDANCES else None
 
@@ -232,12 +234,12 @@ class ExplorerState:
         Raises:
             InputError: no cloud yet, or not one of PIAD's 23 classes.
         """
-        if object_class is not None and object_class not in OBJECT_AFFORDANCES:
-            raise InputError(f"object class: expected one of {', '.join(OBJECT_AFFORDANCES)}, got {object_class!r}")
+        if object_class is not None:
+            object_mask(object_class)  # names the 23 classes when it is not one
         with self.lock:
             if self.cloud is None:
                 raise InputError("object class: choose or upload a cloud first")
-            self._object_class = (self.cloud.key, object_class)
+            self._object_class = (source_key(self.cloud), object_class)
 
     def set_model(self, model: str) -> None:
         """Ground with another of the context's models; the cloud is re-encoded by it."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import shutil
 from pathlib import Path
@@ -252,6 +253,10 @@ def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     assert "| as a Chair | renormalised |" in affordance_table(state)
     state.set_model(state.model)
     assert state.object_class == "Chair"
+    upload = state.cloud
+    turned = dataclasses.replace(upload, key=("oriented", upload.key, "z", ()), source="oriented")  # as the Up axis makes it
+    state.set_cloud(turned)
+    assert state.object_class == "Chair"  # the same file turned: still the class the user named
     with pytest.raises(InputError, match="'Sofa'"):
         state.set_object_class("Sofa")
     state.set_object_class(None)
