@@ -128,11 +128,27 @@ class EvalResult:
             ]
         )
 
+    @property
+    def top1(self) -> dict[str, float]:
+        """The share of pairs whose top-1 affordance is right: ``network`` (the arg-max of all 17 logits) and
+        ``in_object`` (the arg-max among the object's affordances, :func:`iag.affordances.top1_in_object`)."""
+        n = len(self.samples)
+        network = sum(s["predicted_affordance"] == s["affordance"] for s in self.samples)
+        in_object = sum(s.get("predicted_in_object") == s["affordance"] for s in self.samples)
+        return {"network": network / n if n else math.nan, "in_object": in_object / n if n else math.nan}
+
+    def top1_line(self) -> str:
+        """``top-1 affordance: 99.06% of 106 pairs; among the object's affordances: 99.06%``."""
+        top1 = self.top1
+        return (f"top-1 affordance: {100 * top1['network']:.2f}% of {len(self.samples)} pairs; "
+                f"among the object's affordances: {100 * top1['in_object']:.2f}%")
+
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict (NaN becomes None): overall, per_affordance, per_object, samples."""
+        """A JSON-ready dict (NaN becomes None): overall, top1, per_affordance, per_object, samples."""
         return _json_ready(
             {
                 "overall": self.overall,
+                "top1": self.top1,
                 "per_affordance": self.per_affordance,
                 "per_object": self.per_object,
                 "samples": self.samples,

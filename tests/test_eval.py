@@ -141,7 +141,16 @@ def test_eval_end_to_end_on_the_real_samples(tree, published_checkpoint, tmp_pat
     assert [r["affordance"] for r in read_csv(paths["per_affordance"])] == ["lift", "sit"]
     per_sample = read_csv(paths["per_sample"])
     assert [float(r["SIM"]) for r in per_sample] == pytest.approx([s["SIM"] for s in samples])
+    assert [r["predicted_in_object"] for r in per_sample] == [s["predicted_in_object"] for s in samples]
     assert not list(out.parent.glob(".*.tmp"))
+
+    # The top-1 shares, counted from the samples: in the JSON and on the console.
+    network = np.mean([s["predicted_affordance"] == s["affordance"] for s in samples])
+    in_object = np.mean([s["predicted_in_object"] == s["affordance"] for s in samples])
+    assert all(s["predicted_in_object"] in OBJECT_AFFORDANCES[s["object"]] for s in samples)
+    assert results["top1"] == pytest.approx({"network": network, "in_object": in_object})
+    assert (f"top-1 affordance: {100 * network:.2f}% of 3 pairs; among the object's affordances: {100 * in_object:.2f}%"
+            in printed)
 
 
 def run_small(tree: Path, checkpoint: Path, out: Path, *extra: str) -> dict:

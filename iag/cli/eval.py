@@ -70,6 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         name = args.setting if args.corrupt is None else f"{args.setting} ({args.corrupt})"
         yield run.result.tables(name)
+        yield "\n" + run.result.top1_line()
         if run.skipped:
             yield f"\nskipped {run.skipped} bad sample(s)"
         yield ""
