@@ -41,7 +41,8 @@ def train_step(
         mismatch: the probability that an item's first cloud is also paired with the image of an item of
             another class (a random partner; none when the partner is of the same class). Those pairs join
             the same forward pass, add only :func:`~iag.losses.outside_class_loss` (the mass outside the
-            cloud's class's affordances) at the CE weight, and never the heatmap or KL terms.
+            cloud's class's affordances) at the CE weight, and never the heatmap or KL terms (they do
+            share the step's batch-norm statistics where the network trains).
 
     Returns:
         ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs, and ``"outside"`` (the mismatched
