@@ -92,7 +92,8 @@ def fit_probe(x: torch.Tensor, y: torch.Tensor, weight_decay: float = 1e-3) -> t
 def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> dict:
     model = iag.load_model(checkpoint).eval()
     train_x, train_y = head_inputs(model, PiadDataset(data, setting, "train", augment=False, val_fraction=0.0))
-    test_x, test_y = head_inputs(model, PiadDataset(data, setting, "test", augment=False))
+    test_set = PiadDataset(data, setting, "test", augment=False)
+    test_x, test_y = head_inputs(model, test_set)
     half = test_x.shape[1] // 2
     perm = torch.randperm(len(test_x), generator=torch.Generator().manual_seed(seed))
     head = model.decoder.cls_head
@@ -104,7 +105,7 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
         own = top1(head(test_x))
         swapped_image = top1(head(torch.cat([test_x[:, :half], test_x[perm, half:]], 1)))
         swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1)))
-    in_class, mismatched = mismatched_in_class(model, PiadDataset(data, setting, "test", augment=False), seed)
+    in_class, mismatched = mismatched_in_class(model, test_set, seed)
     probes = {}
     for name, columns in (("g_p", slice(0, half)), ("g_i", slice(half, None)), ("both", slice(None))):
         probe = fit_probe(train_x[:, columns].double(), train_y)

@@ -266,8 +266,8 @@ class _Trainer:
             samples = sorted((s for part in gathered for s in part), key=lambda s: (s["index"], s["pair"]))
         if not samples:
             return {name: math.nan for name in SELECT_METRICS}
-        top1 = sum(s["predicted_affordance"] == s["affordance"] for s in samples) / len(samples)
-        return {**EvalResult.from_samples(samples).overall, "top1": top1}
+        result = EvalResult.from_samples(samples)
+        return {**result.overall, "top1": result.top1["network"]}
 
     def _save(self, model, optimizer, scheduler, state, path: Path | None = None) -> None:
         if not self.world.is_main:
