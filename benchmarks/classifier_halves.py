@@ -12,6 +12,10 @@ pairs, keeps the head's input, and measures the test top-1 of
   of those pairs whose top-1 is an affordance the cloud's class affords (``in_cloud_class_mismatched``).
   A head that reads the object from the cloud keeps it high when the image says something else.
 
+With an object gate (``IAGConfig.object_gate``), the head's top-1s are read through the gate, whose
+object logits come with the cloud (so they move with ``g_p`` when it is swapped, not with ``g_i``),
+and ``object_top1`` is the share of test pairs whose cloud the object head names right.
+
 Prints one JSON object.
 
     python benchmarks/classifier_halves.py --data data/synth_small_photo14 --checkpoint assets/demo_model.pt
@@ -32,25 +36,30 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES  # noqa: E402
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES, OBJECT_INDEX  # noqa: E402
 from iag.data import PiadDataset, collate  # noqa: E402
 
 
-def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
-    """The head's inputs ``[K, 2C]`` and the true affordance ``[K]`` of every pair of ``dataset``."""
+def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    """The head's inputs ``[K, 2C]``, the true affordance ``[K]``, the object logits ``[K, 23]`` (None without
+    an object gate) and the true object class index ``[K]`` of every pair of ``dataset``."""
     kept: list[torch.Tensor] = []
+    objects: list[torch.Tensor] = []
     hook = model.decoder.cls_head.register_forward_hook(lambda module, args, out: kept.append(args[0].detach().clone()))
-    labels = []
+    labels, classes = [], []
     try:
         with torch.inference_mode():
             for batch in tqdm(DataLoader(dataset, batch_size=batch_size, collate_fn=collate), desc=dataset.split, leave=False):
                 b, p = batch["points"].shape[:2]
-                model(batch["img"].repeat_interleave(p, dim=0), batch["points"].reshape(b * p, *batch["points"].shape[2:]),
-                      batch["sub_box"].repeat_interleave(p, dim=0), batch["obj_box"].repeat_interleave(p, dim=0))
+                out = model(batch["img"].repeat_interleave(p, dim=0), batch["points"].reshape(b * p, *batch["points"].shape[2:]),
+                            batch["sub_box"].repeat_interleave(p, dim=0), batch["obj_box"].repeat_interleave(p, dim=0))
+                if out.object_logits is not None:
+                    objects.append(out.object_logits)
                 labels += [AFFORDANCE_INDEX[name] for name in batch["affordance_name"] for _ in range(p)]
+                classes += [OBJECT_INDEX[name] for name in batch["object_class"] for _ in range(p)]
     finally:
         hook.remove()
-    return torch.cat(kept), torch.tensor(labels)
+    return torch.cat(kept), torch.tensor(labels), (torch.cat(objects) if objects else None), torch.tensor(classes)
 
 
 def mismatched_in_class(model, dataset: PiadDataset, seed: int = 0) -> tuple[float, int]:
@@ -91,12 +100,15 @@ def fit_probe(x: torch.Tensor, y: torch.Tensor, weight_decay: float = 1e-3) -> t
 
 def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> dict:
     model = iag.load_model(checkpoint).eval()
-    train_x, train_y = head_inputs(model, PiadDataset(data, setting, "train", augment=False, val_fraction=0.0))
+    train_x, train_y, _, _ = head_inputs(model, PiadDataset(data, setting, "train", augment=False, val_fraction=0.0))
     test_set = PiadDataset(data, setting, "test", augment=False)
-    test_x, test_y = head_inputs(model, test_set)
+    test_x, test_y, test_objects, test_classes = head_inputs(model, test_set)
     half = test_x.shape[1] // 2
     perm = torch.randperm(len(test_x), generator=torch.Generator().manual_seed(seed))
-    head = model.decoder.cls_head
+
+    def head(x: torch.Tensor, objects: torch.Tensor | None = test_objects) -> torch.Tensor:
+        logits = model.decoder.cls_head(x)
+        return logits if objects is None else model.gate(logits, objects)
 
     def top1(logits: torch.Tensor) -> float:
         return float((logits.argmax(1) == test_y).double().mean())
@@ -104,7 +116,8 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
     with torch.inference_mode():
         own = top1(head(test_x))
         swapped_image = top1(head(torch.cat([test_x[:, :half], test_x[perm, half:]], 1)))
-        swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1)))
+        moved = None if test_objects is None else test_objects[perm]
+        swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1), moved))
     in_class, mismatched = mismatched_in_class(model, test_set, seed)
     probes = {}
     for name, columns in (("g_p", slice(0, half)), ("g_i", slice(half, None)), ("both", slice(None))):
@@ -115,6 +128,8 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
         "data": data, "setting": setting, "checkpoint": checkpoint, "train_pairs": len(train_x), "test_pairs": len(test_x),
         "head_top1": own, "head_top1_g_i_from_another_pair": swapped_image, "head_top1_g_p_from_another_pair": swapped_points,
         "probe_top1": probes, "mismatched_pairs": mismatched, "in_cloud_class_mismatched": in_class,
+        "object_gate": test_objects is not None,
+        "object_top1": None if test_objects is None else float((test_objects.argmax(1) == test_classes).double().mean()),
     }
 
 

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor, nn
 
-from iag.constants import AFFORDANCES, IMAGE_SIZE
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, IMAGE_SIZE, OBJECT_AFFORDANCES, OBJECTS
 from iag.errors import InputError
 from iag.modules import (
     IMAGE_BACKBONES,
@@ -46,6 +46,9 @@ class IAGConfig:
             concatenation of the point and image region features.
         use_arm: Affordance Revealed Module; without it F_alpha = F_j.
         heads: attention heads in JRA.
+        object_gate: an object head on the cloud alone (``IAG.object_head``, not in
+            the published network) names the cloud's class, and the affordance
+            probabilities are read among what that class affords (:meth:`IAG.gate`).
     """
 
     image_backbone: str = "resnet18"
@@ -55,6 +58,7 @@ class IAGConfig:
     use_jra: bool = True
     use_arm: bool = True
     heads: int = 4
+    object_gate: bool = False
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -68,6 +72,8 @@ class IAGConfig:
             raise InputError(f"point_width: expected a multiplier in [0.05, 4], got {self.point_width}")
         if not 0.03 <= self.group_scale <= 1:
             raise InputError(f"group_scale: expected a multiplier in [0.03, 1], got {self.group_scale}")
+        if not isinstance(self.object_gate, bool):
+            raise InputError(f"object_gate: expected true or false, got {self.object_gate!r}")
 
     @property
     def is_published(self) -> bool:
@@ -94,10 +100,11 @@ class IAGOutput(NamedTuple):
     """What one grounding returns."""
 
     heatmap: Tensor  # [B, N] affordance probability per input point, in input order
-    logits: Tensor  # [B, 17] affordance class logits
+    logits: Tensor  # [B, 17] affordance class logits (with an object gate, log-probabilities: IAG.gate)
     similarity: Tensor  # [B, 64, 16] JRA cross-similarity phi before either softmax
     f_ia: Tensor  # [B, C, 16] image part of F_alpha (KL loss)
     i_align: Tensor  # [B, C, 16] image part of F_j (KL loss)
+    object_logits: Tensor | None = None  # [B, 23] the cloud's class, in OBJECTS order (object_gate only)
 
 
 class ImageEncoding(NamedTuple):
@@ -130,6 +137,8 @@ class PointEncoding:
     # channels last [B, 64, C]; both depend on the cloud alone, so re-grounding on new boxes skips them.
     projected: Tensor | None = None
     common: Tensor | None = None
+    # With an object gate: the object head's logits of each cloud [B, 23].
+    object_logits: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -168,6 +177,7 @@ class PointEncoding:
             self.folded,
             None if self.projected is None else f(self.projected),
             None if self.common is None else f(self.common),
+            None if self.object_logits is None else f(self.object_logits),
         )
 
 
@@ -202,16 +212,50 @@ class IAG(nn.Module):
         self.ARM = AffordanceRevealedModule(dim) if config.use_arm else None
         sa_channels = (self.point_encoder.sa1.out_channels, self.point_encoder.sa2.out_channels)
         self.decoder = Decoder(dim, sa_channels, config.point_width, num_affordances)
-        # Training only (iag.train.set_head_only): everything but the affordance head runs as at inference.
-        self.head_only = False
+        self.object_head = None
+        if config.object_gate:
+            if num_affordances != len(AFFORDANCES):
+                raise InputError(f"object_gate: needs PIAD's {len(AFFORDANCES)} affordances, got {num_affordances}")
+            c_p = self.point_encoder.out_channels
+            self.object_head = nn.Sequential(
+                nn.Linear(2 * c_p, 128), nn.BatchNorm1d(128), nn.ReLU(inplace=True), nn.Linear(128, len(OBJECTS))
+            )
+            affords = torch.zeros(len(OBJECTS), num_affordances, dtype=torch.bool)
+            for row, name in enumerate(OBJECTS):
+                affords[row, [AFFORDANCE_INDEX[a] for a in OBJECT_AFFORDANCES[name]]] = True
+            # Not a weight: the paper's table, so not in the state dict.
+            self.register_buffer("affords", affords, persistent=False)
+        # Training only (iag.train.set_head_only): the heads named here train, every other module runs
+        # as at inference.
+        self.head_only: tuple[str, ...] = ()
 
     def train(self, mode: bool = True) -> IAG:
         super().train(mode)
         if mode and self.head_only:
             for module in self.children():
                 module.eval()
-            self.decoder.cls_head.train()
+            for name in self.head_only:
+                self.get_submodule(name).train()
         return self
+
+    # -- object gate ----------------------------------------------------------
+
+    def classify_cloud(self, f_p: Tensor) -> Tensor:
+        """The object head's logits ``[B, 23]`` from the sa3 features ``[B, C_p, 64]`` (mean and max pooled)."""
+        if self.object_head is None:
+            raise InputError("object_gate: this model has no object head")
+        return self.object_head(torch.cat([f_p.mean(dim=2), f_p.amax(dim=2)], dim=1))
+
+    def gate(self, logits: Tensor, object_logits: Tensor) -> Tensor:
+        """Affordance log-probabilities ``[B, 17]``: ``log sum_c p(c | cloud) softmax_{A(c)}(logits)``.
+
+        ``p(c | cloud)`` is the softmax of ``object_logits``; ``softmax_{A(c)}``
+        is the softmax over class c's affordances only (0 elsewhere). Their
+        softmax is themselves, so callers read them like logits.
+        """
+        # -1e4, not -inf: finite gradients, and it fits in float16.
+        within = logits[:, None, :].expand(-1, self.affords.shape[0], -1).masked_fill(~self.affords, -1e4)  # [B, 23, 17]
+        return torch.logsumexp(torch.log_softmax(object_logits, dim=1)[:, :, None] + torch.log_softmax(within, dim=2), dim=1)
 
     # -- point branch -------------------------------------------------------
 
@@ -224,6 +268,8 @@ class IAG(nn.Module):
         d = self.decoder
         skips = [d.fp3.skip_projection(f2), d.fp2.skip_projection(f1), d.fp1.skip_projection(torch.cat([xyz, xyz], -1))]
         encoding = PointEncoding(xyz, levels, neighbours, skips, folded=not self.training)
+        if self.object_head is not None:
+            encoding.object_logits = self.classify_cloud(encoding.features())
         if not self.training:
             encoding.projected = self._project_points(encoding.features())
             if self.JRA is not None:
@@ -292,7 +338,10 @@ class IAG(nn.Module):
         heatmap, logits = self.decoder(
             p_align, f_pa, encoding.levels, encoding.neighbours, encoding.skips, f_ia.mean(dim=1)
         )
-        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2))
+        object_logits = encoding.object_logits
+        if object_logits is not None:
+            logits = self.gate(logits, object_logits)
+        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits)
 
 
 def _check_points(points: Tensor) -> Tensor:

@@ -70,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
         "another class, trained only to keep the affordance mass inside what the cloud's class affords (default: 0)")
     add("--head-only", action=argparse.BooleanOptionalAction, default=keep, help="train the affordance head alone, the rest "
         "frozen and run as at inference: the heatmaps do not change (default: off)")
+    add("--object-gate", action=argparse.BooleanOptionalAction, default=keep, help="add an object head that names the "
+        "cloud's class from the cloud alone and read the affordances among what that class affords; from an --init "
+        "checkpoint without one, the head starts fresh (default: off, as published)")
+    add("--gate-only", action=argparse.BooleanOptionalAction, default=keep, help="train the object head alone (with "
+        "--head-only: both heads), the rest frozen and run as at inference (default: off)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk: "
         "then all but the trunk; fresh optimizer and schedule)")
     add("--image-backbone", default=keep, choices=("resnet18", "mobilenet_v3_small", "efficientnet_lite0"), help="image trunk (default: resnet18)")

@@ -73,6 +73,8 @@ class TrainConfig:
     head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
     mismatch: float = 0.0  # probability an item's cloud also meets another class's image, trained to keep the mass in its class (iag.train.step)
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
+    object_gate: bool = False  # an object head on the cloud gates the affordances by its class (IAGConfig.object_gate)
+    gate_only: bool = False  # train the object head alone (with head_only: both heads); the heatmaps unchanged
     skip_bad: bool = False
     device: str = "auto"  # auto (CUDA when available) | cpu | cuda | cuda:K
 
@@ -135,6 +137,7 @@ class TrainConfig:
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
         need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")
+        need(not self.gate_only or self.object_gate, "gate_only", "false unless object_gate is true (no object head to train)")
         need(self.select_metric in SELECT_METRICS, "select_metric", " or ".join(SELECT_METRICS))
         self.model_config()  # checks the architecture fields
 

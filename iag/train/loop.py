@@ -220,8 +220,9 @@ class _Trainer:
         """What trains in ``epoch``: the trunk by freeze_trunk_epochs and trunk_stages, or the head alone."""
         c = self.config
         set_trunk_frozen(model, epoch < c.freeze_trunk_epochs, c.trunk_stages)
-        if c.head_only:
-            set_head_only(model)
+        heads = (("decoder.cls_head",) if c.head_only else ()) + (("object_head",) if c.gate_only else ())
+        if heads:
+            set_head_only(model, heads)
 
     def _end_epoch(self, epoch, model, optimizer, scheduler, state, val_set, batches) -> None:
         c = self.config

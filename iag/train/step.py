@@ -11,7 +11,10 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+import torch.nn.functional as F
+
 from iag.affordances import object_mask
+from iag.constants import OBJECT_INDEX
 from iag.losses import iag_loss, outside_class_loss
 
 
@@ -44,9 +47,13 @@ def train_step(
             cloud's class's affordances) at the CE weight, and never the heatmap or KL terms (they do
             share the step's batch-norm statistics where the network trains).
 
+    A model with an object gate also learns the cloud's class: the cross-entropy of its object head
+    against ``batch["object_class"]`` over the batch's first clouds, added at weight 1.
+
     Returns:
-        ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs, and ``"outside"`` (the mismatched
-        pairs' term, 0 without any) when ``mismatch`` is above 0.
+        ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs, ``"outside"`` (the mismatched
+        pairs' term, 0 without any) when ``mismatch`` is above 0, and ``"object"`` (the object head's
+        cross-entropy) with an object gate.
     """
     b, p = batch["points"].shape[:2]
     non_blocking = torch.device(device).type == "cuda"
@@ -68,9 +75,16 @@ def train_step(
         obj_box = torch.cat([obj_box, to(batch["obj_box"][images])])
     output = model(img, points, sub_box, obj_box)
     pairs = b * p
-    terms = iag_loss(type(output)(*(t[:pairs] for t in output)), labels, affordance, tuple(loss_weights))
+    terms = iag_loss(output._replace(**{k: v[:pairs] for k, v in output._asdict().items() if v is not None}),
+                     labels, affordance, tuple(loss_weights))
     total = terms.total * p
     outside = torch.zeros((), device=total.device)
+    object_ce = torch.zeros((), device=total.device)
+    if output.object_logits is not None:
+        # Every pair of an item shares its class; the object head reads the cloud alone, so the first clouds do.
+        classes = torch.tensor([OBJECT_INDEX[name] for name in batch["object_class"]], device=total.device)
+        object_ce = F.cross_entropy(output.object_logits[:pairs:p], classes)
+        total = total + object_ce
     if clouds:
         allowed = torch.from_numpy(np.stack([object_mask(batch["object_class"][i]) for i in clouds])).to(output.logits.device)
         outside = outside_class_loss(output.logits[pairs:], allowed)
@@ -78,14 +92,17 @@ def train_step(
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     optimizer.step()
-    values = torch.stack([total.detach(), terms.heatmap.detach() * p, terms.ce.detach() * p, terms.kl.detach() * p, outside.detach()])
+    values = torch.stack([total.detach(), terms.heatmap.detach() * p, terms.ce.detach() * p, terms.kl.detach() * p,
+                          outside.detach(), object_ce.detach()])
     if dist.is_available() and dist.is_initialized():
         dist.all_reduce(values)  # log the mean over processes
         values /= dist.get_world_size()
-    loss, heatmap, ce, kl, outside_value = values.tolist()
+    loss, heatmap, ce, kl, outside_value, object_value = values.tolist()
     logged = {"loss": loss, "heatmap": heatmap, "ce": ce, "kl": kl}
     if mismatch > 0:
         logged["outside"] = outside_value
+    if output.object_logits is not None:
+        logged["object"] = object_value
     return logged
 
 

@@ -96,13 +96,21 @@ def build_model(config: TrainConfig) -> IAG:
         if init_config == model.config:
             load_weights(model, init["model"], config.init)
             log.info("weights initialised from %s", config.init)
-        elif dataclasses.replace(init_config, image_backbone=model.config.image_backbone) == model.config:
-            # Another image trunk: everything after it starts from the checkpoint, the trunk
-            # (and its projection) from image_weights.
-            state = {k: v for k, v in init["model"].items() if not k.startswith("img_encoder.")}
-            own = {k: v for k, v in model.state_dict().items() if k.startswith("img_encoder.")}
+        elif dataclasses.replace(
+            init_config, image_backbone=model.config.image_backbone, object_gate=model.config.object_gate
+        ) == model.config:
+            # Another image trunk: everything after it starts from the checkpoint, the trunk (and its
+            # projection) from image_weights. An object head the checkpoint lacks starts fresh.
+            fresh = []
+            if init_config.image_backbone != model.config.image_backbone:
+                fresh.append("img_encoder.")
+            if init_config.object_gate != model.config.object_gate:
+                fresh.append("object_head.")
+            state = {k: v for k, v in init["model"].items() if not k.startswith(tuple(fresh))}
+            own = {k: v for k, v in model.state_dict().items() if k.startswith(tuple(fresh))}
             load_weights(model, {**state, **own}, config.init)
-            log.info("weights after the image trunk initialised from %s (its trunk was %s)", config.init, init_config.image_backbone)
+            log.info("weights initialised from %s, but for %s (%s)", config.init, ", ".join(p.rstrip(".") for p in fresh),
+                     "fresh" if fresh == ["object_head."] else f"its trunk was {init_config.image_backbone}")
         else:
             raise CheckpointError(
                 config.init, f"init: the checkpoint's model {init_config} differs from this run's {model.config}"
@@ -129,12 +137,18 @@ def set_trunk_frozen(model: IAG, frozen: bool, trainable_stages: int = 0) -> Non
             log.info("image trunk released for fine-tuning: its last %d of %d stages train", total - encoder.frozen_stages, total)
 
 
-def set_head_only(model: IAG) -> None:
-    """Train the affordance head alone: every other weight frozen and, in training mode, every other
-    module run as at inference (batch-norm statistics kept, no MixStyle), so the heatmaps cannot change."""
+def set_head_only(model: IAG, heads: tuple[str, ...] = ("decoder.cls_head",)) -> None:
+    """Train ``heads`` alone (the affordance head, ``decoder.cls_head``, and/or the object head,
+    ``object_head``): every other weight frozen and, in training mode, every other module run as at
+    inference (batch-norm statistics kept, no MixStyle), so the heatmaps cannot change."""
+    for head in heads:
+        try:
+            model.get_submodule(head)
+        except AttributeError:
+            raise InputError(f"head_only: the model has no {head} (an object head needs object_gate)") from None
     for name, parameter in model.named_parameters():
-        parameter.requires_grad_(name.startswith("decoder.cls_head."))
-    model.head_only = True
+        parameter.requires_grad_(name.startswith(tuple(f"{head}." for head in heads)))
+    model.head_only = tuple(heads)
     model.train(model.training)
 
 
