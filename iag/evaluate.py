@@ -60,7 +60,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 # Per-sample fields besides the metrics, in CSV column order.
-SAMPLE_FIELDS = ("index", "pair", "object", "affordance", "predicted_affordance", "predicted_in_object", "image", "box", "cloud")
+SAMPLE_FIELDS = ("index", "pair", "object", "affordance", "predicted_affordance", "predicted_in_object", "predicted_object",
+                 "image", "box", "cloud")
 GROUP_FIELDS = ("pairs", "defined_pairs", *METRIC_NAMES)
 
 
@@ -76,7 +77,8 @@ class EvalResult:
             item), ``pair`` (cloud of that item), ``object``, ``affordance``,
             ``predicted_affordance`` (arg-max of the logits),
             ``predicted_in_object`` (arg-max among the object's affordances,
-            :func:`iag.affordances.top1_in_object`), ``image``,
+            :func:`iag.affordances.top1_in_object`), ``predicted_object`` (the
+            class a model's object gate reads in the cloud; "" without one), ``image``,
             ``box``, ``cloud`` paths and the metrics ``AUC``, ``aIOU`` (percent,
             NaN without a positive point), ``SIM``, ``MAE``.
         overall: dataset figures (see :func:`iag.metrics.summarize`).
@@ -131,17 +133,25 @@ class EvalResult:
     @property
     def top1(self) -> dict[str, float]:
         """The share of pairs whose top-1 affordance is right: ``network`` (the arg-max of all 17 logits) and
-        ``in_object`` (the arg-max among the object's affordances, :func:`iag.affordances.top1_in_object`)."""
+        ``in_object`` (the arg-max among the object's affordances, :func:`iag.affordances.top1_in_object`);
+        with an object gate, also ``object``: the share whose cloud the object head names right."""
         n = len(self.samples)
         network = sum(s["predicted_affordance"] == s["affordance"] for s in self.samples)
         in_object = sum(s.get("predicted_in_object") == s["affordance"] for s in self.samples)
-        return {"network": network / n if n else math.nan, "in_object": in_object / n if n else math.nan}
+        shares = {"network": network / n if n else math.nan, "in_object": in_object / n if n else math.nan}
+        if n and any(s.get("predicted_object") for s in self.samples):
+            shares["object"] = sum(s.get("predicted_object") == s["object"] for s in self.samples) / n
+        return shares
 
     def top1_line(self) -> str:
-        """``top-1 affordance: 99.06% of 106 pairs; among the object's affordances: 99.06%``."""
+        """``top-1 affordance: 99.06% of 106 pairs; among the object's affordances: 99.06%`` (and, with an
+        object gate, ``; the object head names the cloud's class in 100.00%``)."""
         top1 = self.top1
-        return (f"top-1 affordance: {100 * top1['network']:.2f}% of {len(self.samples)} pairs; "
+        line = (f"top-1 affordance: {100 * top1['network']:.2f}% of {len(self.samples)} pairs; "
                 f"among the object's affordances: {100 * top1['in_object']:.2f}%")
+        if "object" in top1:
+            line += f"; the object head names the cloud's class in {100 * top1['object']:.2f}%"
+        return line
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (NaN becomes None): overall, top1, per_affordance, per_object, samples."""
@@ -277,6 +287,7 @@ def evaluate(
                 predicted = logits.argmax(axis=1).tolist()
                 objects = [batch["object_class"][row // p] for row in range(b * p)]
                 in_object = top1_in_object(logits, objects) if logits.shape[1] == len(AFFORDANCES) else [""] * (b * p)
+                named = [""] * (b * p) if out.object_logits is None else [OBJECTS[k] for k in out.object_logits.argmax(1).tolist()]
                 metrics = per_sample_metrics(heatmaps, labels)
                 for row in range(b * p):
                     i, j = divmod(row, p)
@@ -287,6 +298,7 @@ def evaluate(
                         "affordance": batch["affordance_name"][i],
                         "predicted_affordance": AFFORDANCES[predicted[row]] if predicted[row] < len(AFFORDANCES) else str(predicted[row]),
                         "predicted_in_object": in_object[row],
+                        "predicted_object": named[row],
                         "image": batch["image_path"][i],
                         "box": batch["box_path"][i],
                         "cloud": batch["cloud_paths"][i][j],

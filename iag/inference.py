@@ -37,7 +37,7 @@ from PIL import Image
 from torch import Tensor
 
 from iag.affordances import rank_in_object
-from iag.constants import AFFORDANCES, IMAGE_SIZE, NUM_POINTS
+from iag.constants import AFFORDANCES, IMAGE_SIZE, NUM_POINTS, OBJECTS
 from iag.errors import InputError
 from iag.io import (
     BoxPair,
@@ -155,6 +155,9 @@ class Grounding(NamedTuple):
     probabilities: np.ndarray  # [17] float32, softmax of the logits
     similarity: np.ndarray  # [64, 16] float32, JRA cross-similarity phi before either softmax
     top: tuple[tuple[str, float], ...]  # the top_k affordances as (name, probability), best first
+    # With an object gate (IAGConfig.object_gate): the top_k object classes the object head reads in the
+    # cloud, as (name, probability), best first; the affordance probabilities are already gated by them.
+    object_classes: tuple[tuple[str, float], ...] = ()
 
     def top_for(self, object_class: str, k: int | None = None) -> tuple[tuple[str, float], ...]:
         """``object_class``'s affordances as (name, probability), best first, renormalised over them
@@ -345,6 +348,7 @@ class Grounder:
         probabilities = torch.softmax(logits, dim=1).numpy()
         logits = logits.numpy()
         similarity = out.similarity.float().cpu().numpy()
+        objects = None if out.object_logits is None else torch.softmax(out.object_logits.float().cpu(), dim=1).numpy()
         results = []
         for b, cloud in enumerate(clouds):
             network_heatmap = heatmaps[b]
@@ -355,8 +359,12 @@ class Grounder:
                 heatmap = spread_to_points(network_heatmap, sampled, cloud.points, weights=cloud.spread)
             order = np.argsort(-probabilities[b], kind="stable")[: self.top_k]
             top = tuple((AFFORDANCES[k], float(probabilities[b, k])) for k in order)
+            classes: tuple[tuple[str, float], ...] = ()
+            if objects is not None:
+                classes = tuple((OBJECTS[k], float(objects[b, k])) for k in np.argsort(-objects[b], kind="stable")[: self.top_k])
             results.append(
-                Grounding(heatmap, network_heatmap.copy(), logits[b].copy(), probabilities[b].copy(), similarity[b].copy(), top)
+                Grounding(heatmap, network_heatmap.copy(), logits[b].copy(), probabilities[b].copy(), similarity[b].copy(), top,
+                          classes)
             )
         return results
 

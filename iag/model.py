@@ -338,8 +338,11 @@ class IAG(nn.Module):
         heatmap, logits = self.decoder(
             p_align, f_pa, encoding.levels, encoding.neighbours, encoding.skips, f_ia.mean(dim=1)
         )
-        object_logits = encoding.object_logits
-        if object_logits is not None:
+        object_logits = None
+        if self.object_head is not None:
+            object_logits = encoding.object_logits
+            if object_logits is None:
+                raise InputError("points: this PointEncoding was made by a model without an object gate; re-encode the clouds")
             logits = self.gate(logits, object_logits)
         return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits)
 

@@ -288,6 +288,40 @@ def test_head_only_trains_the_head_alone(tiny, tmp_path, uninterrupted):
     assert not torch.equal(first.logits, second.logits)
 
 
+def test_gate_only_adds_an_object_head_and_trains_it_alone(tiny, tmp_path, uninterrupted):
+    """--object-gate --gate-only from a run without an object head: the head starts fresh, every other tensor
+    is unchanged (so are the heatmaps), the steps log the object head's cross-entropy, which falls, and the
+    saved config carries object_gate."""
+    out, _, _ = uninterrupted
+    gated = tmp_path / "gated"
+    train(small_config(tiny, gated, init=str(out / "last.pt"), object_gate=True, gate_only=True, lr=1e-2, epochs=4),
+          progress=False)
+    before = torch.load(out / "last.pt", map_location="cpu", weights_only=True)["model"]
+    after = torch.load(gated / "last.pt", map_location="cpu", weights_only=True)
+    assert after["config"]["object_gate"] is True
+    added = sorted(set(after["model"]) - set(before))
+    assert added and all(k.startswith("object_head.") for k in added) and set(before) <= set(after["model"])
+    assert all(torch.equal(before[k], after["model"][k]) for k in before)
+    steps = [r for r in read_log(gated) if r["kind"] == "step"]
+    assert all("object" in r for r in steps) and steps[-1]["object"] < steps[0]["object"]
+    for r in steps:  # the object term joins the loss at weight 1
+        assert r["loss"] == pytest.approx(r["heatmap"] + 0.3 * r["ce"] + 0.5 * r["kl"] + r["object"], rel=1e-5)
+    a, b = iag.load_model(str(out / "last.pt")), iag.load_model(str(gated / "last.pt"))
+    item = PiadDataset(tiny, "Seen", "test", augment=False)[0]
+    with torch.no_grad():
+        first = a(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
+        second = b(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
+    torch.testing.assert_close(first.heatmap, second.heatmap, rtol=0, atol=0)
+    assert first.object_logits is None and second.object_logits.shape == (item["points"].shape[0], 23)
+    # The gated probabilities put no mass outside the affordances of the classes the head reads.
+    assert torch.allclose(second.logits.exp().sum(1), torch.ones(1), atol=1e-5)
+
+
+def test_gate_only_needs_an_object_gate(tiny, tmp_path):
+    with pytest.raises(InputError, match="gate_only"):
+        small_config(tiny, tmp_path / "x", gate_only=True)
+
+
 def test_swap_rows_takes_other_rows_without_their_gradient():
     from iag.modules import swap_rows
 

@@ -54,8 +54,9 @@ def prediction_colors(session: ClientSession) -> np.ndarray | None:
 
 
 def summary_text(state: ExplorerState) -> str:
-    """The sidebar's top line: the network's top-3 and, when the cloud's class is known, that class's
-    affordances ranked among themselves; the server time; what is grounded."""
+    """The sidebar's top line: the network's top-3, the class its object gate reads in the cloud (a model
+    with one), and, when the cloud's class is known, that class's affordances ranked among themselves;
+    the server time; what is grounded."""
     image = state.image.name if state.image is not None else "none"
     cloud = state.cloud.name if state.cloud is not None else "none"
     inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
@@ -66,6 +67,10 @@ def summary_text(state: ExplorerState) -> str:
         return f"Waiting for an image and a cloud.  \n{inputs}"
     shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
     top = " · ".join([f"**{shares[0]}**", *shares[1:]])
+    if result.grounding.object_classes:
+        name, p = result.grounding.object_classes[0]
+        top += f"  
+the cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
     ranking = object_ranking(state, result)
     if ranking is not None:
         object_class, ranked = ranking
@@ -81,6 +86,9 @@ def affordance_table(state: ExplorerState) -> str:
         return ""
     rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.top)
     text = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"
+    if result.grounding.object_classes:
+        rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.object_classes)
+        text += f"\n\n| the cloud reads as | probability |\n|---|---|\n{rows}"
     ranking = object_ranking(state, result)
     if ranking is not None:
         object_class, ranked = ranking

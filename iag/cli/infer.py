@@ -13,7 +13,8 @@ y-up first, ``(x, y, z) -> (x, z, -y)``. Each ``--out`` is a ``.npz``
 [64, 16]``, ``points [N, 3]`` as read, y-up, ``affordances [17]``) or a ``.ply``
 of the points coloured from grey (190, 190, 190) at heatmap 0 to red
 (255, 0, 0) at 1, with the heatmap as a vertex property. The network's top-3
-affordances are printed and, when the object's class is known (``--object``,
+affordances are printed (with an object gate, after the classes the object
+head reads in the cloud) and, when the object's class is known (``--object``,
 or the class a PIAD point file names), that class's affordances ranked among
 themselves. Bad input prints ``error: ...`` and exits 2.
 """
@@ -152,6 +153,9 @@ def run(args: argparse.Namespace) -> list[str]:
         else:
             atomic_write_bytes(out, ply_bytes(points, result.heatmap))
         lines.append(f"wrote {out}")
+    if result.object_classes:
+        classes = ", ".join(f"{name} {prob:.3f}" for name, prob in result.object_classes)
+        lines.append(f"object head (the cloud alone): {classes}; the affordances below are read among theirs")
     width = max(len(name) for name, _ in result.top)
     lines.append(f"top {len(result.top)} affordances:")
     lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)

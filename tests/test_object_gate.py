@@ -1,0 +1,205 @@
+"""The object gate (IAGConfig.object_gate): an object head on the cloud alone, and the affordances read
+among what the class it names affords."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import iag
+from iag.affordances import object_mask, top1_in_object
+from iag.checkpoint import load_model, save_checkpoint
+from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES, OBJECT_INDEX, OBJECTS
+from iag.errors import InputError
+from iag.model import IAG, IAGConfig
+
+LIGHT = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
+
+
+@pytest.fixture(scope="module")
+def gated() -> IAG:
+    torch.manual_seed(0)
+    model = IAG(IAGConfig(object_gate=True, **LIGHT))
+    with torch.no_grad():  # batch-norm statistics away from the identity, so that eval mode is not trivial
+        bn = model.object_head[1]
+        bn.running_mean.uniform_(-0.5, 0.5)
+        bn.running_var.uniform_(0.5, 2.0)
+    return model.eval()
+
+
+def inputs(batch: int = 2, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    img = torch.randn(batch, 3, 224, 224, generator=g)
+    points = torch.randn(batch, 3, 512, generator=g)
+    box = torch.tensor([[20.0, 30.0, 150.0, 200.0]] * batch)
+    return img, points, box
+
+
+def gate_by_hand(logits: np.ndarray, object_logits: np.ndarray) -> np.ndarray:
+    """sum over classes c of p(c) times the softmax over c's affordances, from the paper's table."""
+    p_class = np.exp(object_logits - object_logits.max())
+    p_class /= p_class.sum()
+    out = np.zeros(len(AFFORDANCES))
+    for c, name in enumerate(OBJECTS):
+        index = [AFFORDANCES.index(a) for a in OBJECT_AFFORDANCES[name]]
+        e = np.exp(logits[index] - logits[index].max())
+        out[index] += p_class[c] * e / e.sum()
+    return out
+
+
+def test_the_gate_is_the_class_mixture_of_per_class_softmaxes(gated):
+    g = torch.Generator().manual_seed(1)
+    logits = 3 * torch.randn(5, 17, generator=g, dtype=torch.float64)
+    object_logits = 4 * torch.randn(5, 23, generator=g, dtype=torch.float64)
+    gated_logits = gated.gate(logits, object_logits)
+    for row in range(5):
+        expected = gate_by_hand(logits[row].numpy(), object_logits[row].numpy())
+        np.testing.assert_allclose(gated_logits[row].exp().numpy(), expected, rtol=1e-9, atol=1e-12)
+        # Read as logits, their softmax is the same distribution.
+        np.testing.assert_allclose(torch.softmax(gated_logits[row], 0).numpy(), expected, rtol=1e-9, atol=1e-12)
+
+
+def test_a_sure_object_head_gives_the_top1_among_its_class(gated):
+    """With the object head sure of a class, the gated top-1 is the arg-max among that class's affordances,
+    whatever the raw head prefers outside it."""
+    g = torch.Generator().manual_seed(2)
+    logits = torch.randn(len(OBJECTS), 17, generator=g)
+    logits[:, AFFORDANCES.index("sit")] = 10.0  # the raw head's favourite, afforded by Bed and Chair only
+    sure = torch.full((len(OBJECTS), len(OBJECTS)), -30.0)
+    sure[range(len(OBJECTS)), range(len(OBJECTS))] = 30.0
+    picked = [AFFORDANCES[int(k)] for k in gated.gate(logits, sure).argmax(1)]
+    assert picked == top1_in_object(logits.numpy(), list(OBJECTS))
+    assert picked[OBJECT_INDEX["Chair"]] == "sit" and picked[OBJECT_INDEX["Bag"]] != "sit"
+    for name, affordance in zip(OBJECTS, picked):
+        assert object_mask(name)[AFFORDANCES.index(affordance)]
+
+
+def test_the_gate_is_finite_and_has_finite_gradients_at_extremes(gated):
+    logits = torch.tensor([[80.0] + [-80.0] * 16], requires_grad=True)
+    object_logits = torch.tensor([[-60.0] * 22 + [60.0]], requires_grad=True)
+    out = gated.gate(logits, object_logits)
+    assert torch.isfinite(out).all()
+    out[0, AFFORDANCES.index("contain")].backward()
+    assert torch.isfinite(logits.grad).all() and torch.isfinite(object_logits.grad).all()
+
+
+def test_forward_gates_with_the_cloud_alone(gated):
+    """The object logits depend on the cloud, not on the image; the heatmap is the ungated network's."""
+    img, points, box = inputs()
+    other_img, _, _ = inputs(seed=5)
+    with torch.no_grad():
+        out = gated(img, points, box, box)
+        again = gated(other_img, points, box, box)
+        raw = gated.decoder.cls_head  # the head's own logits come back through a hook
+        kept = []
+        hook = raw.register_forward_hook(lambda module, args, result: kept.append(result))
+        gated(img, points, box, box)
+        hook.remove()
+    torch.testing.assert_close(out.object_logits, again.object_logits, rtol=0, atol=0)
+    assert not torch.equal(out.logits, again.logits)  # the image still moves the affordances
+    torch.testing.assert_close(out.logits, gated.gate(kept[0], out.object_logits))
+    f_p = gated.encode_points(points).features()
+    torch.testing.assert_close(out.object_logits, gated.classify_cloud(f_p))
+
+
+def test_a_point_encoding_carries_the_object_logits(gated):
+    """Re-grounding on a cached encoding, one cloud against many images, gives what the raw points give."""
+    img, points, box = inputs(batch=3)
+    with torch.no_grad():
+        encoding = gated.encode_points(points[:1])
+        cached = gated(img, encoding, box, box)
+        raw = gated(img, points[:1].expand(3, -1, -1), box, box)
+    torch.testing.assert_close(cached.logits, raw.logits, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(cached.object_logits, raw.object_logits, rtol=1e-5, atol=1e-5)
+
+
+def test_the_published_network_has_no_object_head():
+    published = IAG(IAGConfig())
+    assert published.object_head is None
+    assert not any(k.startswith("object_head.") for k in published.state_dict())
+    assert "affords" not in published.state_dict()
+    light = IAG(IAGConfig(object_gate=True, **LIGHT)).state_dict()
+    plain = IAG(IAGConfig(**LIGHT)).state_dict()
+    assert set(light) - set(plain) == {k for k in light if k.startswith("object_head.")} and set(plain) <= set(light)
+    assert "affords" not in light  # the paper's table is not a weight
+    with pytest.raises(InputError, match="no object head"):
+        published.classify_cloud(torch.zeros(1, 512, 64))
+
+
+def test_object_gate_must_be_a_bool():
+    with pytest.raises(InputError, match="object_gate"):
+        IAGConfig(object_gate="yes")
+    assert IAGConfig.from_dict({"object_gate": True}).object_gate is True
+    assert not IAGConfig(object_gate=True).is_published
+
+
+def test_a_gated_checkpoint_round_trips(gated, tmp_path):
+    path = tmp_path / "gated.pt"
+    save_checkpoint(path, gated)
+    loaded = load_model(path)
+    assert loaded.config.object_gate and loaded.object_head is not None
+    img, points, box = inputs()
+    with torch.no_grad():
+        a, b = gated(img, points, box, box), loaded(img, points, box, box)
+    torch.testing.assert_close(a.logits, b.logits, rtol=0, atol=0)
+    torch.testing.assert_close(a.object_logits, b.object_logits, rtol=0, atol=0)
+
+
+def test_the_grounder_reports_the_classes_the_object_head_reads(gated):
+    grounder = iag.Grounder(gated, top_k=3)
+    rng = np.random.default_rng(0)
+    cloud = grounder.prepare_cloud(rng.normal(size=(600, 3)).astype(np.float32))
+    from PIL import Image
+
+    image = grounder.prepare_image(Image.fromarray(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)), "10,10,100,90")
+    result = grounder.ground(image, cloud)
+    names = [name for name, _ in result.object_classes]
+    assert len(names) == 3 and set(names) <= set(OBJECTS)
+    shares = [p for _, p in result.object_classes]
+    assert shares == sorted(shares, reverse=True) and 0 < sum(shares) <= 1 + 1e-6
+    np.testing.assert_allclose(result.probabilities.sum(), 1.0, rtol=1e-5)
+    plain = iag.Grounder(IAG(IAGConfig(**LIGHT)).eval())
+    assert plain.ground(image, plain.prepare_cloud(cloud.points)).object_classes == ()
+    with pytest.raises(InputError, match="without an object gate"):
+        grounder.ground(image, plain.prepare_cloud(cloud.points))
+
+
+def test_iag_infer_prints_the_object_heads_classes_first(gated, tmp_path, capsys):
+    from iag.cli.infer import main
+
+    root = Path(__file__).resolve().parents[1] / "assets" / "synthpiad" / "Seen"
+    image = sorted((root / "Img" / "Test" / "Bag" / "grasp").glob("*.jpg"))[0]
+    boxes = root / "Box" / "Test" / "Bag" / "grasp" / f"{image.stem}.json"
+    points = sorted((root / "Point" / "Test" / "Bag").glob("*.txt"))[0]
+    checkpoint = tmp_path / "gated.pt"
+    save_checkpoint(checkpoint, gated)
+    out = tmp_path / "bag.npz"
+    code = main(["--checkpoint", str(checkpoint), "--image", str(image), "--boxes", str(boxes), "--points", str(points),
+                 "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    lines = capsys.readouterr().out.splitlines()
+    heads = [i for i, line in enumerate(lines) if line.startswith("object head (the cloud alone): ")]
+    assert len(heads) == 1 and lines[heads[0] + 1] == "top 3 affordances:"
+    named = [part.rsplit(" ", 1) for part in lines[heads[0]].split(": ", 1)[1].split(";")[0].split(", ")]
+    assert len(named) == 3 and all(name in OBJECTS for name, _ in named)
+    # The printed classes are the softmax of the object head on the network's points, best first.
+    data = np.load(out)
+    np.testing.assert_allclose(np.exp(data["logits"]).sum(), 1.0, rtol=1e-5)  # gated: log-probabilities
+    shares = [float(p) for _, p in named]
+    assert shares == sorted(shares, reverse=True)
+
+
+def test_evaluation_reports_the_object_heads_share(gated):
+    """iag-eval's per-sample records name the class the object head reads; top1["object"] counts them right."""
+    from iag.data import PiadDataset
+    from iag.evaluate import evaluate
+
+    dataset = PiadDataset(Path(__file__).resolve().parents[1] / "assets" / "synthpiad", "Seen", "test", augment=False)
+    result = evaluate(gated, dataset, indices=range(0, len(dataset), 9), progress=False)
+    assert all(s["predicted_object"] in OBJECTS for s in result.samples)
+    right = np.mean([s["predicted_object"] == s["object"] for s in result.samples])
+    assert result.top1["object"] == pytest.approx(right)
+    assert result.top1_line().endswith(f"; the object head names the cloud's class in {100 * right:.2f}%")
