@@ -53,7 +53,9 @@ def measure(samples: Path, checkpoint: str | None) -> dict:
                           "top1": top1, "top1_right": top1 == affordance,
                           "top1_in_object": in_object[0][0], "top1_in_object_right": in_object[0][0] == affordance,
                           "in_object": [[name, round(p, 3)] for name, p in in_object],
-                          "top3": [[name, round(float(p), 3)] for name, p in result.top]})
+                          "top3": [[name, round(float(p), 3)] for name, p in result.top],
+                          # With an object gate: the classes its object head reads in the cloud (else []).
+                          "object_head": [[name, round(float(p), 3)] for name, p in result.object_classes]})
             preds.append(result.heatmap)
             gts.append(truth)
     if not pairs:

@@ -158,11 +158,19 @@ class Grounding(NamedTuple):
     # With an object gate (IAGConfig.object_gate): the top_k object classes the object head reads in the
     # cloud, as (name, probability), best first; the affordance probabilities are already gated by them.
     object_classes: tuple[tuple[str, float], ...] = ()
+    # With an object gate: [17] float32, the softmax of the affordance head's own logits, before the gate.
+    head_probabilities: np.ndarray | None = None
 
     def top_for(self, object_class: str, k: int | None = None) -> tuple[tuple[str, float], ...]:
         """``object_class``'s affordances as (name, probability), best first, renormalised over them
-        (:func:`iag.affordances.rank_in_object`); :attr:`top` is the network's own ranking of all 17."""
-        return rank_in_object(self.probabilities, object_class, k)
+        (:func:`iag.affordances.rank_in_object`); :attr:`top` is the network's own ranking of all 17.
+
+        With an object gate this is the gated answer given the class: the affordance head's own
+        probabilities (:attr:`head_probabilities`) renormalised over the class's affordances, whatever
+        class the object head reads in the cloud.
+        """
+        probabilities = self.probabilities if self.head_probabilities is None else self.head_probabilities
+        return rank_in_object(probabilities, object_class, k)
 
 
 class Grounder:
@@ -349,6 +357,7 @@ class Grounder:
         logits = logits.numpy()
         similarity = out.similarity.float().cpu().numpy()
         objects = None if out.object_logits is None else torch.softmax(out.object_logits.float().cpu(), dim=1).numpy()
+        head = None if out.head_logits is None else torch.softmax(out.head_logits.float().cpu(), dim=1).numpy()
         results = []
         for b, cloud in enumerate(clouds):
             network_heatmap = heatmaps[b]
@@ -364,7 +373,7 @@ class Grounder:
                 classes = tuple((OBJECTS[k], float(objects[b, k])) for k in np.argsort(-objects[b], kind="stable")[: self.top_k])
             results.append(
                 Grounding(heatmap, network_heatmap.copy(), logits[b].copy(), probabilities[b].copy(), similarity[b].copy(), top,
-                          classes)
+                          classes, None if head is None else head[b].copy())
             )
         return results
 

@@ -105,6 +105,9 @@ class IAGOutput(NamedTuple):
     f_ia: Tensor  # [B, C, 16] image part of F_alpha (KL loss)
     i_align: Tensor  # [B, C, 16] image part of F_j (KL loss)
     object_logits: Tensor | None = None  # [B, 23] the cloud's class, in OBJECTS order (object_gate only)
+    # [B, 17] the affordance head's own logits before the gate (object_gate only): given that the cloud is of
+    # class c, the gated model's answer is their softmax over c's affordances alone.
+    head_logits: Tensor | None = None
 
 
 class ImageEncoding(NamedTuple):
@@ -338,13 +341,14 @@ class IAG(nn.Module):
         heatmap, logits = self.decoder(
             p_align, f_pa, encoding.levels, encoding.neighbours, encoding.skips, f_ia.mean(dim=1)
         )
-        object_logits = None
+        object_logits = head_logits = None
         if self.object_head is not None:
             object_logits = encoding.object_logits
             if object_logits is None:
                 raise InputError("points: this PointEncoding was made by a model without an object gate; re-encode the clouds")
+            head_logits = logits
             logits = self.gate(logits, object_logits)
-        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits)
+        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits, head_logits)
 
 
 def _check_points(points: Tensor) -> Tensor:

@@ -13,6 +13,7 @@ import torch
 from PIL import Image
 
 import iag
+from iag.affordances import a_class
 from iag.errors import DatasetError, FileFormatError, IagError, InputError
 from iag.inference import Grounder
 from iag.io import load_image, read_labelme_boxes, read_piad_points
@@ -236,7 +237,12 @@ def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     best, other = (("sit", p_sit), ("move", 1 - p_sit)) if p_sit >= 0.5 else (("move", 1 - p_sit), ("sit", p_sit))
     text = summary_text(state)
     shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
-    assert text.startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + "  \nas a Chair: ")
+    first = " · ".join([f"**{shares[0]}**", *shares[1:]])
+    if result.grounding.object_classes:  # a model with an object gate says what it reads the cloud as
+        name, p = result.grounding.object_classes[0]
+        first += f"  \nthe cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
+        assert "| the cloud reads as | probability |" in affordance_table(state)
+    assert text.startswith(first + "  \nas a Chair: ")
     assert f"as a Chair: **{best[0]} {100 * best[1]:.0f}%** · {other[0]} {100 * other[1]:.0f}%" in text
     buffer = io.BytesIO()
     np.save(buffer, read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points)

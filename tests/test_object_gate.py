@@ -161,6 +161,20 @@ def test_the_grounder_reports_the_classes_the_object_head_reads(gated):
     shares = [p for _, p in result.object_classes]
     assert shares == sorted(shares, reverse=True) and 0 < sum(shares) <= 1 + 1e-6
     np.testing.assert_allclose(result.probabilities.sum(), 1.0, rtol=1e-5)
+    # Given a class, the answer is the head's own logits among that class's affordances (the gate's q_c),
+    # whatever the object head reads: computed here from a hook on the head.
+    kept = []
+    hook = gated.decoder.cls_head.register_forward_hook(lambda module, args, out: kept.append(out.detach()))
+    again = grounder.ground(image, cloud)
+    hook.remove()
+    raw = kept[0][0].double()
+    for name in ("Bag", "Chair", "Display"):
+        own = [AFFORDANCES.index(a) for a in OBJECT_AFFORDANCES[name]]
+        shares = torch.softmax(raw[own], 0)
+        expected = sorted(((AFFORDANCES[own[i]], float(shares[i])) for i in range(len(own))), key=lambda t: -t[1])
+        got = again.top_for(name)
+        assert [n for n, _ in got] == [n for n, _ in expected]
+        np.testing.assert_allclose([p for _, p in got], [p for _, p in expected], rtol=1e-5)
     plain = iag.Grounder(IAG(IAGConfig(**LIGHT)).eval())
     assert plain.ground(image, plain.prepare_cloud(cloud.points)).object_classes == ()
     with pytest.raises(InputError, match="without an object gate"):
@@ -198,7 +212,12 @@ def test_evaluation_reports_the_object_heads_share(gated):
     from iag.evaluate import evaluate
 
     dataset = PiadDataset(Path(__file__).resolve().parents[1] / "assets" / "synthpiad", "Seen", "test", augment=False)
+    kept = []
+    hook = gated.decoder.cls_head.register_forward_hook(lambda module, args, out: kept.append(out.detach()))
     result = evaluate(gated, dataset, indices=range(0, len(dataset), 9), progress=False)
+    hook.remove()
+    raw = torch.cat(kept).numpy()
+    assert [s["predicted_in_object"] for s in result.samples] == top1_in_object(raw, [s["object"] for s in result.samples])
     assert all(s["predicted_object"] in OBJECTS for s in result.samples)
     right = np.mean([s["predicted_object"] == s["object"] for s in result.samples])
     assert result.top1["object"] == pytest.approx(right)
