@@ -177,7 +177,8 @@ def test_two_steps_lower_the_loss_on_a_fixed_batch(tiny, tmp_path):
             b["sub_box"].repeat_interleave(2, 0), b["obj_box"].repeat_interleave(2, 0),
         )
     joint = iag_loss(out, b["labels"].reshape(4, 2048), b["affordance"].repeat_interleave(2)).total
-    per_pair = [type(out)(*(t.reshape(2, 2, *t.shape[1:])[:, j] for t in out)) for j in range(2)]
+    per_pair = [out._replace(**{k: t.reshape(2, 2, *t.shape[1:])[:, j] for k, t in out._asdict().items() if t is not None})
+                for j in range(2)]
     pair_sum = sum(iag_loss(o, b["labels"][:, j], b["affordance"]).total for j, o in enumerate(per_pair))
     assert torch.allclose(joint * 2, pair_sum, rtol=1e-5)
 

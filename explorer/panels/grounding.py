@@ -69,8 +69,7 @@ def summary_text(state: ExplorerState) -> str:
     top = " · ".join([f"**{shares[0]}**", *shares[1:]])
     if result.grounding.object_classes:
         name, p = result.grounding.object_classes[0]
-        top += f"  
-the cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
+        top += f"  \nthe cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
     ranking = object_ranking(state, result)
     if ranking is not None:
         object_class, ranked = ranking
