@@ -227,6 +227,25 @@ def test_grounding_matches_the_grounder_and_follows_box_changes(context, checkpo
     assert not np.allclose(second.grounding.heatmap, first.grounding.heatmap, atol=1e-4)
 
 
+def test_summary_says_what_an_object_gate_reads_the_cloud_as(tree):
+    """With a gated model the top line names the class the object head reads, with its probability, between
+    the network's top-3 and the file's class's ranking; the Heatmap table lists the head's top-3 classes."""
+    torch.manual_seed(3)
+    model = IAG(dataclasses.replace(SMALL_CONFIG, object_gate=True)).eval()
+    context = ExplorerContext({"gated": Grounder(model, device="cpu")}, DatasetCatalog.scan(tree, "Seen"))
+    state = _state_on(context)
+    result = state.ground()
+    classes = result.grounding.object_classes
+    assert len(classes) == 3
+    shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
+    name, p = classes[0]
+    reads = f"the cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
+    assert summary_text(state).startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + f"  \n{reads}  \nas a Chair: ")
+    table = affordance_table(state)
+    assert "| the cloud reads as | probability |" in table
+    assert all(f"| {n} | {100 * q:.1f}% |" in table for n, q in classes)
+
+
 def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     """The top line adds the cloud's class's affordances, renormalised; a cloud without a class gets none."""
     state = _state_on(context)
@@ -237,12 +256,7 @@ def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     best, other = (("sit", p_sit), ("move", 1 - p_sit)) if p_sit >= 0.5 else (("move", 1 - p_sit), ("sit", p_sit))
     text = summary_text(state)
     shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
-    first = " · ".join([f"**{shares[0]}**", *shares[1:]])
-    if result.grounding.object_classes:  # a model with an object gate says what it reads the cloud as
-        name, p = result.grounding.object_classes[0]
-        first += f"  \nthe cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
-        assert "| the cloud reads as | probability |" in affordance_table(state)
-    assert text.startswith(first + "  \nas a Chair: ")
+    assert text.startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + "  \nas a Chair: ")
     assert f"as a Chair: **{best[0]} {100 * best[1]:.0f}%** · {other[0]} {100 * other[1]:.0f}%" in text
     buffer = io.BytesIO()
     np.save(buffer, read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points)
