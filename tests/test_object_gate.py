@@ -222,3 +222,22 @@ def test_evaluation_reports_the_object_heads_share(gated):
     right = np.mean([s["predicted_object"] == s["object"] for s in result.samples])
     assert result.top1["object"] == pytest.approx(right)
     assert result.top1_line().endswith(f"; the object head names the cloud's class in {100 * right:.2f}%")
+
+
+def test_one_image_on_many_clouds_gates_each_by_its_own_cloud(gated):
+    """ground_many_clouds joins the clouds' cached encodings, object logits too: each result is the one
+    grounding that cloud alone gives."""
+    from PIL import Image
+
+    grounder = iag.Grounder(gated, top_k=3)
+    rng = np.random.default_rng(4)
+    clouds = [grounder.prepare_cloud(rng.normal(size=(700, 3)).astype(np.float32) * s) for s in (1.0, [1.0, 0.2, 1.0], [0.1, 1.0, 0.1])]
+    image = grounder.prepare_image(Image.fromarray(rng.integers(0, 255, (100, 100, 3), dtype=np.uint8)), "5,5,90,90")
+    together = grounder.ground_many_clouds(image, clouds)
+    alone = [grounder.ground(image, cloud) for cloud in clouds]
+    for a, b in zip(together, alone):
+        np.testing.assert_allclose(a.probabilities, b.probabilities, rtol=1e-5, atol=1e-6)
+        assert [n for n, _ in a.object_classes] == [n for n, _ in b.object_classes]
+        np.testing.assert_allclose(a.head_probabilities, b.head_probabilities, rtol=1e-5, atol=1e-6)
+    assert len({tuple(n for n, _ in r.object_classes) for r in together}) > 1 or not np.allclose(
+        together[0].probabilities, together[1].probabilities)
