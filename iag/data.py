@@ -55,7 +55,7 @@ import torch
 from PIL import Image, ImageFilter
 from torch.utils.data import Dataset
 
-from iag.augment import photometric_jitter
+from iag.augment import photometric_jitter, shape_augment
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.corrupt import corrupt, corruption_rng, labels_after, parse_corruption
 from iag.errors import DatasetError, FileFormatError, InputError
@@ -152,6 +152,9 @@ class PiadDataset(Dataset):
         zoom_out: probability of a looser crop (:func:`zoom_out_with_boxes`).
         occluder: probability of a rectangle hiding part of a ``"train"``
             image (:func:`occlude`), the boxes unchanged.
+        shape: probability that a ``"train"`` cloud is stretched, patched and
+            shaken (:func:`iag.augment.shape_augment`), its labels following its
+            points, then PIAD-normalised again.
         val_fraction: share of the training images held out for ``"val"``.
         seed: seeds the validation split, its pairing and the per-epoch
             pairing and crops of ``"train"``.
@@ -189,6 +192,7 @@ class PiadDataset(Dataset):
         flip: float = 0.0,
         zoom_out: float = 0.0,
         occluder: float = 0.0,
+        shape: float = 0.0,
         val_fraction: float = 0.1,
         seed: int = 0,
         skip_bad: bool = False,
@@ -220,12 +224,13 @@ class PiadDataset(Dataset):
         if not (isinstance(photometric, (int, float)) and 0.0 <= photometric <= 2.0):
             raise InputError(f"photometric: {photometric!r}, expected a strength in [0, 2]")
         self.photometric = float(photometric) if split == "train" else 0.0
-        for name, chance in (("flip", flip), ("zoom_out", zoom_out), ("occluder", occluder)):
+        for name, chance in (("flip", flip), ("zoom_out", zoom_out), ("occluder", occluder), ("shape", shape)):
             if not (isinstance(chance, (int, float)) and 0.0 <= chance <= 1.0):
                 raise InputError(f"{name}: {chance!r}, expected a probability in [0, 1]")
         self.flip = float(flip) if split == "train" else 0.0
         self.zoom_out = float(zoom_out) if split == "train" else 0.0
         self.occluder = float(occluder) if split == "train" else 0.0
+        self.shape = float(shape) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
         self.skip_bad = bool(skip_bad)
@@ -320,7 +325,7 @@ class PiadDataset(Dataset):
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
-        clouds = self._cloud_tensors(index, cloud_paths, affordance)
+        clouds = self._cloud_tensors(index, cloud_paths, affordance, rng)
         return {
             "img": image_to_tensor(image),
             **clouds,
@@ -358,11 +363,16 @@ class PiadDataset(Dataset):
         chosen = rng.choice(len(pool), size=self.pairs_per_image, replace=len(pool) < self.pairs_per_image)
         return [pool[i] for i in chosen]
 
-    def _cloud_tensors(self, index: int, cloud_paths: list[Path], affordance: int) -> dict[str, torch.Tensor]:
+    def _cloud_tensors(self, index: int, cloud_paths: list[Path], affordance: int,
+                       rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
         points, labels, point_index = [], [], []
         for j, path in enumerate(cloud_paths):
             cloud = self._clouds[path]
             xyz, label, order = cloud.points, cloud.label(affordance), np.arange(cloud.points.shape[0])
+            if self.shape > 0 and rng is not None and rng.random() < self.shape:
+                xyz, order = shape_augment(xyz, rng)
+                xyz, _, _ = normalize_cloud(xyz)
+                label = label[order]
             if self.corruption is not None:
                 kind, level = self.corruption
                 xyz, order = corrupt(xyz, kind, level, corruption_rng(self.corruption_seed, index * self.pairs_per_image + j))

@@ -678,3 +678,53 @@ def test_bad_training_cloud_and_unpairable_image(tree):
         path.write_text("not a point file\n")
     with pytest.raises(DatasetError, match=r"no usable train samples \(10 bad sample\(s\) skipped\)"):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, skip_bad=True)
+
+
+def test_shape_augment_stretches_patches_and_shakes_keeping_each_points_origin():
+    """Each output point is its origin (index) stretched per axis by 2/3-3/2, plus at most 3 x 0.015 of noise;
+    patches taken out are whole neighbourhoods, refilled by repeats; the input is left as it was."""
+    from iag.augment import shape_augment
+
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(2048, 3))
+    before = points.copy()
+    patched = 0
+    for seed in range(40):
+        out, index = shape_augment(points, np.random.default_rng(seed))
+        assert out.shape == (2048, 3) and index.shape == (2048,) and index.min() >= 0 and index.max() < 2048
+        origin = points[index]
+        scale = (out * origin).sum(0) / (origin * origin).sum(0)  # least squares per axis
+        assert ((scale > 2 / 3 - 0.01) & (scale < 3 / 2 + 0.01)).all()
+        assert np.abs(out - origin * scale).max() <= 3 * 0.015 + 1e-3
+        missing = np.setdiff1d(np.arange(2048), index)
+        if len(missing):
+            patched += 1
+            assert 0.03 * 2048 - 1 <= len(missing) <= 3 * 0.12 * 2048 + 1
+            # A patch is a neighbourhood: every missing point is closer to another missing point than the
+            # typical spacing of the kept ones.
+            d = ((points[missing, None] - points[None, missing]) ** 2).sum(-1)
+            np.fill_diagonal(d, np.inf)
+            kept = np.unique(index)
+            spacing = np.median(np.sort(((points[kept[:200], None] - points[None, kept]) ** 2).sum(-1), 1)[:, 1])
+            assert np.median(d.min(1)) <= 4 * spacing
+    assert 10 <= patched <= 30  # about half of the draws
+    np.testing.assert_array_equal(points, before)
+
+
+def test_shape_augmented_training_clouds_keep_their_labels():
+    """PiadDataset(shape=1): the same clouds are drawn, each PIAD-normalised again, with the labels of the
+    points they came from; validation and test clouds are never augmented."""
+    root = Path(__file__).resolve().parents[1] / "assets" / "synthpiad"
+    plain = PiadDataset(root, "Seen", "train", pairs_per_image=1, val_fraction=0.0, seed=1)
+    shaped = PiadDataset(root, "Seen", "train", pairs_per_image=1, val_fraction=0.0, seed=1, shape=1.0)
+    for i in range(0, len(plain), 7):
+        a, b = plain[i], shaped[i]
+        assert a["cloud_paths"] == b["cloud_paths"]
+        index = b["point_index"][0]
+        torch.testing.assert_close(b["labels"][0], a["labels"][0][index])
+        xyz = b["points"][0].T.double()
+        assert xyz.mean(0).abs().max() < 1e-5 and xyz.norm(dim=1).max() == pytest.approx(1.0, abs=1e-5)
+        assert not torch.allclose(b["points"], a["points"][..., index])
+    assert PiadDataset(root, "Seen", "test", shape=1.0).shape == 0.0
+    with pytest.raises(InputError, match="shape"):
+        PiadDataset(root, "Seen", "train", shape=1.5)

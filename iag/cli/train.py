@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
         "blurred copy of itself, boxes moved (default: 0)")
     add("--occluder", type=float, default=keep, help="probability of a rectangle hiding part of a training image "
         "(another part of it, or a flat colour; at most 35%% of the object box), the boxes unchanged (default: 0)")
+    add("--shape-augment", type=float, default=keep, help="probability that a training cloud is stretched along its axes "
+        "(2/3-3/2 each), has patches taken out and its points shaken, labels following (default: 0)")
     add("--mix-style", type=float, default=keep, help="probability, after each of the image trunk's first three stages, "
         "of mixing feature statistics between a step's images (MixStyle, against the render-to-photo gap) (default: 0)")
     add("--head-image-swap", type=float, default=keep, help="probability per pair that the affordance head reads the image half "

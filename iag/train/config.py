@@ -69,6 +69,7 @@ class TrainConfig:
     flip: float = 0.0  # probability of mirroring a training image left to right (boxes too); 0 = off
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
     occluder: float = 0.0  # probability of a rectangle hiding part of a training image (iag.data.occlude); 0 = off
+    shape_augment: float = 0.0  # probability a training cloud is stretched, patched and shaken (iag.augment.shape_augment); 0 = off
     mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
     head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
     mismatch: float = 0.0  # probability an item's cloud also meets another class's image, trained to keep the mass in its class (iag.train.step)
@@ -134,6 +135,7 @@ class TrainConfig:
         need(0 <= self.head_image_swap <= 1, "head_image_swap", "a probability in [0, 1]")
         need(0 <= self.mismatch <= 1, "mismatch", "a probability in [0, 1]")
         need(0 <= self.occluder <= 1, "occluder", "a probability in [0, 1]")
+        need(0 <= self.shape_augment <= 1, "shape_augment", "a probability in [0, 1]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
         need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")

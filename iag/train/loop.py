@@ -108,7 +108,7 @@ class _Trainer:
         common = dict(val_fraction=c.val_fraction, seed=c.seed, skip_bad=c.skip_bad)
         train_set = PiadDataset(
             c.data, c.setting, "train", pairs_per_image=c.pairs_per_image, augment=c.augment, photometric=c.photometric,
-            flip=c.flip, zoom_out=c.zoom_out, occluder=c.occluder, **common
+            flip=c.flip, zoom_out=c.zoom_out, occluder=c.occluder, shape=c.shape_augment, **common
         )
         if len(train_set) == 0:
             raise DatasetError(c.data, f"no training images in {c.setting}")
