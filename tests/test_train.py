@@ -264,6 +264,17 @@ def test_mix_style_changes_the_training_steps_not_the_validation(tiny, tmp_path,
     assert json.loads((mixed / "train_config.json").read_text())["mix_style"] == 1.0
 
 
+def ground_first_test_pair(data: Path, *checkpoints: Path) -> list:
+    """Each checkpoint's output on the first test pair of ``data``."""
+    item = PiadDataset(data, "Seen", "test", augment=False)[0]
+    outputs = []
+    with torch.no_grad():
+        for checkpoint in checkpoints:
+            model = iag.load_model(str(checkpoint))
+            outputs.append(model(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None]))
+    return outputs
+
+
 def test_head_only_trains_the_head_alone(tiny, tmp_path, uninterrupted):
     """--head-only from a run's weights: every tensor but the affordance head's (batch-norm statistics too) is
     unchanged, so the heatmaps are the same; the head's weights moved; best.pt is chosen on validation top-1."""
@@ -280,11 +291,7 @@ def test_head_only_trains_the_head_alone(tiny, tmp_path, uninterrupted):
     epochs = [r for r in read_log(head) if r["kind"] == "epoch"]
     assert all(0 <= r["val"]["top1"] <= 1 for r in epochs)
     assert result.select_metric == "top1"
-    a, b = iag.load_model(str(out / "last.pt")), iag.load_model(str(head / "last.pt"))
-    item = PiadDataset(tiny, "Seen", "test", augment=False)[0]
-    with torch.no_grad():
-        first = a(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
-        second = b(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
+    first, second = ground_first_test_pair(tiny, out / "last.pt", head / "last.pt")
     torch.testing.assert_close(first.heatmap, second.heatmap, rtol=0, atol=0)
     assert not torch.equal(first.logits, second.logits)
 
@@ -307,13 +314,9 @@ def test_gate_only_adds_an_object_head_and_trains_it_alone(tiny, tmp_path, unint
     assert all("object" in r for r in steps) and steps[-1]["object"] < steps[0]["object"]
     for r in steps:  # the object term joins the loss at weight 1
         assert r["loss"] == pytest.approx(r["heatmap"] + 0.3 * r["ce"] + 0.5 * r["kl"] + r["object"], rel=1e-5)
-    a, b = iag.load_model(str(out / "last.pt")), iag.load_model(str(gated / "last.pt"))
-    item = PiadDataset(tiny, "Seen", "test", augment=False)[0]
-    with torch.no_grad():
-        first = a(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
-        second = b(item["img"][None], item["points"], item["sub_box"][None], item["obj_box"][None])
+    first, second = ground_first_test_pair(tiny, out / "last.pt", gated / "last.pt")
     torch.testing.assert_close(first.heatmap, second.heatmap, rtol=0, atol=0)
-    assert first.object_logits is None and second.object_logits.shape == (item["points"].shape[0], 23)
+    assert first.object_logits is None and second.object_logits.shape == (1, 23)
     # The gated probabilities put no mass outside the affordances of the classes the head reads.
     assert torch.allclose(second.logits.exp().sum(1), torch.ones(1), atol=1e-5)
 
