@@ -59,4 +59,3 @@ def source_key(cloud: CloudData | None) -> Hashable | None:
     if isinstance(key, tuple) and len(key) == 4 and key[0] == ORIENTED:
         return key[1]
     return key
-

@@ -155,4 +155,3 @@ def outside_class_loss(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Ten
         raise InputError("allowed: every row needs at least one affordance")
     inside = torch.logsumexp(logits.masked_fill(~allowed, float("-inf")), dim=1)
     return (torch.logsumexp(logits, dim=1) - inside).mean()
-

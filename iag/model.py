@@ -12,10 +12,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, IMAGE_SIZE, OBJECT_AFFORDANCES, OBJECTS
+from iag.affordances import object_mask
+from iag.constants import AFFORDANCES, IMAGE_SIZE, OBJECTS
 from iag.errors import InputError
 from iag.modules import (
     IMAGE_BACKBONES,
@@ -223,10 +225,8 @@ class IAG(nn.Module):
             self.object_head = nn.Sequential(
                 nn.Linear(2 * c_p, 128), nn.BatchNorm1d(128), nn.ReLU(inplace=True), nn.Linear(128, len(OBJECTS))
             )
-            affords = torch.zeros(len(OBJECTS), num_affordances, dtype=torch.bool)
-            for row, name in enumerate(OBJECTS):
-                affords[row, [AFFORDANCE_INDEX[a] for a in OBJECT_AFFORDANCES[name]]] = True
-            # Not a weight: the paper's table, so not in the state dict.
+            # Not a weight: the paper's table [23, 17], so not in the state dict.
+            affords = torch.from_numpy(np.stack([object_mask(name) for name in OBJECTS]))
             self.register_buffer("affords", affords, persistent=False)
         # Training only (iag.train.set_head_only): the heads named here train, every other module runs
         # as at inference.

@@ -9,9 +9,8 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch import nn
-
 import torch.nn.functional as F
+from torch import nn
 
 from iag.affordances import object_mask
 from iag.constants import OBJECT_INDEX

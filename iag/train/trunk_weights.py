@@ -99,8 +99,8 @@ def build_model(config: TrainConfig) -> IAG:
         elif dataclasses.replace(
             init_config, image_backbone=model.config.image_backbone, object_gate=model.config.object_gate
         ) == model.config:
-            # Another image trunk: everything after it starts from the checkpoint, the trunk (and its
-            # projection) from image_weights. An object head the checkpoint lacks starts fresh.
+            # Another image trunk, or an object head added or taken away: the rest starts from the checkpoint,
+            # the trunk (and its projection) from image_weights, an object head the checkpoint lacks fresh.
             fresh = []
             if init_config.image_backbone != model.config.image_backbone:
                 fresh.append("img_encoder.")
@@ -109,8 +109,8 @@ def build_model(config: TrainConfig) -> IAG:
             state = {k: v for k, v in init["model"].items() if not k.startswith(tuple(fresh))}
             own = {k: v for k, v in model.state_dict().items() if k.startswith(tuple(fresh))}
             load_weights(model, {**state, **own}, config.init)
-            log.info("weights initialised from %s, but for %s (%s)", config.init, ", ".join(p.rstrip(".") for p in fresh),
-                     "fresh" if fresh == ["object_head."] else f"its trunk was {init_config.image_backbone}")
+            log.info("weights initialised from %s, but for %s (the checkpoint's model: %s)", config.init,
+                     ", ".join(p.rstrip(".") for p in fresh), init_config)
         else:
             raise CheckpointError(
                 config.init, f"init: the checkpoint's model {init_config} differs from this run's {model.config}"
