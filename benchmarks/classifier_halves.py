@@ -14,7 +14,9 @@ pairs, keeps the head's input, and measures the test top-1 of
 
 With an object gate (``IAGConfig.object_gate``), the head's top-1s are read through the gate, whose
 object logits come with the cloud (so they move with ``g_p`` when it is swapped, not with ``g_i``),
-and ``object_top1`` is the share of test pairs whose cloud the object head names right.
+and ``object_top1`` is the share of test pairs whose class the gate names right. When the photo names
+the class too (``IAGConfig.photo_object``), its reading moves with ``g_i``, and ``cloud_object_top1`` /
+``photo_object_top1`` are each reading's share alone.
 
 Prints one JSON object.
 
@@ -40,11 +42,14 @@ from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES, OBJ
 from iag.data import PiadDataset, collate  # noqa: E402
 
 
-def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor]:
-    """The head's inputs ``[K, 2C]``, the true affordance ``[K]``, the object logits ``[K, 23]`` (None without
-    an object gate) and the true object class index ``[K]`` of every pair of ``dataset``."""
+def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None,
+                                                                          torch.Tensor | None, torch.Tensor]:
+    """The head's inputs ``[K, 2C]``, the true affordance ``[K]``, the object head's logits ``[K, 23]`` (None
+    without an object gate), the photo's ``[K, 23]`` (None without photo_object) and the true object class
+    index ``[K]`` of every pair of ``dataset``."""
     kept: list[torch.Tensor] = []
     objects: list[torch.Tensor] = []
+    photos: list[torch.Tensor] = []
     hook = model.decoder.cls_head.register_forward_hook(lambda module, args, out: kept.append(args[0].detach().clone()))
     labels, classes = [], []
     try:
@@ -55,11 +60,14 @@ def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch
                             batch["sub_box"].repeat_interleave(p, dim=0), batch["obj_box"].repeat_interleave(p, dim=0))
                 if out.object_logits is not None:
                     objects.append(out.object_logits)
+                if out.photo_object_logits is not None:
+                    photos.append(out.photo_object_logits)
                 labels += [AFFORDANCE_INDEX[name] for name in batch["affordance_name"] for _ in range(p)]
                 classes += [OBJECT_INDEX[name] for name in batch["object_class"] for _ in range(p)]
     finally:
         hook.remove()
-    return torch.cat(kept), torch.tensor(labels), (torch.cat(objects) if objects else None), torch.tensor(classes)
+    return (torch.cat(kept), torch.tensor(labels), (torch.cat(objects) if objects else None),
+            (torch.cat(photos) if photos else None), torch.tensor(classes))
 
 
 def mismatched_in_class(model, dataset: PiadDataset, seed: int = 0) -> tuple[float, int]:
@@ -100,24 +108,34 @@ def fit_probe(x: torch.Tensor, y: torch.Tensor, weight_decay: float = 1e-3) -> t
 
 def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> dict:
     model = iag.load_model(checkpoint).eval()
-    train_x, train_y, _, _ = head_inputs(model, PiadDataset(data, setting, "train", augment=False, val_fraction=0.0))
+    train_x, train_y, _, _, _ = head_inputs(model, PiadDataset(data, setting, "train", augment=False, val_fraction=0.0))
     test_set = PiadDataset(data, setting, "test", augment=False)
-    test_x, test_y, test_objects, test_classes = head_inputs(model, test_set)
+    test_x, test_y, cloud_objects, photo_objects, test_classes = head_inputs(model, test_set)
     half = test_x.shape[1] // 2
     perm = torch.randperm(len(test_x), generator=torch.Generator().manual_seed(seed))
+
+    def gate_objects(cloud_rows: torch.Tensor, photo_rows: torch.Tensor) -> torch.Tensor | None:
+        if cloud_objects is None:
+            return None
+        return cloud_objects[cloud_rows] + (0 if photo_objects is None else photo_objects[photo_rows])
+
+    own_rows = torch.arange(len(test_x))
+    test_objects = gate_objects(own_rows, own_rows)
 
     def head(x: torch.Tensor, objects: torch.Tensor | None = test_objects) -> torch.Tensor:
         logits = model.decoder.cls_head(x)
         return logits if objects is None else model.gate(logits, objects)
+
+    def object_top1(logits: torch.Tensor | None) -> float | None:
+        return None if logits is None else float((logits.argmax(1) == test_classes).double().mean())
 
     def top1(logits: torch.Tensor) -> float:
         return float((logits.argmax(1) == test_y).double().mean())
 
     with torch.inference_mode():
         own = top1(head(test_x))
-        swapped_image = top1(head(torch.cat([test_x[:, :half], test_x[perm, half:]], 1)))
-        moved = None if test_objects is None else test_objects[perm]
-        swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1), moved))
+        swapped_image = top1(head(torch.cat([test_x[:, :half], test_x[perm, half:]], 1), gate_objects(own_rows, perm)))
+        swapped_points = top1(head(torch.cat([test_x[perm, :half], test_x[:, half:]], 1), gate_objects(perm, own_rows)))
     in_class, mismatched = mismatched_in_class(model, test_set, seed)
     probes = {}
     for name, columns in (("g_p", slice(0, half)), ("g_i", slice(half, None)), ("both", slice(None))):
@@ -129,7 +147,8 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
         "head_top1": own, "head_top1_g_i_from_another_pair": swapped_image, "head_top1_g_p_from_another_pair": swapped_points,
         "probe_top1": probes, "mismatched_pairs": mismatched, "in_cloud_class_mismatched": in_class,
         "object_gate": test_objects is not None,
-        "object_top1": None if test_objects is None else float((test_objects.argmax(1) == test_classes).double().mean()),
+        "object_top1": object_top1(test_objects), "photo_object": photo_objects is not None,
+        "cloud_object_top1": object_top1(cloud_objects), "photo_object_top1": object_top1(photo_objects),
     }
 
 

@@ -289,7 +289,7 @@ def evaluate(
                 # Given the object's class, a gated model answers with its head's own logits among the class's.
                 own = logits if out.head_logits is None else out.head_logits.float().cpu().numpy()
                 in_object = top1_in_object(own, objects) if logits.shape[1] == len(AFFORDANCES) else [""] * (b * p)
-                named = [""] * (b * p) if out.object_logits is None else [OBJECTS[k] for k in out.object_logits.argmax(1).tolist()]
+                named = [""] * (b * p) if out.object_logits is None else [OBJECTS[k] for k in out.gate_object_logits.argmax(1).tolist()]
                 metrics = per_sample_metrics(heatmaps, labels)
                 for row in range(b * p):
                     i, j = divmod(row, p)

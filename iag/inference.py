@@ -160,6 +160,10 @@ class Grounding(NamedTuple):
     object_classes: tuple[tuple[str, float], ...] = ()
     # With an object gate: [17] float32, the softmax of the affordance head's own logits, before the gate.
     head_probabilities: np.ndarray | None = None
+    # When the photo names the class too (IAGConfig.photo_object), object_classes is the gate's reading of
+    # both; these are the object head's alone (the cloud) and the photo's alone (its object box).
+    cloud_classes: tuple[tuple[str, float], ...] = ()
+    photo_classes: tuple[tuple[str, float], ...] = ()
 
     def top_for(self, object_class: str, k: int | None = None) -> tuple[tuple[str, float], ...]:
         """``object_class``'s affordances as (name, probability), best first, renormalised over them
@@ -212,6 +216,8 @@ class Grounder:
         self._features: OrderedDict[int, tuple[weakref.ref, Tensor]] = OrderedDict()
         self._features_size = max(0, int(feature_cache))
         self._features_lock = threading.Lock()
+        # With photo_object: the photo's class reading of the last few (image tensor, object box) pairs.
+        self._photos: OrderedDict[tuple[int, tuple[float, ...]], tuple[weakref.ref, Tensor]] = OrderedDict()
 
     # -- preparation ---------------------------------------------------------
 
@@ -331,7 +337,30 @@ class Grounder:
                 self._keep_features(images[k].tensor, maps[k])
         sub = torch.stack([i.sub_box for i in images]).to(self.device)
         obj = torch.stack([i.obj_box for i in images]).to(self.device)
-        return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1])
+        photo = self._photo_readings(images) if self.model.config.photo_object else None
+        return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1], photo)
+
+    def _photo_readings(self, images: Sequence[PreparedImage]) -> Tensor:
+        """``[B, 23]`` :meth:`~iag.model.IAG.classify_photo` of each image's object box, cached like the feature maps."""
+        keys = [(id(i.tensor), tuple(float(v) for v in i.obj_box)) for i in images]
+        readings: list[Tensor | None] = []
+        with self._features_lock:
+            for image, key in zip(images, keys):
+                entry = self._photos.get(key)
+                readings.append(entry[1] if entry is not None and entry[0]() is image.tensor else None)
+        missing = [k for k, r in enumerate(readings) if r is None]
+        if missing:
+            computed = self.model.classify_photo(torch.stack([images[k].tensor for k in missing]).to(self.device),
+                                                 torch.stack([images[k].obj_box for k in missing]).to(self.device))
+            with self._features_lock:
+                for row, k in enumerate(missing):
+                    readings[k] = computed[row : row + 1]
+                    if self._features_size:
+                        self._photos[keys[k]] = (weakref.ref(images[k].tensor), readings[k])
+                        self._photos.move_to_end(keys[k])
+                while len(self._photos) > 4 * self._features_size:
+                    self._photos.popitem(last=False)
+        return torch.cat(readings)
 
     def _cached_features(self, tensor: Tensor) -> Tensor | None:
         with self._features_lock:
@@ -356,8 +385,14 @@ class Grounder:
         probabilities = torch.softmax(logits, dim=1).numpy()
         logits = logits.numpy()
         similarity = out.similarity.float().cpu().numpy()
-        objects = None if out.object_logits is None else torch.softmax(out.object_logits.float().cpu(), dim=1).numpy()
-        head = None if out.head_logits is None else torch.softmax(out.head_logits.float().cpu(), dim=1).numpy()
+        def softmax(t: Tensor | None) -> np.ndarray | None:
+            return None if t is None else torch.softmax(t.float().cpu(), dim=1).numpy()
+
+        objects, head = softmax(out.gate_object_logits), softmax(out.head_logits)
+        alone = (softmax(out.object_logits), softmax(out.photo_object_logits)) if out.photo_object_logits is not None else ()
+
+        def ranked(p: np.ndarray) -> tuple[tuple[str, float], ...]:
+            return tuple((OBJECTS[k], float(p[k])) for k in np.argsort(-p, kind="stable")[: self.top_k])
         results = []
         for b, cloud in enumerate(clouds):
             network_heatmap = heatmaps[b]
@@ -368,12 +403,11 @@ class Grounder:
                 heatmap = spread_to_points(network_heatmap, sampled, cloud.points, weights=cloud.spread)
             order = np.argsort(-probabilities[b], kind="stable")[: self.top_k]
             top = tuple((AFFORDANCES[k], float(probabilities[b, k])) for k in order)
-            classes: tuple[tuple[str, float], ...] = ()
-            if objects is not None:
-                classes = tuple((OBJECTS[k], float(objects[b, k])) for k in np.argsort(-objects[b], kind="stable")[: self.top_k])
+            classes = () if objects is None else ranked(objects[b])
+            cloud_classes, photo_classes = (ranked(alone[0][b]), ranked(alone[1][b])) if alone else ((), ())
             results.append(
                 Grounding(heatmap, network_heatmap.copy(), logits[b].copy(), probabilities[b].copy(), similarity[b].copy(), top,
-                          classes, None if head is None else head[b].copy())
+                          classes, None if head is None else head[b].copy(), cloud_classes, photo_classes)
             )
         return results
 

@@ -14,11 +14,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from iag.affordances import object_mask
 from iag.constants import AFFORDANCES, IMAGE_SIZE, OBJECTS
 from iag.errors import InputError
+from iag.imagenet_classes import photo_class_matrix
 from iag.modules import (
     IMAGE_BACKBONES,
     AffordanceRevealedModule,
@@ -30,7 +32,10 @@ from iag.modules import (
 )
 from iag.ops import NearestNeighbours, three_nn
 
-__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding"]
+__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CROP_MARGIN"]
+
+# The photo's object crop (IAG.classify_photo): a square of this many times the object box's longer side.
+PHOTO_CROP_MARGIN = 1.1
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,11 @@ class IAGConfig:
         object_gate: an object head on the cloud alone (``IAG.object_head``, not in
             the published network) names the cloud's class, and the affordance
             probabilities are read among what that class affords (:meth:`IAG.gate`).
+        photo_object: with the object gate, the photo names the class too: the image
+            trunk's ImageNet classifier reads a crop of the object box
+            (:meth:`IAG.classify_photo`) and the gate takes the product of both readings.
+            It needs the trunk and its classifier as ImageNet trained them (a frozen
+            trunk; ``scripts/photo_object.py`` loads the classifier).
     """
 
     image_backbone: str = "resnet18"
@@ -61,6 +71,7 @@ class IAGConfig:
     use_arm: bool = True
     heads: int = 4
     object_gate: bool = False
+    photo_object: bool = False
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -76,6 +87,10 @@ class IAGConfig:
             raise InputError(f"group_scale: expected a multiplier in [0.03, 1], got {self.group_scale}")
         if not isinstance(self.object_gate, bool):
             raise InputError(f"object_gate: expected true or false, got {self.object_gate!r}")
+        if not isinstance(self.photo_object, bool):
+            raise InputError(f"photo_object: expected true or false, got {self.photo_object!r}")
+        if self.photo_object and not self.object_gate:
+            raise InputError("photo_object: needs object_gate (the photo's reading joins the object head's)")
 
     @property
     def is_published(self) -> bool:
@@ -110,18 +125,30 @@ class IAGOutput(NamedTuple):
     # [B, 17] the affordance head's own logits before the gate (object_gate only): given that the cloud is of
     # class c, the gated model's answer is their softmax over c's affordances alone.
     head_logits: Tensor | None = None
+    # [B, 23] log p(class | photo) from the object box (photo_object only); the gate used
+    # object_logits + photo_object_logits (gate_object_logits).
+    photo_object_logits: Tensor | None = None
+
+    @property
+    def gate_object_logits(self) -> Tensor | None:
+        """``[B, 23]`` the class logits the gate used: the object head's, plus the photo's reading when there is one."""
+        if self.object_logits is None or self.photo_object_logits is None:
+            return self.object_logits
+        return self.object_logits + self.photo_object_logits
 
 
 class ImageEncoding(NamedTuple):
     """The image branch's region features of a batch of images with their boxes (:meth:`IAG.encode_image`).
 
     Each ``[B, C, 16]``: ``f_i`` the object box, ``f_s`` the subject box,
-    ``f_e`` the scene with both boxes masked out.
+    ``f_e`` the scene with both boxes masked out. ``photo_object_logits`` ``[B, 23]``:
+    what the object box shows, ``log p(class | photo)`` (:meth:`IAG.classify_photo`; photo_object only).
     """
 
     f_i: Tensor
     f_s: Tensor
     f_e: Tensor
+    photo_object_logits: Tensor | None = None
 
 
 @dataclass
@@ -228,6 +255,9 @@ class IAG(nn.Module):
             # Not a weight: the paper's table [23, 17], so not in the state dict.
             affords = torch.from_numpy(np.stack([object_mask(name) for name in OBJECTS]))
             self.register_buffer("affords", affords, persistent=False)
+        if config.photo_object:
+            # Not a weight: the table of iag.imagenet_classes [1000, 23].
+            self.register_buffer("photo_classes", torch.from_numpy(photo_class_matrix()), persistent=False)
         # Training only (iag.train.set_head_only): the heads named here train, every other module runs
         # as at inference.
         self.head_only: tuple[str, ...] = ()
@@ -260,6 +290,28 @@ class IAG(nn.Module):
         within = logits[:, None, :].expand(-1, self.affords.shape[0], -1).masked_fill(~self.affords, -1e4)  # [B, 23, 17]
         return torch.logsumexp(torch.log_softmax(object_logits, dim=1)[:, :, None] + torch.log_softmax(within, dim=2), dim=1)
 
+    def classify_photo(self, img: Tensor, obj_box: Tensor) -> Tensor:
+        """``log p(class | photo)`` ``[B, 23]``: the trunk's ImageNet classifier on the object box.
+
+        The crop is a square about the box's centre, :data:`PHOTO_CROP_MARGIN` times its longer side
+        (beyond the image: the mean colour), resampled to the image's size. The classifier's 1000
+        classes are summed into PIAD's 23 (:func:`iag.imagenet_classes.photo_class_matrix`); the
+        classes that name no PIAD object are spread evenly, so a photo of something else says nothing.
+        """
+        if not self.config.photo_object:
+            raise InputError("photo_object: this model does not read the class from the photo")
+        size = img.shape[-1]
+        centre = (obj_box[:, :2] + obj_box[:, 2:]) / 2
+        side = (obj_box[:, 2:] - obj_box[:, :2]).amax(dim=1).clamp(min=1.0) * PHOTO_CROP_MARGIN
+        theta = torch.zeros(img.shape[0], 2, 3, dtype=img.dtype, device=img.device)
+        theta[:, 0, 0] = theta[:, 1, 1] = side / size
+        theta[:, :, 2] = 2 * centre / size - 1
+        grid = F.affine_grid(theta, list(img.shape), align_corners=False)
+        crop = F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        with torch.no_grad():
+            imagenet = torch.softmax(self.img_encoder.model(crop).float(), dim=1)
+        return torch.log((imagenet @ self.photo_classes).clamp(min=1e-12)).to(img.dtype)
+
     # -- point branch -------------------------------------------------------
 
     def encode_points(self, points: Tensor) -> PointEncoding:
@@ -290,7 +342,8 @@ class IAG(nn.Module):
         ``forward(encoding, points, None, None)`` then skips the image branch.
         """
         img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
-        return self.encode_regions(self.img_encoder(img), sub_box, obj_box, img.shape[-1])
+        photo = self.classify_photo(img, obj_box) if self.config.photo_object else None
+        return self.encode_regions(self.img_encoder(img), sub_box, obj_box, img.shape[-1], photo)
 
     def image_feature_map(self, img: Tensor) -> Tensor:
         """``F_I [B, C, 7, 7]`` of ``img [B, 3, 224, 224]``: the box-independent part of the image branch.
@@ -299,9 +352,11 @@ class IAG(nn.Module):
         """
         return self.img_encoder(_check_image(img))
 
-    def encode_regions(self, feature_map: Tensor, sub_box: Tensor, obj_box: Tensor, image_size: int = IMAGE_SIZE) -> ImageEncoding:
-        """The region features of boxes ``[B, 4]`` (224-pixel coordinates) on a cached ``feature_map``."""
-        return ImageEncoding(*region_features(feature_map, image_size, sub_box, obj_box))
+    def encode_regions(self, feature_map: Tensor, sub_box: Tensor, obj_box: Tensor, image_size: int = IMAGE_SIZE,
+                       photo_object_logits: Tensor | None = None) -> ImageEncoding:
+        """The region features of boxes ``[B, 4]`` (224-pixel coordinates) on a cached ``feature_map``;
+        ``photo_object_logits`` (:meth:`classify_photo` of the image and object box) are passed through."""
+        return ImageEncoding(*region_features(feature_map, image_size, sub_box, obj_box), photo_object_logits)
 
     # -- full network -------------------------------------------------------
 
@@ -317,7 +372,7 @@ class IAG(nn.Module):
         else:
             encoding = self.encode_points(points)
         image = img if isinstance(img, ImageEncoding) else self.encode_image(img, sub_box, obj_box)
-        f_i, f_s, f_e = image
+        f_i, f_s, f_e, photo = image
         images = f_i.shape[0]
         batch = max(images, encoding.batch_size)
         encoding = encoding.expand(batch)
@@ -325,6 +380,7 @@ class IAG(nn.Module):
             if images != 1:
                 raise InputError(f"img: a batch of {images} images cannot pair with {batch} clouds")
             f_i, f_s, f_e = (t.expand(batch, *t.shape[1:]) for t in (f_i, f_s, f_e))
+            photo = None if photo is None else photo.expand(batch, -1)
 
         f_p = encoding.projected if encoding.projected is not None else self._project_points(encoding.features())
         if self.JRA is not None:
@@ -347,8 +403,14 @@ class IAG(nn.Module):
             if object_logits is None:
                 raise InputError("points: this PointEncoding was made by a model without an object gate; re-encode the clouds")
             head_logits = logits
-            logits = self.gate(logits, object_logits)
-        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits, head_logits)
+            if self.config.photo_object:
+                if photo is None:
+                    raise InputError("img: this ImageEncoding has no photo_object_logits; encode the image with this model")
+                logits = self.gate(logits, object_logits + photo)
+            else:
+                logits = self.gate(logits, object_logits)
+        return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits, head_logits,
+                         photo if self.config.photo_object else None)
 
 
 def _check_points(points: Tensor) -> Tensor:

@@ -13,6 +13,7 @@ without its optimizer state (the published format, ``'optimizer': {}``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -25,6 +26,7 @@ import iag  # noqa: E402
 from iag.atomic import atomic_directory, atomic_write_text  # noqa: E402
 from iag.constants import UNSEEN_TEST_OBJECTS  # noqa: E402
 from iag.data import parse_image_name  # noqa: E402
+from iag.train.trunk_weights import load_imagenet_classifier  # noqa: E402
 
 
 def _lines(path: Path) -> list[str]:
@@ -109,6 +111,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--train-clouds", type=int, default=1)
     parser.add_argument("--model-only", action="store_true",
                         help="replace only the demo model and its records; keep the bundled dataset as it is")
+    parser.add_argument("--photo-object", action="store_true",
+                        help="let the photo name the object's class too: load the trunk's ImageNet classifier from the "
+                             "installed package and set photo_object (the model needs an object gate and an untouched trunk)")
     args = parser.parse_args(argv)
     if not args.model_only and not args.data:
         parser.error("--data is required unless --model-only")
@@ -117,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     counts = {}
     if not args.model_only:
         _write_subset(src, out, args, counts)
-    _write_model(run, out)
+    _write_model(run, out, photo_object=args.photo_object)
     print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": str(run)}, indent=2))
 
 
@@ -132,9 +137,11 @@ def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) 
         (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
 
 
-def _write_model(run: Path, out: Path) -> None:
+def _write_model(run: Path, out: Path, *, photo_object: bool = False) -> None:
     ckpt = run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
     model = iag.load_model(ckpt)
+    if photo_object:
+        model = _with_photo_object(model)
     saved = iag.checkpoint.read_checkpoint(ckpt)
     iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
                         metrics=saved.get("metrics", {}), source=str(ckpt))
@@ -144,6 +151,15 @@ def _write_model(run: Path, out: Path) -> None:
     if (run / "log.jsonl").exists():
         epochs = [line for line in _lines(run / "log.jsonl") if json.loads(line).get("kind") == "epoch"]
         atomic_write_text(out / "demo_model_validation.jsonl", "\n".join(epochs) + "\n")
+
+
+def _with_photo_object(model: iag.IAG) -> iag.IAG:
+    """``model`` with ``photo_object`` on and its trunk's ImageNet classifier loaded (no other weight changes)."""
+    config = dataclasses.replace(model.config, photo_object=True)
+    photo = iag.IAG(config)
+    photo.load_state_dict(model.state_dict(), strict=True)
+    load_imagenet_classifier(photo)
+    return photo.eval()
 
 
 if __name__ == "__main__":

@@ -153,9 +153,15 @@ def run(args: argparse.Namespace) -> list[str]:
         else:
             atomic_write_bytes(out, ply_bytes(points, result.heatmap))
         lines.append(f"wrote {out}")
-    if result.object_classes:
-        classes = ", ".join(f"{name} {prob:.3f}" for name, prob in result.object_classes)
-        lines.append(f"object head (the cloud alone): {classes}; the affordances below are read among theirs")
+    def listed(classes: tuple[tuple[str, float], ...]) -> str:
+        return ", ".join(f"{name} {prob:.3f}" for name, prob in classes)
+
+    if result.photo_classes:
+        lines.append(f"object head (the cloud alone): {listed(result.cloud_classes)}")
+        lines.append(f"the photo's object box (ImageNet classifier): {listed(result.photo_classes)}")
+        lines.append(f"both together: {listed(result.object_classes)}; the affordances below are read among theirs")
+    elif result.object_classes:
+        lines.append(f"object head (the cloud alone): {listed(result.object_classes)}; the affordances below are read among theirs")
     width = max(len(name) for name, _ in result.top)
     lines.append(f"top {len(result.top)} affordances:")
     lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)

@@ -85,6 +85,40 @@ def load_image_weights(model: IAG, spec: str) -> None:
     log.info("image trunk %s: loaded %d tensors from %s", backbone, len(trunk), source)
 
 
+def load_imagenet_classifier(model: IAG, spec: str = "imagenet") -> None:
+    """Load the image trunk's ImageNet classifier (``_fc.*`` / ``fc.*`` / ``classifier.*``), which
+    :meth:`~iag.model.IAG.classify_photo` reads on the object box (``IAGConfig.photo_object``).
+
+    Args:
+        model: the IAG whose trunk receives it; the trunk itself is checked against the file too, for
+            the classifier only makes sense on the features it was trained with.
+        spec: ``"imagenet"`` (the weights an installed registry package ships, :mod:`iag.backbones`) or
+            the path of a state-dict file for that trunk.
+
+    Raises:
+        InputError: no such file, or the package is not installed.
+        CheckpointError: the file is unreadable, lacks the classifier, or its trunk is not this model's.
+    """
+    encoder = model.img_encoder
+    backbone = encoder.backbone
+    source = pretrained_trunk_file(backbone) if spec == "imagenet" else Path(spec).expanduser()
+    if not source.is_file():
+        raise InputError(f"image_weights: {source}: no such file; expected imagenet or a {backbone} state-dict file")
+    state = strip_ddp_prefix(read_state_dict(source), source)
+    expected = encoder.model.state_dict()
+    problems = weight_mismatches(expected, state, against="trunk")
+    if problems:
+        raise CheckpointError(source, f"does not fit the {backbone} trunk and its ImageNet classifier: {problems}")
+    drift = max(float((expected[k].float() - state[k].float()).abs().max()) for k in expected
+                if not k.startswith(_TRUNK_CLASSIFIERS[backbone]) and expected[k].is_floating_point())
+    if drift > 1e-2:
+        raise CheckpointError(source, f"this model's {backbone} trunk is not the one in the file (weights differ by up to "
+                                      f"{drift:.3g}): its ImageNet classifier would read other features")
+    classifier = _TRUNK_CLASSIFIERS[backbone]
+    encoder.model.load_state_dict({**expected, **{k: state[k] for k in expected if k.startswith(classifier)}}, strict=True)
+    log.info("image trunk %s: ImageNet classifier loaded from %s", backbone, source)
+
+
 def build_model(config: TrainConfig) -> IAG:
     """A fresh IAG of ``config``'s architecture with its image weights; the unused classifier frozen."""
     model = IAG(config.model_config())
