@@ -67,8 +67,14 @@ def summary_text(state: ExplorerState) -> str:
         return f"Waiting for an image and a cloud.  \n{inputs}"
     shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
     top = " · ".join([f"**{shares[0]}**", *shares[1:]])
-    if result.grounding.object_classes:
-        name, p = result.grounding.object_classes[0]
+    grounding = result.grounding
+    if grounding.photo_classes:
+        name, p = grounding.object_classes[0]
+        (cloud_name, cloud_p), (photo_name, photo_p) = grounding.cloud_classes[0], grounding.photo_classes[0]
+        top += (f"  \nthe object reads as {a_class(name)} ({100 * p:.0f}%; the object gate: the cloud alone "
+                f"{cloud_name} {100 * cloud_p:.0f}%, the photo {photo_name} {100 * photo_p:.0f}%)")
+    elif grounding.object_classes:
+        name, p = grounding.object_classes[0]
         top += f"  \nthe cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
     ranking = object_ranking(state, result)
     if ranking is not None:
@@ -85,9 +91,14 @@ def affordance_table(state: ExplorerState) -> str:
         return ""
     rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.top)
     text = f"| affordance | probability |\n|---|---|\n{rows}\n\nmodel `{result.model}`"
-    if result.grounding.object_classes:
-        rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in result.grounding.object_classes)
-        text += f"\n\n| the cloud reads as | probability |\n|---|---|\n{rows}"
+    grounding = result.grounding
+    readings = (("the object reads as", grounding.object_classes), ("the cloud alone", grounding.cloud_classes),
+                ("the photo alone", grounding.photo_classes)) if grounding.photo_classes else (
+                ("the cloud reads as", grounding.object_classes),)
+    for title, classes in readings:
+        if classes:
+            rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in classes)
+            text += f"\n\n| {title} | probability |\n|---|---|\n{rows}"
     ranking = object_ranking(state, result)
     if ranking is not None:
         object_class, ranked = ranking
