@@ -41,7 +41,8 @@ from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this 
 
 CONFIGS = {
     "published": IAGConfig(),
-    "demo": IAGConfig(image_backbone="efficientnet_lite0", dim=128, point_width=0.25, group_scale=0.25),
+    "demo": IAGConfig(image_backbone="efficientnet_lite0", dim=128, point_width=0.25, group_scale=0.25, object_gate=True,
+                      photo_object=True),
 }
 
 

@@ -47,15 +47,18 @@ def measure(samples: Path, checkpoint: str | None) -> dict:
             result = grounder.ground(prepared, grounder.prepare_cloud(loaded.points))
             truth = loaded.labels[:, AFFORDANCE_INDEX[affordance]]
             metrics = {k: float(v[0]) for k, v in per_sample_metrics(result.heatmap[None], truth[None]).items()}
-            top1 = AFFORDANCES[int(np.argmax(result.logits))]
+            top1 = result.top[0][0]
             in_object = result.top_for(object_class)
             pairs.append({"image": image_path.name, "cloud": cloud_path.name, "affordance": affordance, **metrics,
                           "top1": top1, "top1_right": top1 == affordance,
                           "top1_in_object": in_object[0][0], "top1_in_object_right": in_object[0][0] == affordance,
                           "in_object": [[name, round(p, 3)] for name, p in in_object],
                           "top3": [[name, round(float(p), 3)] for name, p in result.top],
-                          # With an object gate: the classes its object head reads in the cloud (else []).
-                          "object_head": [[name, round(float(p), 3)] for name, p in result.object_classes]})
+                          # With an object gate: the classes it reads (else []); with photo_object, the gate's
+                          # reading of cloud and photo together, and each alone.
+                          "object_head": [[name, round(float(p), 3)] for name, p in (result.cloud_classes or result.object_classes)],
+                          "photo": [[name, round(float(p), 3)] for name, p in result.photo_classes],
+                          "object_gate": [[name, round(float(p), 3)] for name, p in result.object_classes]})
             preds.append(result.heatmap)
             gts.append(truth)
     if not pairs:

@@ -308,8 +308,7 @@ class IAG(nn.Module):
         theta[:, :, 2] = 2 * centre / size - 1
         grid = F.affine_grid(theta, list(img.shape), align_corners=False)
         crop = F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        with torch.no_grad():
-            imagenet = torch.softmax(self.img_encoder.model(crop).float(), dim=1)
+        imagenet = torch.softmax(self.img_encoder.imagenet_logits(crop).float(), dim=1)
         return torch.log((imagenet @ self.photo_classes).clamp(min=1e-12)).to(img.dtype)
 
     # -- point branch -------------------------------------------------------

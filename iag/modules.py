@@ -414,6 +414,20 @@ class ImageEncoder(nn.Module):
         x = self._trunk(img)
         return x if self.proj is None else self.proj(x)
 
+    def imagenet_logits(self, img: Tensor) -> Tensor:
+        """``[B, 1000]`` the trunk's own ImageNet classifier on ``img`` (average-pooled last map), without
+        gradients or MixStyle; the folded trunk where nothing trains (as :meth:`forward`)."""
+        with torch.no_grad():
+            if self._folded is not None and (self.trunk_frozen or not self.training):
+                x = self._folded(img)
+            else:
+                x = img
+                for stage in self._stages:
+                    x = stage(x)
+            pooled = x.mean(dim=(2, 3))
+            classifier = {"resnet18": "fc", "mobilenet_v3_small": "classifier", "efficientnet_lite0": "_fc"}[self.backbone]
+            return getattr(self.model, classifier)(pooled)
+
     def _trunk(self, img: Tensor) -> Tensor:
         # In training with MixStyle, the stages after which it mixes feature statistics (MIX_STYLE_AFTER).
         mix_after = MIX_STYLE_AFTER[self.backbone] if self.mix_style is not None and self.training else ()

@@ -530,3 +530,23 @@ def test_a_taken_port_moves_to_the_next_free_one(context):
             assert app.url == f"http://127.0.0.1:{app.port}"
         finally:
             app.stop()
+
+
+def test_summary_says_what_the_cloud_and_the_photo_read_when_both_name_the_class(tree):
+    """With photo_object the top line names the gate's class and each reading alone; the Heatmap table has
+    a table for each."""
+    torch.manual_seed(4)
+    config = dataclasses.replace(SMALL_CONFIG, image_backbone="efficientnet_lite0", object_gate=True, photo_object=True)
+    model = IAG(config).eval()
+    context = ExplorerContext({"photo": Grounder(model, device="cpu")}, DatasetCatalog.scan(tree, "Seen"))
+    state = _state_on(context)
+    grounding = state.ground().grounding
+    (name, p), (cloud, p_cloud), (photo, p_photo) = grounding.object_classes[0], grounding.cloud_classes[0], grounding.photo_classes[0]
+    reads = (f"the object reads as {a_class(name)} ({100 * p:.0f}%; the object gate: the cloud alone {cloud} "
+             f"{100 * p_cloud:.0f}%, the photo {photo} {100 * p_photo:.0f}%)")
+    assert f"  \n{reads}  \nas a Chair: " in summary_text(state)
+    table = affordance_table(state)
+    for title, classes in (("the object reads as", grounding.object_classes), ("the cloud alone", grounding.cloud_classes),
+                           ("the photo alone", grounding.photo_classes)):
+        assert f"| {title} | probability |" in table
+        assert all(f"| {n} | {100 * q:.1f}% |" in table for n, q in classes)

@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 # Layers of iag, lowest first (a module may import from its layer and those before it).
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("iag.errors", "iag.constants", "iag.affordances", "iag.atomic", "iag.colours", "iag.corrupt", "iag.corrupt_pointcloud_c", "iag.metrics",
-     "iag.piad_files", "iag.augment", "iag.orientation"),
+     "iag.piad_files", "iag.augment", "iag.orientation", "iag.imagenet_classes"),
     ("iag.ops", "iag.image_ops", "iag.grouped_mlp"),
     ("iag.backbones", "iag.folded_trunk", "iag.mixstyle", "iag.modules", "iag.model", "iag.losses"),
     ("iag.checkpoint",),

@@ -201,3 +201,39 @@ def test_the_imagenet_classifier_loads_from_the_package_onto_its_own_trunk(tmp_p
         load_imagenet_classifier(model, str(damaged))
     with pytest.raises(InputError, match="no such file"):
         load_imagenet_classifier(model, str(tmp_path / "absent.pt"))
+
+
+@pytest.mark.parametrize("backbone", ["resnet18", "mobilenet_v3_small", "efficientnet_lite0"])
+def test_the_trunks_imagenet_logits_are_its_own_classifiers(backbone):
+    """ImageEncoder.imagenet_logits (the folded trunk, pooled, the classifier) equals the trunk module's own forward."""
+    from iag.modules import ImageEncoder
+
+    torch.manual_seed(5)
+    encoder = ImageEncoder(backbone, 64).eval()
+    with torch.no_grad():  # statistics away from the identity, so that folding them is not trivial
+        for module in encoder.model.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.2, 0.2)
+                module.running_var.uniform_(0.5, 1.5)
+    x = torch.randn(2, 3, 224, 224, generator=torch.Generator().manual_seed(6))
+    with torch.no_grad():
+        expected = encoder.model(x)
+    got = encoder.imagenet_logits(x)
+    torch.testing.assert_close(got, expected, rtol=1e-3, atol=1e-3 * float(expected.abs().max()))
+
+
+def test_the_bundled_model_reads_a_photographed_cup_as_a_mug():
+    """A real photograph (scikit-image's coffee cup, public domain) read by the bundled model's photo reading:
+    the cup is a Mug, without the cloud."""
+    skimage_data = pytest.importorskip("skimage.data", reason="scikit-image provides the test photo")
+    from pathlib import Path
+
+    model = load_model(Path(__file__).resolve().parents[1] / "assets" / "demo_model.pt")
+    assert model.config.photo_object
+    grounder = iag.Grounder(model)
+    photo = Image.fromarray(skimage_data.coffee()).convert("RGB")
+    image = grounder.prepare_image(photo, f"0,0,{photo.width},{photo.height}")
+    with torch.no_grad():
+        reading = torch.softmax(model.classify_photo(image.tensor[None], image.obj_box[None])[0], 0)
+    assert OBJECTS[int(reading.argmax())] == "Mug"
+    assert float(reading[OBJECTS.index("Mug")]) > 2 * float(torch.sort(reading, descending=True).values[1])
