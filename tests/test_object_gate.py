@@ -181,18 +181,24 @@ def test_the_grounder_reports_the_classes_the_object_head_reads(gated):
         grounder.ground(image, plain.prepare_cloud(cloud.points))
 
 
-def test_iag_infer_prints_the_object_heads_classes_first(gated, tmp_path, capsys):
-    from iag.cli.infer import main
-
+def bundled_bag_arguments(model: IAG, tmp_path: Path) -> list[str]:
+    """``iag-infer`` arguments grounding the bundled Seen test's first Bag grasp pair with ``model`` (saved in
+    ``tmp_path``), the heatmap written to ``tmp_path / "bag.npz"``."""
     root = Path(__file__).resolve().parents[1] / "assets" / "synthpiad" / "Seen"
     image = sorted((root / "Img" / "Test" / "Bag" / "grasp").glob("*.jpg"))[0]
     boxes = root / "Box" / "Test" / "Bag" / "grasp" / f"{image.stem}.json"
     points = sorted((root / "Point" / "Test" / "Bag").glob("*.txt"))[0]
-    checkpoint = tmp_path / "gated.pt"
-    save_checkpoint(checkpoint, gated)
+    checkpoint = tmp_path / "model.pt"
+    save_checkpoint(checkpoint, model)
+    return ["--checkpoint", str(checkpoint), "--image", str(image), "--boxes", str(boxes), "--points", str(points),
+            "--out", str(tmp_path / "bag.npz")]
+
+
+def test_iag_infer_prints_the_object_heads_classes_first(gated, tmp_path, capsys):
+    from iag.cli.infer import main
+
     out = tmp_path / "bag.npz"
-    code = main(["--checkpoint", str(checkpoint), "--image", str(image), "--boxes", str(boxes), "--points", str(points),
-                 "--out", str(out)])
+    code = main(bundled_bag_arguments(gated, tmp_path))
     assert code == 0, capsys.readouterr().err
     lines = capsys.readouterr().out.splitlines()
     heads = [i for i, line in enumerate(lines) if line.startswith("object head (the cloud alone): ")]

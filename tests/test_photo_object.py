@@ -156,18 +156,10 @@ def test_the_grounder_caches_the_photo_and_reports_each_reading(photo_model, tmp
 
 
 def test_iag_infer_prints_the_cloud_the_photo_and_both(photo_model, tmp_path, capsys):
-    from pathlib import Path
-
     from iag.cli.infer import main
+    from test_object_gate import bundled_bag_arguments
 
-    root = Path(__file__).resolve().parents[1] / "assets" / "synthpiad" / "Seen"
-    image = sorted((root / "Img" / "Test" / "Bag" / "grasp").glob("*.jpg"))[0]
-    boxes = root / "Box" / "Test" / "Bag" / "grasp" / f"{image.stem}.json"
-    points = sorted((root / "Point" / "Test" / "Bag").glob("*.txt"))[0]
-    checkpoint = tmp_path / "photo.pt"
-    save_checkpoint(checkpoint, photo_model)
-    code = main(["--checkpoint", str(checkpoint), "--image", str(image), "--boxes", str(boxes), "--points", str(points),
-                 "--out", str(tmp_path / "bag.npz")])
+    code = main(bundled_bag_arguments(photo_model, tmp_path))
     assert code == 0, capsys.readouterr().err
     lines = capsys.readouterr().out.splitlines()
     starts = ("object head (the cloud alone): ", "the photo's object box (ImageNet classifier): ", "both together: ")
@@ -237,3 +229,42 @@ def test_the_bundled_model_reads_a_photographed_cup_as_a_mug():
         reading = torch.softmax(model.classify_photo(image.tensor[None], image.obj_box[None])[0], 0)
     assert OBJECTS[int(reading.argmax())] == "Mug"
     assert float(reading[OBJECTS.index("Mug")]) > 2 * float(torch.sort(reading, descending=True).values[1])
+
+
+def _train_config(tmp_path, **changes):
+    from iag.train import TrainConfig
+
+    settings = dict(data=str(tmp_path), out=str(tmp_path / "run"), epochs=2, image_backbone="efficientnet_lite0", dim=64,
+                    point_width=0.125, group_scale=0.25, object_gate=True)
+    config = TrainConfig(**{**settings, **changes})
+    config.validate()
+    return config
+
+
+def test_training_with_the_photo_needs_the_gate_and_a_frozen_trunk(tmp_path):
+    with pytest.raises(InputError, match="photo_object"):
+        _train_config(tmp_path, object_gate=False, photo_object=True)
+    with pytest.raises(InputError, match="photo_object: True, expected false unless the trunk stays frozen"):
+        _train_config(tmp_path, photo_object=True, freeze_trunk_epochs=1)
+    assert _train_config(tmp_path, photo_object=True, gate_only=True).model_config().photo_object
+    assert _train_config(tmp_path, photo_object=True, freeze_trunk_epochs=2).model_config().photo_object
+
+
+@needs_weights
+def test_build_model_loads_the_classifier_and_init_may_add_or_drop_the_photo(photo_model, tmp_path):
+    from iag.train import build_model
+
+    model = build_model(_train_config(tmp_path, photo_object=True, gate_only=True, image_weights="imagenet"))
+    state = torch.load(pretrained_trunk_file("efficientnet_lite0"), map_location="cpu", weights_only=True)
+    assert model.config.photo_object and torch.equal(model.img_encoder.model._fc.weight, state["_fc.weight"])
+    # From a checkpoint with the photo's reading into a run without it, and back: every weight loads.
+    with_photo = tmp_path / "with_photo.pt"
+    save_checkpoint(with_photo, photo_model)
+    plain = build_model(_train_config(tmp_path, gate_only=True, init=str(with_photo)))
+    assert not plain.config.photo_object
+    assert all(torch.equal(v, photo_model.state_dict()[k]) for k, v in plain.state_dict().items())
+    without = tmp_path / "without.pt"
+    save_checkpoint(without, plain)
+    again = build_model(_train_config(tmp_path, gate_only=True, photo_object=True, init=str(without)))
+    assert again.config.photo_object
+    assert all(torch.equal(v, photo_model.state_dict()[k]) for k, v in again.state_dict().items())

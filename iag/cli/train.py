@@ -77,8 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
         "checkpoint without one, the head starts fresh (default: off, as published)")
     add("--gate-only", action=argparse.BooleanOptionalAction, default=keep, help="train the object head alone (with "
         "--head-only: both heads), the rest frozen and run as at inference (default: off)")
+    add("--photo-object", action=argparse.BooleanOptionalAction, default=keep, help="with --object-gate, let the photo "
+        "name the class too: the trunk's ImageNet classifier (from the installed package, or the --init checkpoint "
+        "that has it) reads the object box and joins the gate; needs the trunk frozen throughout (default: off)")
     add("--init", default=keep, help="start from this checkpoint's weights (same architecture, or another image trunk or "
-        "an object head added or taken away: then all but those; fresh optimizer and schedule)")
+        "an object head added or taken away: then all but those; the photo's reading may be added or taken away; "
+        "fresh optimizer and schedule)")
     add("--image-backbone", default=keep, choices=("resnet18", "mobilenet_v3_small", "efficientnet_lite0"), help="image trunk (default: resnet18)")
     add("--dim", type=int, default=keep, help="common feature width C (default: 512)")
     add("--point-width", type=float, default=keep, help="multiplier on the point-branch widths (default: 1)")

@@ -76,6 +76,7 @@ class TrainConfig:
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     object_gate: bool = False  # an object head on the cloud gates the affordances by its class (IAGConfig.object_gate)
     gate_only: bool = False  # train the object head alone (with head_only: both heads); the heatmaps unchanged
+    photo_object: bool = False  # the photo names the class too: the trunk's ImageNet classifier joins the gate (IAGConfig.photo_object)
     skip_bad: bool = False
     device: str = "auto"  # auto (CUDA when available) | cpu | cuda | cuda:K
 
@@ -140,6 +141,10 @@ class TrainConfig:
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
         need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")
         need(not self.gate_only or self.object_gate, "gate_only", "false unless object_gate is true (no object head to train)")
+        need(not self.photo_object or self.object_gate, "photo_object", "false unless object_gate is true (the photo's reading joins the object head's)")
+        trunk_frozen = self.freeze_trunk_epochs >= self.epochs or self.head_only or self.gate_only
+        need(not self.photo_object or trunk_frozen, "photo_object", "false unless the trunk stays frozen (freeze_trunk_epochs "
+             ">= epochs, or --head-only / --gate-only): its ImageNet classifier reads the trunk's ImageNet features")
         need(self.select_metric in SELECT_METRICS, "select_metric", " or ".join(SELECT_METRICS))
         self.model_config()  # checks the architecture fields
 

@@ -131,8 +131,11 @@ def build_model(config: TrainConfig) -> IAG:
             load_weights(model, init["model"], config.init)
             log.info("weights initialised from %s", config.init)
         elif dataclasses.replace(
-            init_config, image_backbone=model.config.image_backbone, object_gate=model.config.object_gate
-        ) == model.config:
+            init_config, image_backbone=model.config.image_backbone, object_gate=model.config.object_gate,
+            photo_object=model.config.photo_object,
+        ) == model.config and (init_config.image_backbone, init_config.object_gate) != (
+            model.config.image_backbone, model.config.object_gate
+        ):
             # Another image trunk, or an object head added or taken away: the rest starts from the checkpoint,
             # the trunk (and its projection) from image_weights, an object head the checkpoint lacks fresh.
             fresh = []
@@ -145,10 +148,17 @@ def build_model(config: TrainConfig) -> IAG:
             load_weights(model, {**state, **own}, config.init)
             log.info("weights initialised from %s, but for %s (the checkpoint's model: %s)", config.init,
                      ", ".join(p.rstrip(".") for p in fresh), init_config)
+        elif dataclasses.replace(init_config, photo_object=model.config.photo_object) == model.config:
+            # The photo's reading added or taken away: it has no weights of its own (the trunk's classifier is there either way).
+            load_weights(model, init["model"], config.init)
+            log.info("weights initialised from %s (the photo's reading %s)", config.init,
+                     "added" if model.config.photo_object else "taken away")
         else:
             raise CheckpointError(
                 config.init, f"init: the checkpoint's model {init_config} differs from this run's {model.config}"
             )
+    if model.config.photo_object and not (config.init and init_config.photo_object):
+        load_imagenet_classifier(model)
     _freeze_classifier(model)
     return model
 
