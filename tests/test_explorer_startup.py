@@ -139,6 +139,11 @@ def test_a_tab_open_while_loading_gets_the_heatmap_without_a_reload(page):
         wait_for(lambda: "Heatmap" in page_text(page) and "loading model" not in page_text(page), what="the full GUI")
         assert page.evaluate("window.openedBeforeLoading") is True
         assert loading.tabs == 0 and page.locator(".mantine-Progress-root").count() == 0
+        # The bundled model's object gate reads the class from the cloud and the photo: its top line says both.
+        grounding = session.state.result.grounding
+        (cloud, _), (photo, _) = grounding.cloud_classes[0], grounding.photo_classes[0]
+        wait_for(lambda: "the object reads as" in page_text(page) and f"the cloud alone {cloud}" in page_text(page)
+                 and f"the photo {photo}" in page_text(page), what="the object gate's line")
 
         # A tab opened now gets the GUI at once, never the loading screen.
         other = page.context.new_page()
