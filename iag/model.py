@@ -60,7 +60,7 @@ class IAGConfig:
             trunk's ImageNet classifier reads a crop of the object box
             (:meth:`IAG.classify_photo`) and the gate takes the product of both readings.
             It needs the trunk and its classifier as ImageNet trained them (a frozen
-            trunk; ``scripts/photo_object.py`` loads the classifier).
+            trunk; ``iag-train --photo-object`` and ``scripts/make_assets.py --photo-object`` load the classifier).
     """
 
     image_backbone: str = "resnet18"
