@@ -424,9 +424,7 @@ class ImageEncoder(nn.Module):
                 x = img
                 for stage in self._stages:
                     x = stage(x)
-            pooled = x.mean(dim=(2, 3))
-            classifier = {"resnet18": "fc", "mobilenet_v3_small": "classifier", "efficientnet_lite0": "_fc"}[self.backbone]
-            return getattr(self.model, classifier)(pooled)
+            return getattr(self.model, TRUNK_CLASSIFIERS[self.backbone])(x.mean(dim=(2, 3)))
 
     def _trunk(self, img: Tensor) -> Tensor:
         # In training with MixStyle, the stages after which it mixes feature statistics (MIX_STYLE_AFTER).
@@ -445,6 +443,10 @@ class ImageEncoder(nn.Module):
                     x = self.mix_style(x)
         return x
 
+
+# Each trunk's ImageNet classifier module (under ImageEncoder.model): never used by the published network; read on
+# the object box by IAG.classify_photo (IAGConfig.photo_object).
+TRUNK_CLASSIFIERS = {"resnet18": "fc", "mobilenet_v3_small": "classifier", "efficientnet_lite0": "_fc"}
 
 # Indices into ImageEncoder.trunk_stages() after which MixStyle mixes: the ends of the trunk's first three
 # resolution stages (resnet18: layer1-3; mobilenet_v3_small: its 16-, 24- and 40-channel blocks;

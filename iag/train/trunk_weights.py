@@ -20,13 +20,14 @@ from iag.checkpoint import (
 from iag.backbones import PRETRAINED_PACKAGES, pretrained_trunk_file
 from iag.errors import CheckpointError, InputError
 from iag.model import IAG
+from iag.modules import TRUNK_CLASSIFIERS
 from iag.train.config import TrainConfig
 
 log = logging.getLogger(__name__)
 
 
-# The classifier heads of the image trunks, which IAG never uses.
-_TRUNK_CLASSIFIERS = {"resnet18": "fc.", "mobilenet_v3_small": "classifier.", "efficientnet_lite0": "_fc."}
+# The key prefix of each image trunk's classifier in its state dict.
+_TRUNK_CLASSIFIERS = {backbone: f"{name}." for backbone, name in TRUNK_CLASSIFIERS.items()}
 
 
 def load_image_weights(model: IAG, spec: str) -> None:
@@ -66,14 +67,10 @@ def load_image_weights(model: IAG, spec: str) -> None:
                 f"network allows and pass it: --image-weights PATH (a torchvision {backbone} state dict)"
             ) from None
         source: str | Path = weights.url
+        state = strip_ddp_prefix(state, source)
     else:
         source = Path(spec).expanduser()
-        if not source.is_file():
-            raise InputError(
-                f"image_weights: {source}: no such file; expected none, imagenet or a torchvision {backbone} state-dict file"
-            )
-        state = read_state_dict(source)
-    state = strip_ddp_prefix(state, source)
+        state = _read_trunk_file(source, f"none, imagenet or a torchvision {backbone} state-dict file")
     expected = encoder.model.state_dict()
     trunk = [k for k in expected if not k.startswith(classifier)]
     problems = weight_mismatches({k: expected[k] for k in trunk}, state, ignored=(classifier,), against="trunk")
@@ -101,22 +98,27 @@ def load_imagenet_classifier(model: IAG, spec: str = "imagenet") -> None:
     """
     encoder = model.img_encoder
     backbone = encoder.backbone
+    classifier = _TRUNK_CLASSIFIERS[backbone]
     source = pretrained_trunk_file(backbone) if spec == "imagenet" else Path(spec).expanduser()
-    if not source.is_file():
-        raise InputError(f"image_weights: {source}: no such file; expected imagenet or a {backbone} state-dict file")
-    state = strip_ddp_prefix(read_state_dict(source), source)
+    state = _read_trunk_file(source, f"imagenet or a {backbone} state-dict file")
     expected = encoder.model.state_dict()
     problems = weight_mismatches(expected, state, against="trunk")
     if problems:
         raise CheckpointError(source, f"does not fit the {backbone} trunk and its ImageNet classifier: {problems}")
     drift = max(float((expected[k].float() - state[k].float()).abs().max()) for k in expected
-                if not k.startswith(_TRUNK_CLASSIFIERS[backbone]) and expected[k].is_floating_point())
+                if not k.startswith(classifier) and expected[k].is_floating_point())
     if drift > 1e-2:
         raise CheckpointError(source, f"this model's {backbone} trunk is not the one in the file (weights differ by up to "
                                       f"{drift:.3g}): its ImageNet classifier would read other features")
-    classifier = _TRUNK_CLASSIFIERS[backbone]
     encoder.model.load_state_dict({**expected, **{k: state[k] for k in expected if k.startswith(classifier)}}, strict=True)
     log.info("image trunk %s: ImageNet classifier loaded from %s", backbone, source)
+
+
+def _read_trunk_file(source: Path, expected: str) -> dict:
+    """The state dict in ``source`` (a DDP prefix removed); an :class:`InputError` saying ``expected`` when it is missing."""
+    if not source.is_file():
+        raise InputError(f"image_weights: {source}: no such file; expected {expected}")
+    return strip_ddp_prefix(read_state_dict(source), source)
 
 
 def build_model(config: TrainConfig) -> IAG:
