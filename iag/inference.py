@@ -27,7 +27,7 @@ import logging
 import threading
 import weakref
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -212,12 +212,10 @@ class Grounder:
         self.batch_size = batch_size
         self.num_points = NUM_POINTS
         # The image trunk's feature map of the last few image tensors: a new box on the same
-        # image runs only ROI-Align onward. Keyed by the tensor object (held weakly).
-        self._features: OrderedDict[int, tuple[weakref.ref, Tensor]] = OrderedDict()
-        self._features_size = max(0, int(feature_cache))
-        self._features_lock = threading.Lock()
+        # image runs only ROI-Align onward.
+        self._features = _TensorCache(feature_cache)
         # With photo_object: the photo's class reading of the last few (image tensor, object box) pairs.
-        self._photos: OrderedDict[tuple[int, tuple[float, ...]], tuple[weakref.ref, Tensor]] = OrderedDict()
+        self._photos = _TensorCache(4 * max(0, int(feature_cache)))
 
     # -- preparation ---------------------------------------------------------
 
@@ -328,56 +326,17 @@ class Grounder:
         for image in images:
             if not isinstance(image, PreparedImage):
                 raise InputError(f"image: expected a PreparedImage from Grounder.prepare_image, got {type(image).__name__}")
-        maps: list[Tensor | None] = [self._cached_features(i.tensor) for i in images]
-        missing = [k for k, m in enumerate(maps) if m is None]
-        if missing:
-            computed = self.model.image_feature_map(torch.stack([images[k].tensor for k in missing]).to(self.device))
-            for row, k in enumerate(missing):
-                maps[k] = computed[row : row + 1]
-                self._keep_features(images[k].tensor, maps[k])
+        maps = _cached_rows(self._features, images, lambda image: (), lambda batch: self.model.image_feature_map(
+            torch.stack([i.tensor for i in batch]).to(self.device)))
         sub = torch.stack([i.sub_box for i in images]).to(self.device)
         obj = torch.stack([i.obj_box for i in images]).to(self.device)
-        photo = self._photo_readings(images) if self.model.config.photo_object else None
+        photo = None
+        if self.model.config.photo_object:
+            photo = torch.cat(_cached_rows(
+                self._photos, images, lambda image: tuple(float(v) for v in image.obj_box),
+                lambda batch: self.model.classify_photo(torch.stack([i.tensor for i in batch]).to(self.device),
+                                                        torch.stack([i.obj_box for i in batch]).to(self.device))))
         return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1], photo)
-
-    def _photo_readings(self, images: Sequence[PreparedImage]) -> Tensor:
-        """``[B, 23]`` :meth:`~iag.model.IAG.classify_photo` of each image's object box, cached like the feature maps."""
-        keys = [(id(i.tensor), tuple(float(v) for v in i.obj_box)) for i in images]
-        readings: list[Tensor | None] = []
-        with self._features_lock:
-            for image, key in zip(images, keys):
-                entry = self._photos.get(key)
-                readings.append(entry[1] if entry is not None and entry[0]() is image.tensor else None)
-        missing = [k for k, r in enumerate(readings) if r is None]
-        if missing:
-            computed = self.model.classify_photo(torch.stack([images[k].tensor for k in missing]).to(self.device),
-                                                 torch.stack([images[k].obj_box for k in missing]).to(self.device))
-            with self._features_lock:
-                for row, k in enumerate(missing):
-                    readings[k] = computed[row : row + 1]
-                    if self._features_size:
-                        self._photos[keys[k]] = (weakref.ref(images[k].tensor), readings[k])
-                        self._photos.move_to_end(keys[k])
-                while len(self._photos) > 4 * self._features_size:
-                    self._photos.popitem(last=False)
-        return torch.cat(readings)
-
-    def _cached_features(self, tensor: Tensor) -> Tensor | None:
-        with self._features_lock:
-            entry = self._features.get(id(tensor))
-            if entry is None or entry[0]() is not tensor:
-                return None
-            self._features.move_to_end(id(tensor))
-            return entry[1]
-
-    def _keep_features(self, tensor: Tensor, feature_map: Tensor) -> None:
-        if self._features_size == 0:
-            return
-        with self._features_lock:
-            self._features[id(tensor)] = (weakref.ref(tensor), feature_map)
-            self._features.move_to_end(id(tensor))
-            while len(self._features) > self._features_size:
-                self._features.popitem(last=False)
 
     def _results(self, out: Any, clouds: Sequence[PreparedCloud]) -> list[Grounding]:
         heatmaps = out.heatmap.float().cpu().numpy()
@@ -410,6 +369,49 @@ class Grounder:
                           classes, None if head is None else head[b].copy(), cloud_classes, photo_classes)
             )
         return results
+
+
+class _TensorCache:
+    """The last ``size`` values computed from image tensors, keyed by the tensor object (held weakly, so a
+    freed tensor's id reused by another never hits) and an extra key; least recently used first out."""
+
+    def __init__(self, size: int):
+        self.size = max(0, int(size))
+        self._entries: OrderedDict[tuple[int, Any], tuple[weakref.ref, Tensor]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def get(self, tensor: Tensor, extra: Any = ()) -> Tensor | None:
+        with self._lock:
+            entry = self._entries.get((id(tensor), extra))
+            if entry is None or entry[0]() is not tensor:
+                return None
+            self._entries.move_to_end((id(tensor), extra))
+            return entry[1]
+
+    def put(self, tensor: Tensor, value: Tensor, extra: Any = ()) -> None:
+        if self.size == 0:
+            return
+        with self._lock:
+            self._entries[(id(tensor), extra)] = (weakref.ref(tensor), value)
+            self._entries.move_to_end((id(tensor), extra))
+            while len(self._entries) > self.size:
+                self._entries.popitem(last=False)
+
+
+def _cached_rows(cache: _TensorCache, images: Sequence[PreparedImage], extra: Callable[[PreparedImage], Any],
+                 compute: Callable[[list[PreparedImage]], Tensor]) -> list[Tensor]:
+    """One ``[1, ...]`` row per image: from ``cache`` where it has one, the rest by one ``compute`` over those images."""
+    rows: list[Tensor | None] = [cache.get(image.tensor, extra(image)) for image in images]
+    missing = [k for k, row in enumerate(rows) if row is None]
+    if missing:
+        computed = compute([images[k] for k in missing])
+        for index, k in enumerate(missing):
+            rows[k] = computed[index : index + 1]
+            cache.put(images[k].tensor, rows[k], extra(images[k]))
+    return rows
 
 
 def _cat_encodings(encodings: Sequence[PointEncoding]) -> PointEncoding:
