@@ -57,7 +57,8 @@ def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch
             for batch in tqdm(DataLoader(dataset, batch_size=batch_size, collate_fn=collate), desc=dataset.split, leave=False):
                 b, p = batch["points"].shape[:2]
                 out = model(batch["img"].repeat_interleave(p, dim=0), batch["points"].reshape(b * p, *batch["points"].shape[2:]),
-                            batch["sub_box"].repeat_interleave(p, dim=0), batch["obj_box"].repeat_interleave(p, dim=0))
+                            batch["sub_box"].repeat_interleave(p, dim=0), batch["obj_box"].repeat_interleave(p, dim=0),
+                            batch["image_aspect"].repeat_interleave(p, dim=0))
                 if out.object_logits is not None:
                     objects.append(out.object_logits)
                 if out.photo_object_logits is not None:
@@ -81,7 +82,8 @@ def mismatched_in_class(model, dataset: PiadDataset, seed: int = 0) -> tuple[flo
             if not others:
                 continue
             other = others[int(rng.integers(len(others)))]
-            logits = model(other["img"][None], item["points"][:1], other["sub_box"][None], other["obj_box"][None]).logits
+            logits = model(other["img"][None], item["points"][:1], other["sub_box"][None], other["obj_box"][None],
+                           other["image_aspect"][None]).logits
             inside.append(AFFORDANCES[int(logits.argmax())] in OBJECT_AFFORDANCES[item["object_class"]])
     return (float(np.mean(inside)) if inside else float("nan")), len(inside)
 

@@ -266,7 +266,8 @@ def evaluate_suite(
                 b, p = batch["points"].shape[:2]
                 image = model.encode_image(batch["img"].to(device).repeat_interleave(p, dim=0),
                                            batch["sub_box"].to(device).repeat_interleave(p, dim=0),
-                                           batch["obj_box"].to(device).repeat_interleave(p, dim=0))
+                                           batch["obj_box"].to(device).repeat_interleave(p, dim=0),
+                                           batch["image_aspect"].to(device).repeat_interleave(p, dim=0))
                 for condition in (None, *conditions):
                     if condition is None:
                         points, labels = batch["points"], batch["labels"]

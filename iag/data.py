@@ -80,7 +80,7 @@ SPLITS = ("train", "val", "test")
 LIST_KINDS = ("Img", "Box", "Point")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 # Items: tensors that collate stacks, and metadata it keeps as lists.
-TENSOR_KEYS = ("img", "points", "labels", "point_index", "sub_box", "obj_box", "affordance")
+TENSOR_KEYS = ("img", "points", "labels", "point_index", "sub_box", "obj_box", "image_aspect", "affordance")
 METADATA_KEYS = ("index", "image_path", "box_path", "cloud_paths", "object_class", "affordance_name")
 # Seed streams derived from ``seed`` (kept apart so they never coincide).
 _STREAM_VAL_SPLIT, _STREAM_VAL_PAIRING, _STREAM_TRAIN = 1, 2, 3
@@ -170,7 +170,8 @@ class PiadDataset(Dataset):
         point (``0..2047`` without corruption; ``-1`` at points a corruption
         added, label 0; ``M`` instead of 2048 where it drops or adds points); ``sub_box [4]`` / ``obj_box
         [4]`` ``x1, y1, x2, y2`` in 224-pixel coordinates (subject zeros when
-        absent); ``affordance`` long; and metadata ``index``, ``image_path``,
+        absent); ``image_aspect`` float, width / height of the image (after its
+        crop) that ``img`` was squashed from; ``affordance`` long; and metadata ``index``, ``image_path``,
         ``box_path``, ``cloud_paths`` (P strings), ``object_class``,
         ``affordance_name``.
 
@@ -331,6 +332,7 @@ class PiadDataset(Dataset):
             **clouds,
             "sub_box": sub_box,
             "obj_box": obj_box,
+            "image_aspect": torch.tensor(image.width / image.height, dtype=torch.float32),
             "affordance": torch.tensor(affordance, dtype=torch.long),
             "index": index,
             "image_path": str(image_info.entry.path),

@@ -72,6 +72,11 @@ class PreparedImage(NamedTuple):
     image_size: tuple[int, int]  # (width, height) of the original image
 
     @property
+    def aspect(self) -> float:
+        """Width / height of the original image (the photo's proportions, which the 224x224 tensor lost)."""
+        return self.image_size[0] / self.image_size[1]
+
+    @property
     def object_regions(self) -> np.ndarray:
         """``[16, 4]`` the image regions the columns of phi stand for (see :func:`object_regions`)."""
         return object_regions(self.boxes.object, self.image_size)
@@ -214,7 +219,7 @@ class Grounder:
         # The image trunk's feature map of the last few image tensors: a new box on the same
         # image runs only ROI-Align onward.
         self._features = _TensorCache(feature_cache)
-        # With photo_object: the photo's class reading of the last few (image tensor, object box) pairs.
+        # With photo_object: the photo's class reading of the last few (image tensor, object box, photo's aspect).
         self._photos = _TensorCache(4 * max(0, int(feature_cache)))
 
     # -- preparation ---------------------------------------------------------
@@ -333,9 +338,11 @@ class Grounder:
         photo = None
         if self.model.config.photo_object:
             photo = torch.cat(_cached_rows(
-                self._photos, images, lambda image: tuple(float(v) for v in image.obj_box),
-                lambda batch: self.model.classify_photo(torch.stack([i.tensor for i in batch]).to(self.device),
-                                                        torch.stack([i.obj_box for i in batch]).to(self.device))))
+                self._photos, images, lambda image: (*(float(v) for v in image.obj_box), image.aspect),
+                lambda batch: self.model.classify_photo(
+                    torch.stack([i.tensor for i in batch]).to(self.device),
+                    torch.stack([i.obj_box for i in batch]).to(self.device),
+                    torch.tensor([i.aspect for i in batch], dtype=torch.float32, device=self.device))))
         return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1], photo)
 
     def _results(self, out: Any, clouds: Sequence[PreparedCloud]) -> list[Grounding]:

@@ -290,21 +290,28 @@ class IAG(nn.Module):
         within = logits[:, None, :].expand(-1, self.affords.shape[0], -1).masked_fill(~self.affords, -1e4)  # [B, 23, 17]
         return torch.logsumexp(torch.log_softmax(object_logits, dim=1)[:, :, None] + torch.log_softmax(within, dim=2), dim=1)
 
-    def classify_photo(self, img: Tensor, obj_box: Tensor) -> Tensor:
+    def classify_photo(self, img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None) -> Tensor:
         """``log p(class | photo)`` ``[B, 23]``: the trunk's ImageNet classifier on the object box.
 
-        The crop is a square about the box's centre, :data:`PHOTO_CROP_MARGIN` times its longer side
-        (beyond the image: the mean colour), resampled to the image's size. The classifier's 1000
-        classes are summed into PIAD's 23 (:func:`iag.imagenet_classes.photo_class_matrix`); the
-        classes that name no PIAD object are spread evenly, so a photo of something else says nothing.
+        The crop is a square of the photo's own pixels about the box's centre, :data:`PHOTO_CROP_MARGIN`
+        times its longer side (beyond the image: the mean colour), resampled to the image's size.
+        ``image_aspect [B]`` is width / height of the photo that ``img`` was squashed from (None: 1,
+        square photos); the square is the rectangle of ``img`` it maps to, so the object is read in its
+        own proportions. The classifier's 1000 classes are summed into PIAD's 23
+        (:func:`iag.imagenet_classes.photo_class_matrix`); the classes that name no PIAD object are
+        spread evenly, so a photo of something else says nothing.
         """
         if not self.config.photo_object:
             raise InputError("photo_object: this model does not read the class from the photo")
         size = img.shape[-1]
+        aspect = _check_aspect(image_aspect, img)
         centre = (obj_box[:, :2] + obj_box[:, 2:]) / 2
-        side = (obj_box[:, 2:] - obj_box[:, :2]).amax(dim=1).clamp(min=1.0) * PHOTO_CROP_MARGIN
+        extent = obj_box[:, 2:] - obj_box[:, :2]
+        # The square's side in the squashed image's vertical pixels; its width there is side / aspect.
+        side = torch.maximum(extent[:, 0] * aspect, extent[:, 1]).clamp(min=1.0) * PHOTO_CROP_MARGIN
         theta = torch.zeros(img.shape[0], 2, 3, dtype=img.dtype, device=img.device)
-        theta[:, 0, 0] = theta[:, 1, 1] = side / size
+        theta[:, 0, 0] = side / aspect / size
+        theta[:, 1, 1] = side / size
         theta[:, :, 2] = 2 * centre / size - 1
         grid = F.affine_grid(theta, list(img.shape), align_corners=False)
         crop = F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
@@ -335,13 +342,15 @@ class IAG(nn.Module):
 
     # -- image branch -------------------------------------------------------
 
-    def encode_image(self, img: Tensor, sub_box: Tensor, obj_box: Tensor) -> ImageEncoding:
+    def encode_image(self, img: Tensor, sub_box: Tensor, obj_box: Tensor,
+                     image_aspect: Tensor | None = None) -> ImageEncoding:
         """Encode ``img [B, 3, 224, 224]`` with its boxes once, for grounding on many clouds.
 
-        ``forward(encoding, points, None, None)`` then skips the image branch.
+        ``image_aspect [B]``: width / height of the photos (see :meth:`classify_photo`; only a model
+        with ``photo_object`` reads it). ``forward(encoding, points, None, None)`` then skips the image branch.
         """
         img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
-        photo = self.classify_photo(img, obj_box) if self.config.photo_object else None
+        photo = self.classify_photo(img, obj_box, image_aspect) if self.config.photo_object else None
         return self.encode_regions(self.img_encoder(img), sub_box, obj_box, img.shape[-1], photo)
 
     def image_feature_map(self, img: Tensor) -> Tensor:
@@ -360,7 +369,7 @@ class IAG(nn.Module):
     # -- full network -------------------------------------------------------
 
     def forward(self, img: Tensor | ImageEncoding, points: Tensor | PointEncoding, sub_box: Tensor | None,
-                obj_box: Tensor | None) -> IAGOutput:
+                obj_box: Tensor | None, image_aspect: Tensor | None = None) -> IAGOutput:
         if isinstance(points, PointEncoding):
             encoding = points
             if encoding.folded == self.training:
@@ -370,7 +379,7 @@ class IAG(nn.Module):
                 )
         else:
             encoding = self.encode_points(points)
-        image = img if isinstance(img, ImageEncoding) else self.encode_image(img, sub_box, obj_box)
+        image = img if isinstance(img, ImageEncoding) else self.encode_image(img, sub_box, obj_box, image_aspect)
         f_i, f_s, f_e, photo = image
         images = f_i.shape[0]
         batch = max(images, encoding.batch_size)
@@ -435,6 +444,18 @@ def _check_image(img: Tensor) -> Tensor:
     if img.shape[2] < 32 or img.shape[3] < 32:
         raise InputError(f"img: expected at least 32x32 pixels ({IMAGE_SIZE}x{IMAGE_SIZE} published), got {list(img.shape)}")
     return img
+
+
+def _check_aspect(image_aspect: Tensor | None, img: Tensor) -> Tensor:
+    """``image_aspect [B]`` (width / height of each photo) in ``img``'s dtype; None is 1 (square)."""
+    if image_aspect is None:
+        return torch.ones(img.shape[0], dtype=img.dtype, device=img.device)
+    if not isinstance(image_aspect, Tensor) or tuple(image_aspect.shape) != (img.shape[0],):
+        shape = list(image_aspect.shape) if isinstance(image_aspect, Tensor) else type(image_aspect).__name__
+        raise InputError(f"image_aspect: expected a tensor [{img.shape[0]}] (width / height of each photo), got {shape}")
+    if not (torch.isfinite(image_aspect).all() and (image_aspect > 0).all()):
+        raise InputError("image_aspect: expected positive finite widths / heights")
+    return image_aspect.to(device=img.device, dtype=img.dtype)
 
 
 def _check_image_and_boxes(img: Tensor, sub_box: Tensor, obj_box: Tensor) -> tuple[Tensor, Tensor, Tensor]:

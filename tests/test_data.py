@@ -138,6 +138,7 @@ def test_real_samples_parse_to_shapes_labels_and_boxes(tree):
         np.testing.assert_allclose(item["sub_box"].numpy(), np.array(sub) * scale, rtol=1e-6)
         with Image.open(SAMPLES / f"{IMAGES[cls]}.jpg") as im:
             assert im.size == (width, height)
+        assert float(item["image_aspect"]) == pytest.approx(width / height, rel=1e-6)
         np.testing.assert_array_equal(item["point_index"][0].numpy(), np.arange(2048))
 
 
@@ -421,6 +422,9 @@ def test_augmentation_keeps_both_boxes_and_their_content(tmp_path):
         outside = pixels[int((y1 + y2) / 2), min(int(np.ceil(x2 + 3)), 223)]
         if x2 + 3 < 224:
             assert outside[1] > 150  # white background, not red
+        # The crop's proportions: the object box is 90x90 in the photo, so its squashed shape gives them.
+        width, height = float(obj[2] - obj[0]), float(obj[3] - obj[1])
+        assert float(item["image_aspect"]) == pytest.approx(height / width, rel=1e-5)
         seen_boxes.add(tuple(np.round(obj.numpy(), 2)))
     assert len(seen_boxes) > 6  # the crop really varies
 

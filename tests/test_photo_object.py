@@ -61,16 +61,38 @@ def test_classify_photo_reads_a_square_crop_about_the_object_box(photo_model):
     box = torch.tensor([[112 - half, 112 - half * 0.6, 112 + half, 112 + half * 0.6]])  # its longer side is x
     got = photo_model.classify_photo(img, box)
     wider = F.interpolate(img[:, :, 55:169, 55:169], size=(228, 228), mode="bilinear", align_corners=False)
-    crop = wider[:, :, 2:226, 2:226]
+    _assert_reads_the_crop(photo_model, got, wider[:, :, 2:226, 2:226])
+    np.testing.assert_allclose(float(got.exp().sum()), 1.0, rtol=1e-5)
+    elsewhere = photo_model.classify_photo(img, torch.tensor([[0.0, 0.0, 60.0, 90.0]]))
+    assert float((elsewhere - got).abs().max()) > 1e-3  # another box, another reading: the test can fail
+
+
+def test_the_crop_is_square_in_the_photos_own_pixels(photo_model):
+    """A photo twice as wide as tall, squashed to 224x224: a box square in the tensor is 2:1 in the photo, so its
+    crop is the tensor's centre 56 columns by 112 rows (a square of the photo), upsampled 4x and 2x."""
+    g = torch.Generator().manual_seed(4)
+    img = torch.randn(1, 3, 224, 224, generator=g)
+    half = 28 / 1.1  # the box's photo width 2 * 56 / 1.1 (in the tensor's row pixels): its longer side
+    box = torch.tensor([[112 - half, 112 - half, 112 + half, 112 + half]])
+    got = photo_model.classify_photo(img, box, torch.tensor([2.0]))
+    wider = F.interpolate(img[:, :, 55:169, 83:141], size=(228, 232), mode="bilinear", align_corners=False)
+    _assert_reads_the_crop(photo_model, got, wider[:, :, 2:226, 4:228])
+    squashed = photo_model.classify_photo(img, box)  # as if the photo were square: another crop, another reading
+    assert float((squashed - got).abs().max()) > 1e-3
+    torch.testing.assert_close(photo_model.classify_photo(img, box, torch.tensor([1.0])), squashed)
+    for bad in (torch.tensor([0.0]), torch.tensor([float("nan")]), torch.tensor([1.0, 2.0])):
+        with pytest.raises(InputError, match="image_aspect"):
+            photo_model.classify_photo(img, box, bad)
+
+
+def _assert_reads_the_crop(model: IAG, got: torch.Tensor, crop: torch.Tensor) -> None:
+    """``got`` (classify_photo's log-probabilities) is the classifier on ``crop``, its 1000 classes summed by hand."""
     with torch.no_grad():
-        q = torch.softmax(photo_model.img_encoder.model(crop), dim=1)[0].double().numpy()
+        q = torch.softmax(model.img_encoder.model(crop), dim=1)[0].double().numpy()
     named = {index for entries in IMAGENET_CLASSES.values() for index, _ in entries}
     rest = sum(q[k] for k in range(1000) if k not in named)
     expected = [sum(q[index] for index, _ in IMAGENET_CLASSES[name]) + rest / len(OBJECTS) for name in OBJECTS]
     np.testing.assert_allclose(got.exp()[0].double().numpy(), expected, rtol=2e-4, atol=1e-7)
-    np.testing.assert_allclose(float(got.exp().sum()), 1.0, rtol=1e-5)
-    elsewhere = photo_model.classify_photo(img, torch.tensor([[0.0, 0.0, 60.0, 90.0]]))
-    assert float((elsewhere - got).abs().max()) > 1e-3  # another box, another reading: the test can fail
 
 
 def test_the_gate_takes_the_product_of_the_cloud_and_the_photo(photo_model):
@@ -131,7 +153,7 @@ def test_the_grounder_caches_the_photo_and_reports_each_reading(photo_model, tmp
     assert len(first.cloud_classes) == len(first.photo_classes) == len(first.object_classes) == 3
     # Each reading by hand: the photo's from classify_photo, the gate's from the sum with the cloud's.
     with torch.no_grad():
-        photo = model.classify_photo(image.tensor[None], image.obj_box[None])[0]
+        photo = model.classify_photo(image.tensor[None], image.obj_box[None], torch.tensor([160 / 120]))[0]
         cloud = clouds[0].encoding.object_logits[0]
     for got, logits in ((first.photo_classes, photo), (first.cloud_classes, cloud), (first.object_classes, cloud + photo)):
         p = torch.softmax(logits, 0)
@@ -141,7 +163,7 @@ def test_the_grounder_caches_the_photo_and_reports_each_reading(photo_model, tmp
     # Another box on the same picture is read anew; one image on many clouds equals each alone.
     moved = grounder.prepare_tensor(image.tensor, image.image_size, "60,30,150,110")
     with torch.no_grad():
-        expected = torch.softmax(model.classify_photo(moved.tensor[None], moved.obj_box[None])[0], 0)
+        expected = torch.softmax(model.classify_photo(moved.tensor[None], moved.obj_box[None], torch.tensor([160 / 120]))[0], 0)
     assert float((expected - torch.softmax(photo, 0)).abs().max()) > 1e-4
     moved_classes = grounder.ground(moved, clouds[0]).photo_classes
     np.testing.assert_allclose([share for _, share in moved_classes], torch.sort(expected, descending=True).values[:3].numpy(),
@@ -223,7 +245,7 @@ def test_the_bundled_model_reads_a_photographed_cup_as_a_mug():
     photo = Image.fromarray(skimage_data.coffee()).convert("RGB")
     image = grounder.prepare_image(photo, f"0,0,{photo.width},{photo.height}")
     with torch.no_grad():
-        reading = torch.softmax(model.classify_photo(image.tensor[None], image.obj_box[None])[0], 0)
+        reading = torch.softmax(model.classify_photo(image.tensor[None], image.obj_box[None], torch.tensor([image.aspect]))[0], 0)
     assert OBJECTS[int(reading.argmax())] == "Mug"
     assert float(reading[OBJECTS.index("Mug")]) > 2 * float(torch.sort(reading, descending=True).values[1])
 
@@ -265,3 +287,34 @@ def test_build_model_loads_the_classifier_and_init_may_add_or_drop_the_photo(pho
     again = build_model(_train_config(tmp_path, gate_only=True, photo_object=True, init=str(without)))
     assert again.config.photo_object
     assert all(torch.equal(v, photo_model.state_dict()[k]) for k, v in again.state_dict().items())
+
+
+def test_the_dataset_and_the_grounder_read_the_photo_alike():
+    """iag-eval's path (PiadDataset items, their image_aspect, the model's forward) and the explorer's (the Grounder
+    on the image file and its LabelMe boxes) read the same photo reading and gate on the bundled renders, which are
+    not square."""
+    from pathlib import Path
+
+    from iag.data import PiadDataset, collate
+    from iag.io import load_image, read_labelme_boxes
+
+    root = Path(__file__).resolve().parents[1] / "assets"
+    model = load_model(root / "demo_model.pt")
+    grounder = iag.Grounder(model)
+    data = PiadDataset(root / "synthpiad", "Seen", "test", augment=False)
+    items = [data[i] for i in range(0, len(data), len(data) // 3)][:3]
+    aspects = [float(item["image_aspect"]) for item in items]
+    assert min(abs(a - 1) for a in aspects) > 0.02  # the case the aspect is for
+    batch = collate(items)
+    with torch.no_grad():
+        out = model(batch["img"], batch["points"][:, 0], batch["sub_box"], batch["obj_box"], batch["image_aspect"])
+    for b, item in enumerate(items):
+        picture = load_image(item["image_path"])
+        assert aspects[b] == pytest.approx(picture.width / picture.height, rel=1e-6)
+        image = grounder.prepare_image(picture, read_labelme_boxes(item["box_path"]))
+        result = grounder.ground(image, grounder.prepare_cloud(item["points"][0].numpy().T))
+        photo = torch.softmax(out.photo_object_logits[b], 0)
+        best = torch.argsort(photo, descending=True)[:3]
+        assert [name for name, _ in result.photo_classes] == [OBJECTS[int(k)] for k in best]
+        np.testing.assert_allclose([share for _, share in result.photo_classes], photo[best].numpy(), rtol=1e-4)
+        np.testing.assert_allclose(result.probabilities, torch.softmax(out.logits[b], 0).numpy(), rtol=1e-3, atol=1e-5)

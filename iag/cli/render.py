@@ -230,7 +230,7 @@ def _pair_predictions(batch, models, device) -> list[tuple[Any, Any]]:
         with torch.inference_mode():
             out = model(
                 batch["img"].to(device), batch["points"][:, 0].to(device),
-                batch["sub_box"].to(device), batch["obj_box"].to(device),
+                batch["sub_box"].to(device), batch["obj_box"].to(device), batch["image_aspect"].to(device),
             )
         predictions.append((out.heatmap.float().cpu().numpy(), torch.softmax(out.logits.float(), 1).cpu().numpy()))
     return predictions

@@ -65,6 +65,7 @@ def train_step(
     labels = to(batch["labels"]).reshape(b * p, -1)
     sub_box = to(batch["sub_box"]).repeat_interleave(p, dim=0)
     obj_box = to(batch["obj_box"]).repeat_interleave(p, dim=0)
+    aspect = to(batch["image_aspect"]).repeat_interleave(p, dim=0)
     affordance = to(batch["affordance"]).repeat_interleave(p, dim=0)
     images, clouds = mismatched_pairs(batch["object_class"], mismatch) if mismatch > 0 else ([], [])
     if clouds:
@@ -72,7 +73,8 @@ def train_step(
         points = torch.cat([points, to(batch["points"][clouds, 0])])
         sub_box = torch.cat([sub_box, to(batch["sub_box"][images])])
         obj_box = torch.cat([obj_box, to(batch["obj_box"][images])])
-    output = model(img, points, sub_box, obj_box)
+        aspect = torch.cat([aspect, to(batch["image_aspect"][images])])
+    output = model(img, points, sub_box, obj_box, aspect)
     pairs = b * p
     terms = iag_loss(output._replace(**{k: v[:pairs] for k, v in output._asdict().items() if v is not None}),
                      labels, affordance, tuple(loss_weights))
