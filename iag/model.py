@@ -216,13 +216,16 @@ class PointEncoding:
 class IAG(nn.Module):
     """Interaction-driven 3D Affordance Grounding network.
 
-    ``forward(img, points, sub_box, obj_box)``:
+    ``forward(img, points, sub_box, obj_box, image_aspect=None)``:
 
     - ``img``: ``[B, 3, 224, 224]`` RGB, ImageNet-normalised, or an
       :class:`ImageEncoding` (then the boxes are not used).
     - ``points``: ``[B, 3, N]`` PIAD-normalised cloud, or a :class:`PointEncoding`.
     - ``sub_box``, ``obj_box``: ``[B, 4]`` ``x1, y1, x2, y2`` in 224-pixel
       coordinates; an absent subject is all zeros.
+    - ``image_aspect``: ``[B]`` width / height of each photo before it was
+      squashed to 224x224, or None (square); only ``photo_object`` reads it
+      (:meth:`classify_photo`).
 
     Either batch may be 1 and is then broadcast to the other's size (one
     cloud against many images, one image against many clouds).
