@@ -318,3 +318,27 @@ def test_the_dataset_and_the_grounder_read_the_photo_alike():
         assert [name for name, _ in result.photo_classes] == [OBJECTS[int(k)] for k in best]
         np.testing.assert_allclose([share for _, share in result.photo_classes], photo[best].numpy(), rtol=1e-4)
         np.testing.assert_allclose(result.probabilities, torch.softmax(out.logits[b], 0).numpy(), rtol=1e-3, atol=1e-5)
+
+
+def test_training_reads_each_photo_in_its_own_proportions(photo_model):
+    """train_step passes a batch's image_aspect to the photo's reading, each item's for each of its pairs; a batch
+    without one (a hand-made batch) reads its photos as square."""
+    import copy
+
+    from iag.train import set_trunk_frozen, train_step
+
+    model = copy.deepcopy(photo_model).train()
+    set_trunk_frozen(model, True)
+    seen = []
+    reading = model.classify_photo
+    model.classify_photo = lambda img, box, aspect=None: seen.append(aspect) or reading(img, box, aspect)
+    g = torch.Generator().manual_seed(5)
+    batch = dict(img=torch.randn(2, 3, 224, 224, generator=g), points=torch.randn(2, 2, 3, 512, generator=g),
+                 labels=torch.rand(2, 2, 512, generator=g), sub_box=torch.tensor([[10.0, 10, 100, 120]] * 2),
+                 obj_box=torch.tensor([[60.0, 50, 200, 210]] * 2), affordance=torch.tensor([0, 3]),
+                 object_class=["Bag", "Chair"], image_aspect=torch.tensor([0.5, 1.5]))
+    optimizer = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.0)
+    train_step(model, optimizer, batch)
+    torch.testing.assert_close(seen[-1], torch.tensor([0.5, 0.5, 1.5, 1.5]))
+    train_step(model, optimizer, {k: v for k, v in batch.items() if k != "image_aspect"})
+    assert seen[-1] is None

@@ -37,7 +37,8 @@ def train_step(
         model: IAG (or its DDP wrapper) in train mode.
         optimizer: its optimizer.
         batch: collated items: ``img [B, 3, 224, 224]``, ``points [B, P, 3, N]``,
-            ``labels [B, P, N]``, ``sub_box`` / ``obj_box [B, 4]``, ``affordance [B]``.
+            ``labels [B, P, N]``, ``sub_box`` / ``obj_box [B, 4]``, ``affordance [B]``; optionally
+            ``image_aspect [B]`` (absent: square photos; see :meth:`iag.model.IAG.classify_photo`).
         loss_weights: heatmap, CE and KL weights.
         device: where the batch goes.
         mismatch: the probability that an item's first cloud is also paired with the image of an item of
@@ -65,7 +66,8 @@ def train_step(
     labels = to(batch["labels"]).reshape(b * p, -1)
     sub_box = to(batch["sub_box"]).repeat_interleave(p, dim=0)
     obj_box = to(batch["obj_box"]).repeat_interleave(p, dim=0)
-    aspect = to(batch["image_aspect"]).repeat_interleave(p, dim=0)
+    aspect = batch.get("image_aspect")
+    aspect = None if aspect is None else to(aspect).repeat_interleave(p, dim=0)
     affordance = to(batch["affordance"]).repeat_interleave(p, dim=0)
     images, clouds = mismatched_pairs(batch["object_class"], mismatch) if mismatch > 0 else ([], [])
     if clouds:
@@ -73,7 +75,7 @@ def train_step(
         points = torch.cat([points, to(batch["points"][clouds, 0])])
         sub_box = torch.cat([sub_box, to(batch["sub_box"][images])])
         obj_box = torch.cat([obj_box, to(batch["obj_box"][images])])
-        aspect = torch.cat([aspect, to(batch["image_aspect"][images])])
+        aspect = None if aspect is None else torch.cat([aspect, to(batch["image_aspect"][images])])
     output = model(img, points, sub_box, obj_box, aspect)
     pairs = b * p
     terms = iag_loss(output._replace(**{k: v[:pairs] for k, v in output._asdict().items() if v is not None}),
