@@ -55,9 +55,12 @@ from iag.io import (
 from iag.model import IAG, ImageEncoding, PointEncoding
 from iag.modules import OBJECT_ROI_PAD_CELLS
 
-__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "FEATURE_GRID"]
+__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "FEATURE_GRID",
+           "UNSURE_OBJECT"]
 
 FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
+# Below this probability for its first class, an object gate is unsure what the object is (Grounding.object_unsure).
+UNSURE_OBJECT = 0.5
 
 log = logging.getLogger(__name__)
 
@@ -180,6 +183,12 @@ class Grounding(NamedTuple):
         """
         probabilities = self.probabilities if self.head_probabilities is None else self.head_probabilities
         return rank_in_object(probabilities, object_class, k)
+
+    @property
+    def object_unsure(self) -> bool:
+        """An object gate read the class at below :data:`UNSURE_OBJECT`: the affordances are then spread over
+        several classes' and the top-1 is as unsure; naming the class (:meth:`top_for`) answers for it."""
+        return bool(self.object_classes) and self.object_classes[0][1] < UNSURE_OBJECT
 
 
 class Grounder:

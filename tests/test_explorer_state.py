@@ -15,7 +15,7 @@ from PIL import Image
 import iag
 from iag.affordances import a_class
 from iag.errors import DatasetError, FileFormatError, IagError, InputError
-from iag.inference import Grounder
+from iag.inference import UNSURE_OBJECT, Grounder
 from iag.io import load_image, read_labelme_boxes, read_piad_points
 from iag.metrics import per_sample_metrics
 from iag.model import IAG, IAGConfig
@@ -244,6 +244,28 @@ def test_summary_says_what_an_object_gate_reads_the_cloud_as(tree):
     table = affordance_table(state)
     assert "| the cloud reads as | probability |" in table
     assert all(f"| {n} | {100 * q:.1f}% |" in table for n, q in classes)
+
+
+def test_summary_asks_for_the_class_where_the_gate_is_unsure_and_none_is_known(tree):
+    """A gated model unsure of the class of a cloud with none: the top line asks the user to name it; once named,
+    the ranking takes its place; a sure gate asks nothing."""
+    torch.manual_seed(3)
+    model = IAG(dataclasses.replace(SMALL_CONFIG, object_gate=True)).eval()
+    context = ExplorerContext({"gated": Grounder(model, device="cpu")}, DatasetCatalog.scan(tree, "Seen"))
+    state = _state_on(context)
+    buffer = io.BytesIO()
+    np.save(buffer, read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points)
+    state.set_cloud(read_cloud_upload(buffer.getvalue(), "chair.npy", context.upload_key("chair.npy")))
+    grounding = state.ground().grounding
+    assert grounding.object_unsure and grounding.object_classes[0][1] < UNSURE_OBJECT  # untrained: about 1 / 23 each
+    asks = "unsure what the object is, so is the top-1: name it under Heatmap > Object class"
+    assert asks in summary_text(state)
+    state.set_object_class("Chair")
+    assert asks not in summary_text(state) and "\nas a Chair: " in summary_text(state)
+    state.set_object_class(None)
+    sure = grounding._replace(object_classes=(("Chair", UNSURE_OBJECT),) + grounding.object_classes[1:])
+    state.result = dataclasses.replace(state.result, grounding=sure)
+    assert asks not in summary_text(state) and "the cloud reads as a Chair (50%" in summary_text(state)
 
 
 def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):

@@ -212,6 +212,32 @@ def test_iag_infer_prints_the_object_heads_classes_first(gated, tmp_path, capsys
     assert shares == sorted(shares, reverse=True)
 
 
+def test_iag_infer_asks_for_the_class_where_the_gate_is_unsure(gated, tmp_path, capsys):
+    """A cloud of no class (a .npy) and a gate unsure of it: iag-infer says so and names --object; given the class,
+    it ranks the class's affordances instead."""
+    from iag.cli.infer import main
+    from iag.inference import UNSURE_OBJECT
+    from iag.io import read_piad_points
+
+    arguments = bundled_bag_arguments(gated, tmp_path)
+    at = arguments.index("--points") + 1
+    plain = tmp_path / "bag.npy"
+    np.save(plain, read_piad_points(arguments[at]).points)
+    arguments[at] = str(plain)
+    assert main(arguments) == 0
+    lines = capsys.readouterr().out.splitlines()
+    asks = [line for line in lines if line.startswith("the object gate is unsure what the object is (")]
+    head = next(line for line in lines if line.startswith("object head (the cloud alone): "))
+    name, share = head.split(": ", 1)[1].split(",")[0].rsplit(" ", 1)
+    assert float(share) < UNSURE_OBJECT  # untrained: about 1 / 23 each
+    assert len(asks) == 1 and asks[0].startswith(f"the object gate is unsure what the object is ({name} {share} at most)")
+    assert "--object CLASS" in asks[0] and not any(line.startswith("among ") for line in lines)
+    assert main([*arguments, "--object", "Bag"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert not any(line.startswith("the object gate is unsure") for line in lines)
+    assert any(line.startswith("among a Bag's affordances (--object") for line in lines)
+
+
 def test_evaluation_reports_the_object_heads_share(gated):
     """iag-eval's per-sample records name the class the object head reads; top1["object"] counts them right."""
     from iag.data import PiadDataset

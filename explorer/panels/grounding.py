@@ -56,7 +56,8 @@ def prediction_colors(session: ClientSession) -> np.ndarray | None:
 def summary_text(state: ExplorerState) -> str:
     """The sidebar's top line: the network's top-3, the class its object gate reads in the cloud (a model
     with one), and, when the cloud's class is known, that class's affordances ranked among themselves;
-    the server time; what is grounded."""
+    the server time; what is grounded. Where the gate is unsure of the class (``Grounding.object_unsure``) and
+    none is known, it asks the user to name it."""
     image = state.image.name if state.image is not None else "none"
     cloud = state.cloud.name if state.cloud is not None else "none"
     inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
@@ -81,6 +82,9 @@ def summary_text(state: ExplorerState) -> str:
         object_class, ranked = ranking
         among = [f"{name} {100 * p:.0f}%" for name, p in ranked]
         top += f"  \nas {a_class(object_class)}: " + " · ".join([f"**{among[0]}**", *among[1:]])
+    elif grounding.object_unsure:
+        top += ("  \n*unsure what the object is, so is the top-1: name it under Heatmap > Object class to rank "
+                "its affordances*")
     return f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
 
 

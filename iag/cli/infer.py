@@ -165,6 +165,10 @@ def run(args: argparse.Namespace) -> list[str]:
     width = max(len(name) for name, _ in result.top)
     lines.append(f"top {len(result.top)} affordances:")
     lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)
+    if object_class is None and result.object_unsure:
+        name, prob = result.object_classes[0]
+        lines.append(f"the object gate is unsure what the object is ({name} {prob:.3f} at most), so is the top-1: "
+                     "name its class with --object CLASS to rank its affordances among themselves")
     if object_class is not None:
         ranked = result.top_for(object_class)
         given = "--object" if args.object else "the point file"
