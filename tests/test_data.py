@@ -449,6 +449,29 @@ def test_missing_subject_gives_zero_box_and_crop_around_the_object(tmp_path):
     assert len(lefts) > 1 and min(lefts) > 0
 
 
+@needs_samples
+def test_a_photo_stored_sideways_is_read_as_labelme_shows_it(tmp_path):
+    """A JPEG stored turned (EXIF orientation 6, as phones save them) with LabelMe boxes drawn on the upright
+    photo, as LabelMe shows it: the item's boxes fit, its aspect is the upright photo's."""
+    root = tmp_path / "Data"
+    folder = root / "Seen" / "Img" / "Test" / "Bag" / "lift"
+    folder.mkdir(parents=True)
+    image_path, box_path = coloured_sample(folder, "Img_Test_Bag_lift_1")  # upright 320x200, red object, blue subject
+    upright = np.asarray(Image.open(image_path).convert("RGB"))
+    exif = Image.Exif()
+    exif[0x0112] = 6  # the stored pixels turn 90 degrees clockwise for display
+    Image.fromarray(np.ascontiguousarray(np.rot90(upright, 1))).save(image_path, quality=98, exif=exif)
+    with Image.open(image_path) as stored:
+        assert stored.size == (200, 320)
+    cloud = place(root, "Seen", "Point", "Test", "Point_Test_Bag_1.txt", SAMPLES / "Point_Test_Bag_1.txt")
+    write_lists(root, {"Img_Test": [image_path], "Box_Test": [box_path], "Point_Test": [cloud]})
+    item = PiadDataset(root, "Seen", "test")[0]
+    pixels = unnormalise(item["img"])
+    assert np.abs(interior(pixels, item["obj_box"]) - [255, 0, 0]).max(axis=-1).mean() < 20
+    assert np.abs(interior(pixels, item["sub_box"]) - [0, 0, 255]).max(axis=-1).mean() < 20
+    assert float(item["image_aspect"]) == pytest.approx(320 / 200)
+
+
 def test_random_crop_bounds_contain_union_and_reach_borders():
     image = Image.new("RGB", (100, 80))
     boxes = BoxPair(object=(40.5, 30.2, 60.0, 50.7), subject=None, image_size=(100, 80))

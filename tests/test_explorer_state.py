@@ -412,6 +412,21 @@ def test_image_upload_validation():
         read_image_upload(b"\0" * (MAX_UPLOAD_BYTES + 1), "big.png")
 
 
+def test_a_phone_photo_stored_sideways_is_uploaded_upright():
+    """The explorer shows an upload as the user's own viewer does (EXIF orientation applied), so boxes are drawn,
+    and the photo read, upright."""
+    stored = np.zeros((48, 64, 3), dtype=np.uint8)
+    stored[:, :8] = (255, 0, 0)  # a red band down the stored image's left side
+    exif = Image.Exif()
+    exif[0x0112] = 6  # turn 90 degrees clockwise for display: the band comes along the top
+    buffer = io.BytesIO()
+    Image.fromarray(stored).save(buffer, format="JPEG", quality=100, exif=exif)
+    image = read_image_upload(buffer.getvalue(), "phone.jpg")
+    assert image.size == (48, 64)
+    pixels = np.asarray(image.image).astype(int)
+    assert (pixels[:6, :, 0] > 200).all() and (pixels[12:, :, 0] < 60).all()
+
+
 def test_image_upload_pixel_cap():
     # 5000 x 4001 > 20 megapixels; PNG compresses the flat image far below the byte cap.
     buffer = io.BytesIO()

@@ -272,6 +272,41 @@ def test_load_image_formats_from_path_and_bytes(tmp_path, fmt):
         assert np.array_equal(np.asarray(from_path), np.asarray(Image.open(io.BytesIO(data)).convert("RGB")))
 
 
+def oriented_bytes(fmt: str, orientation: int, size=(64, 48)) -> tuple[bytes, np.ndarray]:
+    """An image stored ``size`` with EXIF ``orientation``, and its stored pixels."""
+    pixels = np.random.default_rng(2).integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    buffer = io.BytesIO()
+    Image.fromarray(pixels).save(buffer, format=fmt, exif=exif, **({"quality": 100} if fmt == "JPEG" else {}))
+    return buffer.getvalue(), pixels
+
+
+# EXIF orientation -> how the stored pixels turn for display, written with numpy (rot90 turns anticlockwise).
+UPRIGHT = {
+    1: lambda a: a, 2: lambda a: a[:, ::-1], 3: lambda a: np.rot90(a, 2), 4: lambda a: a[::-1],
+    5: lambda a: np.rot90(a, 1)[::-1], 6: lambda a: np.rot90(a, -1), 7: lambda a: np.rot90(a, -1)[::-1],
+    8: lambda a: np.rot90(a, 1),
+}
+
+
+@pytest.mark.parametrize("orientation", sorted(UPRIGHT))
+def test_images_come_upright_as_their_exif_orientation_says(orientation):
+    """A phone photo stored sideways comes as it is seen (as LabelMe and browsers show it, so boxes drawn on it fit)."""
+    data, stored = oriented_bytes("PNG", orientation)
+    image = load_image((data, "phone.png"))
+    np.testing.assert_array_equal(np.asarray(image), UPRIGHT[orientation](stored))
+    assert image.size == ((48, 64) if orientation >= 5 else (64, 48))
+    jpeg, _ = oriented_bytes("JPEG", orientation)
+    assert load_image((jpeg, "phone.jpg")).size == image.size
+
+
+def test_a_damaged_exif_block_leaves_the_stored_pixels(monkeypatch):
+    data, stored = oriented_bytes("PNG", 6)
+    monkeypatch.setattr(Image.Image, "getexif", lambda self: (_ for _ in ()).throw(SyntaxError("bad EXIF")))
+    np.testing.assert_array_equal(np.asarray(load_image((data, "odd.png"))), stored)
+
+
 def test_not_an_image_and_truncated_images_name_the_file(tmp_path):
     text = tmp_path / "notes.jpg"
     text.write_text("hello, not a picture")

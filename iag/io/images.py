@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 from typing import Union
 
-from PIL import Image, UnidentifiedImageError
+from PIL import Image, ImageOps, UnidentifiedImageError
 
 from iag.errors import FileFormatError
 from iag.io.sources import _read_bytes, _source_name
@@ -35,9 +35,11 @@ def load_image(
             so an oversized image (a decompression bomb) is never decoded.
         name: how messages name the file.
 
-    Formats: JPEG, PNG, WebP, BMP, GIF (first frame), TIFF, PPM, TGA. EXIF
-    orientation is not applied (the published pipeline did not either, and
-    LabelMe boxes refer to the stored pixels).
+    Formats: JPEG, PNG, WebP, BMP, GIF (first frame), TIFF, PPM, TGA. An EXIF
+    orientation is applied, so the image comes upright as photo viewers,
+    browsers and LabelMe show it (a phone photo is often stored sideways),
+    and boxes drawn on it as seen fit; an EXIF block that cannot be read
+    leaves the stored pixels as they are. PIAD's photos carry no orientation.
 
     Raises:
         FileFormatError: not an image, truncated or corrupt, or over a cap.
@@ -63,6 +65,24 @@ def load_image(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
             image.load()
-            return image.convert("RGB")
+            return _upright(image).convert("RGB")
     except (OSError, SyntaxError, ValueError, struct.error, Image.DecompressionBombError) as exc:
         raise FileFormatError(where, f"is truncated or corrupt ({exc})") from None
+
+
+EXIF_ORIENTATION = 0x0112  # the EXIF tag of how the stored pixels are to be turned for display
+_EXIF_ERRORS = (OSError, SyntaxError, ValueError, KeyError, TypeError, struct.error)
+
+
+def _upright(image: Image.Image) -> Image.Image:
+    """``image`` turned as its EXIF orientation says (1, or none: unchanged; unreadable EXIF: unchanged)."""
+    try:
+        orientation = image.getexif().get(EXIF_ORIENTATION, 1)
+    except _EXIF_ERRORS:  # a damaged EXIF block: the pixels are still an image
+        return image
+    if orientation == 1:
+        return image
+    try:
+        return ImageOps.exif_transpose(image)
+    except _EXIF_ERRORS:
+        return image
