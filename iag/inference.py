@@ -51,12 +51,13 @@ from iag.io import (
     resample_cloud,
     spread_to_points,
     spread_weights,
+    tensor_to_pixels,
 )
-from iag.model import IAG, ImageEncoding, PointEncoding
+from iag.model import IAG, ImageEncoding, PointEncoding, photo_crop
 from iag.modules import OBJECT_ROI_PAD_CELLS
 
-__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "FEATURE_GRID",
-           "UNSURE_OBJECT"]
+__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "photo_crop_pixels",
+           "FEATURE_GRID", "UNSURE_OBJECT"]
 
 FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
 # Below this probability for its first class, an object gate is unsure what the object is (Grounding.object_unsure).
@@ -92,6 +93,16 @@ def image_tensor(image: Image.Image) -> Tensor:
     :meth:`Grounder.prepare_tensor`.
     """
     return image_to_tensor(image)
+
+
+def photo_crop_pixels(image: PreparedImage) -> np.ndarray:
+    """``[224, 224, 3]`` uint8: what the photo's class reading (``IAGConfig.photo_object``) sees of ``image``, the
+    square about its object box in the photo's own proportions (:func:`iag.model.photo_crop`), as pixels."""
+    if not isinstance(image, PreparedImage):
+        raise InputError(f"image: expected a PreparedImage from Grounder.prepare_image, got {type(image).__name__}")
+    with torch.inference_mode():
+        crop = photo_crop(image.tensor[None], image.obj_box[None], torch.tensor([image.aspect], dtype=torch.float32))
+    return tensor_to_pixels(crop[0])
 
 
 def object_regions(object_box: Sequence[float], image_size: tuple[int, int]) -> np.ndarray:

@@ -32,9 +32,9 @@ from iag.modules import (
 )
 from iag.ops import NearestNeighbours, three_nn
 
-__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CROP_MARGIN"]
+__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CROP_MARGIN", "photo_crop"]
 
-# The photo's object crop (IAG.classify_photo): a square of this many times the object box's longer side.
+# The photo's object crop (photo_crop, read by IAG.classify_photo): a square of this many times the object box's longer side.
 PHOTO_CROP_MARGIN = 1.1
 
 
@@ -294,30 +294,16 @@ class IAG(nn.Module):
         return torch.logsumexp(torch.log_softmax(object_logits, dim=1)[:, :, None] + torch.log_softmax(within, dim=2), dim=1)
 
     def classify_photo(self, img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None) -> Tensor:
-        """``log p(class | photo)`` ``[B, 23]``: the trunk's ImageNet classifier on the object box.
+        """``log p(class | photo)`` ``[B, 23]``: the trunk's ImageNet classifier on the object box's crop
+        (:func:`photo_crop`; ``image_aspect [B]``, each photo's width / height, keeps its proportions).
 
-        The crop is a square of the photo's own pixels about the box's centre, :data:`PHOTO_CROP_MARGIN`
-        times its longer side (beyond the image: the mean colour), resampled to the image's size.
-        ``image_aspect [B]`` is width / height of the photo that ``img`` was squashed from (None: 1,
-        square photos); the square is the rectangle of ``img`` it maps to, so the object is read in its
-        own proportions. The classifier's 1000 classes are summed into PIAD's 23
+        The classifier's 1000 classes are summed into PIAD's 23
         (:func:`iag.imagenet_classes.photo_class_matrix`); the classes that name no PIAD object are
         spread evenly, so a photo of something else says nothing.
         """
         if not self.config.photo_object:
             raise InputError("photo_object: this model does not read the class from the photo")
-        size = img.shape[-1]
-        aspect = _check_aspect(image_aspect, img)
-        centre = (obj_box[:, :2] + obj_box[:, 2:]) / 2
-        extent = obj_box[:, 2:] - obj_box[:, :2]
-        # The square's side in the squashed image's vertical pixels; its width there is side / aspect.
-        side = torch.maximum(extent[:, 0] * aspect, extent[:, 1]).clamp(min=1.0) * PHOTO_CROP_MARGIN
-        theta = torch.zeros(img.shape[0], 2, 3, dtype=img.dtype, device=img.device)
-        theta[:, 0, 0] = side / aspect / size
-        theta[:, 1, 1] = side / size
-        theta[:, :, 2] = 2 * centre / size - 1
-        grid = F.affine_grid(theta, list(img.shape), align_corners=False)
-        crop = F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        crop = photo_crop(img, obj_box, image_aspect)
         imagenet = torch.softmax(self.img_encoder.imagenet_logits(crop).float(), dim=1)
         return torch.log((imagenet @ self.photo_classes).clamp(min=1e-12)).to(img.dtype)
 
@@ -447,6 +433,29 @@ def _check_image(img: Tensor) -> Tensor:
     if img.shape[2] < 32 or img.shape[3] < 32:
         raise InputError(f"img: expected at least 32x32 pixels ({IMAGE_SIZE}x{IMAGE_SIZE} published), got {list(img.shape)}")
     return img
+
+
+def photo_crop(img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None) -> Tensor:
+    """``[B, 3, S, S]`` what :meth:`IAG.classify_photo` reads of ``img [B, 3, S, S]``: a square of the photo's
+    own pixels about the object box's centre, :data:`PHOTO_CROP_MARGIN` times the box's longer side (beyond
+    the image: zeros, the mean colour of a normalised image), resampled to ``S x S``.
+
+    ``obj_box [B, 4]`` is in ``img``'s pixels; ``image_aspect [B]`` is width / height of the photo that
+    ``img`` was squashed from (None: 1, square photos); the square is the rectangle of ``img`` it maps to,
+    so the object is read in its own proportions.
+    """
+    size = img.shape[-1]
+    aspect = _check_aspect(image_aspect, img)
+    centre = (obj_box[:, :2] + obj_box[:, 2:]) / 2
+    extent = obj_box[:, 2:] - obj_box[:, :2]
+    # The square's side in the squashed image's vertical pixels; its width there is side / aspect.
+    side = torch.maximum(extent[:, 0] * aspect, extent[:, 1]).clamp(min=1.0) * PHOTO_CROP_MARGIN
+    theta = torch.zeros(img.shape[0], 2, 3, dtype=img.dtype, device=img.device)
+    theta[:, 0, 0] = side / aspect / size
+    theta[:, 1, 1] = side / size
+    theta[:, :, 2] = 2 * centre / size - 1
+    grid = F.affine_grid(theta, list(img.shape), align_corners=False)
+    return F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
 def _check_aspect(image_aspect: Tensor | None, img: Tensor) -> Tensor:

@@ -144,6 +144,9 @@ def test_a_tab_open_while_loading_gets_the_heatmap_without_a_reload(page):
         (cloud, _), (photo, _) = grounding.cloud_classes[0], grounding.photo_classes[0]
         wait_for(lambda: "the object reads as" in page_text(page) and f"the cloud alone {cloud}" in page_text(page)
                  and f"the photo {photo}" in page_text(page), what="the object gate's line")
+        # The Heatmap tab shows the crop the photo reading sees.
+        page.get_by_role("tab", name="Heatmap").click()
+        wait_for(lambda: "what the photo's class reading sees" in page_text(page), what="the photo reading's crop")
 
         # A tab opened now gets the GUI at once, never the loading screen.
         other = page.context.new_page()

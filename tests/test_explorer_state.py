@@ -23,7 +23,7 @@ from iag.model import IAG, IAGConfig
 from explorer.catalog import ALL, DatasetCatalog
 from explorer.colors import heat_colors, mask_colors
 from explorer.figures import object_regions, region_of_pixel
-from explorer.panels.grounding import affordance_table, summary_text
+from explorer.panels.grounding import affordance_table, photo_crop_view, summary_text
 from explorer.state import (
     IMAGE_AFFORDANCE,
     MAX_UPLOAD_BYTES,
@@ -243,6 +243,7 @@ def test_summary_says_what_an_object_gate_reads_the_cloud_as(tree):
     assert summary_text(state).startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + f"  \n{reads}  \nas a Chair: ")
     table = affordance_table(state)
     assert "| the cloud reads as | probability |" in table
+    assert photo_crop_view(state) is None  # no photo reading: no crop to show
     assert all(f"| {n} | {100 * q:.1f}% |" in table for n, q in classes)
 
 
@@ -582,6 +583,15 @@ def test_summary_says_what_the_cloud_and_the_photo_read_when_both_name_the_class
     reads = (f"the object reads as {a_class(name)} ({100 * p:.0f}%; the object gate: the cloud alone {cloud} "
              f"{100 * p_cloud:.0f}%, the photo {photo} {100 * p_photo:.0f}%)")
     assert f"  \n{reads}  \nas a Chair: " in summary_text(state)
+    # The Heatmap folder shows the crop the photo reading sees: the current object box's.
+    from iag.inference import photo_crop_pixels
+
+    np.testing.assert_array_equal(photo_crop_view(state), photo_crop_pixels(state.prepared_image()))
+    before = photo_crop_view(state)
+    x1, y1, x2, y2 = state.boxes["object"]
+    state.set_box("object", (x1, y1, (x1 + x2) / 2, (y1 + y2) / 2))
+    state.ground()
+    assert not np.array_equal(photo_crop_view(state), before)
     table = affordance_table(state)
     for title, classes in (("the object reads as", grounding.object_classes), ("the cloud alone", grounding.cloud_classes),
                            ("the photo alone", grounding.photo_classes)):

@@ -342,3 +342,27 @@ def test_training_reads_each_photo_in_its_own_proportions(photo_model):
     torch.testing.assert_close(seen[-1], torch.tensor([0.5, 0.5, 1.5, 1.5]))
     train_step(model, optimizer, {k: v for k, v in batch.items() if k != "image_aspect"})
     assert seen[-1] is None
+
+
+def test_the_crop_the_photo_reading_sees_as_pixels():
+    """photo_crop_pixels: a 100x100 green square in a 400x200 grey photo, boxed exactly: the crop shows it in
+    its own proportions, 100 / 110 of the crop's side, ringed by the grey photo; tensor_to_pixels undoes
+    image_to_tensor."""
+    from iag.inference import photo_crop_pixels
+    from iag.io import image_to_tensor, tensor_to_pixels
+
+    photo = np.full((200, 400, 3), 128, dtype=np.uint8)
+    photo[50:150, 150:250] = (0, 200, 0)
+    image = iag.Grounder.prepare_tensor(image_to_tensor(Image.fromarray(photo)), (400, 200), "150,50,250,150")
+    crop = photo_crop_pixels(image).astype(int)
+    assert crop.shape == (224, 224, 3)
+    green, grey = np.array([0, 200, 0]), np.array([128, 128, 128])
+    inside = crop[24:200, 24:200].reshape(-1, 3)
+    assert np.abs(inside - green).max(axis=1).mean() < 12
+    edge = 224 * 5 / 110  # the grey ring's width
+    for ring in (crop[:int(edge) - 3], crop[-int(edge) + 3:], crop[:, :int(edge) - 3], crop[:, -int(edge) + 3:]):
+        assert np.abs(ring.reshape(-1, 3) - grey).max(axis=1).mean() < 12
+    square = np.random.default_rng(0).integers(0, 256, (224, 224, 3), dtype=np.uint8)
+    assert np.abs(tensor_to_pixels(image_to_tensor(Image.fromarray(square))).astype(int) - square).max() <= 1
+    with pytest.raises(InputError, match="PreparedImage"):
+        photo_crop_pixels(square)

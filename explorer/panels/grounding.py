@@ -5,9 +5,11 @@ with probabilities and, when the cloud's class is known, that class's
 affordances ranked among themselves; the server time of the last grounding,
 what is being grounded). :func:`build_grounding_panel` holds the display: the model (when
 several are loaded), the colour map with its colour bar, the binary mask at
-a threshold, the point size, and the Object class whose affordances are
+a threshold, the point size, the Object class whose affordances are
 ranked among themselves (the cloud file's own when it names one; the user
-may name one for a mesh or change it, which never re-grounds).
+may name one for a mesh or change it, which never re-grounds), and, for a
+model whose photo names the class too, the crop of the object box that its
+ImageNet classifier reads.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import viser
 
 from iag.affordances import a_class
 from iag.constants import OBJECT_AFFORDANCES
+from iag.errors import IagError
+from iag.inference import photo_crop_pixels
 
 from explorer.colors import COLORMAPS, colorbar_image, heat_colors, mask_colors
 from explorer.panels import escape_markdown, user_event
@@ -25,7 +29,7 @@ from explorer.state import ExplorerState, GroundingResult
 
 __all__ = [
     "build_summary_panel", "build_grounding_panel", "prediction_colors", "object_ranking", "summary_text", "affordance_table",
-    "NOT_KNOWN",
+    "photo_crop_view", "NOT_KNOWN",
 ]
 
 NOT_KNOWN = "not known"  # the Object class dropdown's value for a cloud of no known class
@@ -111,6 +115,18 @@ def affordance_table(state: ExplorerState) -> str:
     return text
 
 
+def photo_crop_view(state: ExplorerState) -> np.ndarray | None:
+    """``[224, 224, 3]`` uint8 the crop of the current object box that the photo's class reading sees; None when
+    the last grounding has no photo reading (a model without ``photo_object``) or there is nothing to crop."""
+    result = state.current_result()
+    if result is None or not result.grounding.photo_classes:
+        return None
+    try:
+        return photo_crop_pixels(state.prepared_image())
+    except IagError:
+        return None
+
+
 def build_summary_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     summary = gui.add_markdown("Loading ...")
 
@@ -137,6 +153,9 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             hint="rank this class's affordances among themselves too; a PIAD point file names its own",
         )
         top = gui.add_markdown("")
+        crop = gui.add_image(np.full((112, 112, 3), 240, dtype=np.uint8), visible=False,
+                             label="what the photo's class reading sees: the object box, in the photo's proportions")
+    shown_crop: list = [None, None]  # the image and object box whose crop is shown, so that it is sent once
 
     @model.on_update
     def _(event) -> None:
@@ -178,6 +197,8 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             colorbar.image = colorbar_image(state.colormap, threshold=state.threshold if state.show_mask else None)
         if changes & {"grounding", "cloud", "object_class"}:
             top.content = affordance_table(state)
+        if changes & {"grounding", "image", "boxes"}:
+            _show_photo_crop(state, crop, shown_crop)
         if not changes & {"grounding", "display", "cloud"}:
             return
         prepared = state.prepared
@@ -188,3 +209,20 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if colours is None or colours.shape[0] != points.shape[0]:
             colours = np.full((points.shape[0], 3), 190, dtype=np.uint8)
         view.show_prediction(points, colours, state.point_size)
+
+
+def _show_photo_crop(state: ExplorerState, crop: viser.GuiImageHandle, shown: list) -> None:
+    """Show the photo reading's crop of the current image and object box (sent only when they changed); hide
+    it for a model without a photo reading or before a grounding."""
+    result = state.current_result()
+    if result is None or not result.grounding.photo_classes:
+        crop.visible, shown[:] = False, [None, None]
+        return
+    image, box = state.image, state.boxes["object"]
+    if not (shown[0] is image and shown[1] == box):
+        pixels = photo_crop_view(state)
+        if pixels is None:
+            crop.visible, shown[:] = False, [None, None]
+            return
+        crop.image, shown[:] = pixels, [image, box]
+    crop.visible = True

@@ -37,7 +37,7 @@ Preprocessing (as in the published network's test pipeline):
 - :func:`normalize_cloud`: PIAD normalisation (centre on the mean point,
   divide by the largest distance from it).
 - :func:`image_to_tensor`: resize to 224x224 (bicubic, no crop), ``ToTensor``,
-  ImageNet mean/std.
+  ImageNet mean/std; :func:`tensor_to_pixels` undoes the normalisation.
 - :func:`boxes_to_network`: boxes from image pixels to 224-pixel coordinates.
 - :func:`resample_cloud` / :func:`spread_to_points`: clouds of other than 2048
   points go to the network as 2048 points and the heatmap comes back to every
@@ -59,7 +59,9 @@ from iag.io.clouds import CLOUD_SUFFIXES, MAX_MESH_ELEMENTS, MESH_SUFFIXES, Load
 from iag.io.images import IMAGE_FORMATS, load_image
 from iag.io.ply import point_ply_bytes
 from iag.io.piad_points import DEFAULT_CLOUD_BYTES, PIAD_TOKENS, PiadCloud, read_piad_points
-from iag.io.preprocessing import boxes_to_network, check_cloud, image_to_tensor, normalize_cloud, resample_cloud
+from iag.io.preprocessing import (
+    boxes_to_network, check_cloud, image_to_tensor, normalize_cloud, resample_cloud, tensor_to_pixels,
+)
 from iag.io.sources import Source
 from iag.io.spreading import SPREAD_CHUNK, SpreadWeights, spread_to_points, spread_weights
 
@@ -81,6 +83,7 @@ __all__ = [
     "check_cloud",
     "normalize_cloud",
     "image_to_tensor",
+    "tensor_to_pixels",
     "boxes_to_network",
     "resample_cloud",
     "SpreadWeights",

@@ -79,6 +79,18 @@ def image_to_tensor(image: Image.Image) -> torch.Tensor:
     return (pixels - mean) / std
 
 
+def tensor_to_pixels(tensor: torch.Tensor) -> np.ndarray:
+    """``[H, W, 3]`` uint8 of an ImageNet-normalised ``[3, H, W]`` tensor: :func:`image_to_tensor` undone
+    (but for its resize), rounded and clipped to 0..255."""
+    if not isinstance(tensor, torch.Tensor) or tensor.dim() != 3 or tensor.shape[0] != 3:
+        shape = list(tensor.shape) if isinstance(tensor, torch.Tensor) else type(tensor).__name__
+        raise InputError(f"tensor: expected an image tensor [3, H, W], got {shape}")
+    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(3, 1, 1)
+    pixels = (tensor.detach().float().cpu() * std + mean).mul(255).round().clamp(0, 255)
+    return pixels.to(torch.uint8).permute(1, 2, 0).contiguous().numpy()
+
+
 def boxes_to_network(boxes: BoxPair, image_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
     """Boxes in 224-pixel coordinates: ``(sub [4], obj [4])`` float32.
 
