@@ -62,7 +62,8 @@ def _check_upload_size(content: bytes, name: str) -> None:
 
 
 def read_image_upload(content: bytes, filename: str) -> ImageData:
-    """Check and decode an uploaded image (JPEG, PNG or WebP; at most 20 MB and 20 megapixels).
+    """Check and decode an uploaded image (JPEG, PNG or WebP; at most 20 MB and 20 megapixels; a larger JPEG,
+    such as a phone's 24 or 48 megapixel photo, is decoded at half, a quarter or an eighth of its size).
 
     Raises:
         InputError / FileFormatError: naming the file and what is wrong.
@@ -73,7 +74,8 @@ def read_image_upload(content: bytes, filename: str) -> ImageData:
     if suffix not in UPLOAD_IMAGE_SUFFIXES:
         accepted = ", ".join(UPLOAD_IMAGE_SUFFIXES)
         raise InputError(f"{name}: expected a JPEG, PNG or WebP image ({accepted}), got {suffix or 'no suffix'}")
-    image = load_image((bytes(content), name), max_bytes=MAX_UPLOAD_BYTES, max_pixels=MAX_UPLOAD_PIXELS, name=name)
+    image = load_image((bytes(content), name), max_bytes=MAX_UPLOAD_BYTES, max_pixels=MAX_UPLOAD_PIXELS, name=name,
+                       shrink_jpeg=True)
     return ImageData(name=name, image=image, tensor=image_tensor(image), source="upload")
 
 

@@ -434,6 +434,15 @@ def test_image_upload_pixel_cap():
     Image.new("L", (5000, 4001), 0).save(buffer, format="PNG")
     with pytest.raises(FileFormatError, match="pixels"):
         read_image_upload(buffer.getvalue(), "huge.png")
+    # A phone's 24-megapixel JPEG is taken, decoded at half its size: what the user then draws boxes on.
+    photo = np.zeros((4000, 6000, 3), dtype=np.uint8)
+    photo[:, 3000:] = (0, 0, 255)  # blue on the right half
+    buffer = io.BytesIO()
+    Image.fromarray(photo).save(buffer, format="JPEG", quality=90)
+    image = read_image_upload(buffer.getvalue(), "phone.jpg")
+    assert image.size == (3000, 2000)
+    pixels = np.asarray(image.image).astype(int)
+    assert (pixels[:, :1490, 2] < 40).all() and (pixels[:, 1510:, 2] > 215).all()
 
 
 def test_cloud_upload_validation(context):

@@ -307,6 +307,29 @@ def test_a_damaged_exif_block_leaves_the_stored_pixels(monkeypatch):
     np.testing.assert_array_equal(np.asarray(load_image((data, "odd.png"))), stored)
 
 
+def test_a_jpeg_over_the_pixel_cap_can_be_decoded_smaller():
+    """shrink_jpeg: JPEG's reduced decoding at the least of 1/2, 1/4, 1/8 that fits the cap, the same picture at
+    that size (against a box-filter reduction of the full decode); other formats, or too large even at 1/8, are
+    refused."""
+    y, x = np.mgrid[0:96, 0:160]
+    smooth = np.stack([x * 255 // 159, y * 255 // 95, (x + y) * 255 // 254], axis=-1).astype(np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(smooth).save(buffer, format="JPEG", quality=95)
+    data = buffer.getvalue()
+    with pytest.raises(FileFormatError, match="15,360 pixels, more than the 4,000 accepted"):
+        load_image((data, "photo.jpg"), max_pixels=4_000)
+    for cap, size in ((4_000, (80, 48)), (3_000, (40, 24)), (300, (20, 12))):
+        small = load_image((data, "photo.jpg"), max_pixels=cap, shrink_jpeg=True)
+        assert small.size == size
+        reduced = np.asarray(Image.open(io.BytesIO(data)).convert("RGB").reduce(160 // size[0])).astype(int)
+        assert np.abs(np.asarray(small).astype(int) - reduced).mean() < 4
+    with pytest.raises(FileFormatError, match="more than the 200 accepted"):
+        load_image((data, "photo.jpg"), max_pixels=200, shrink_jpeg=True)  # 1/8 is 240 pixels
+    png, _ = oriented_bytes("PNG", 1, size=(160, 96))
+    with pytest.raises(FileFormatError, match="more than the 4,000 accepted"):
+        load_image((png, "photo.png"), max_pixels=4_000, shrink_jpeg=True)
+
+
 def test_not_an_image_and_truncated_images_name_the_file(tmp_path):
     text = tmp_path / "notes.jpg"
     text.write_text("hello, not a picture")

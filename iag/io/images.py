@@ -25,6 +25,7 @@ def load_image(
     max_bytes: int = 20_000_000,
     max_pixels: int = 20_000_000,
     name: str | None = None,
+    shrink_jpeg: bool = False,
 ) -> Image.Image:
     """Open an image as RGB, refusing oversized files before decoding them.
 
@@ -34,6 +35,11 @@ def load_image(
         max_pixels: largest ``width * height`` accepted; read from the header,
             so an oversized image (a decompression bomb) is never decoded.
         name: how messages name the file.
+        shrink_jpeg: a JPEG of more than ``max_pixels`` is decoded at 1/2, 1/4
+            or 1/8 of its size, the largest that fits (JPEG's own reduced
+            decoding, so it costs no more than ``max_pixels``), instead of
+            being refused: a phone photo of 24 or 48 megapixels. Other formats
+            over the cap are refused all the same.
 
     Formats: JPEG, PNG, WebP, BMP, GIF (first frame), TIFF, PPM, TGA. An EXIF
     orientation is applied, so the image comes upright as photo viewers,
@@ -58,7 +64,13 @@ def load_image(
         raise FileFormatError(where, f"is not an image that can be read (JPEG, PNG, WebP, ...): {exc}") from None
     width, height = image.size
     if width * height > max_pixels:
-        raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
+        reduction = _jpeg_reduction(image, max_pixels) if shrink_jpeg else None
+        if reduction is None:
+            raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
+        image.draft("RGB", (-(-width // reduction), -(-height // reduction)))
+        width, height = image.size
+        if width * height > max_pixels:  # the decoder did not reduce as asked
+            raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
     if width < 1 or height < 1:
         raise FileFormatError(where, f"has no pixels ({width}x{height})")
     try:
@@ -68,6 +80,18 @@ def load_image(
             return _upright(image).convert("RGB")
     except (OSError, SyntaxError, ValueError, struct.error, Image.DecompressionBombError) as exc:
         raise FileFormatError(where, f"is truncated or corrupt ({exc})") from None
+
+
+def _jpeg_reduction(image: Image.Image, max_pixels: int) -> int | None:
+    """The least of JPEG's reduced decodings (2, 4, 8) that brings ``image`` within ``max_pixels``; None for
+    another format or when even 1/8 is too large."""
+    if image.format != "JPEG":
+        return None
+    width, height = image.size
+    for reduction in (2, 4, 8):
+        if -(-width // reduction) * -(-height // reduction) <= max_pixels:
+            return reduction
+    return None
 
 
 EXIF_ORIENTATION = 0x0112  # the EXIF tag of how the stored pixels are to be turned for display
