@@ -63,14 +63,12 @@ def load_image(
     except (OSError, SyntaxError, ValueError) as exc:
         raise FileFormatError(where, f"is not an image that can be read (JPEG, PNG, WebP, ...): {exc}") from None
     width, height = image.size
-    if width * height > max_pixels:
-        reduction = _jpeg_reduction(image, max_pixels) if shrink_jpeg else None
-        if reduction is None:
-            raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
+    reduction = _jpeg_reduction(image, max_pixels) if shrink_jpeg and width * height > max_pixels else None
+    if reduction is not None:
         image.draft("RGB", (-(-width // reduction), -(-height // reduction)))
         width, height = image.size
-        if width * height > max_pixels:  # the decoder did not reduce as asked
-            raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
+    if width * height > max_pixels:  # too large, or a JPEG the decoder did not reduce as asked
+        raise FileFormatError(where, f"is {width}x{height} = {width * height:,} pixels, more than the {max_pixels:,} accepted")
     if width < 1 or height < 1:
         raise FileFormatError(where, f"has no pixels ({width}x{height})")
     try:
