@@ -16,7 +16,8 @@ With an object gate (``IAGConfig.object_gate``), the head's top-1s are read thro
 object logits come with the cloud (so they move with ``g_p`` when it is swapped, not with ``g_i``),
 and ``object_top1`` is the share of test pairs whose class the gate names right. When the photo names
 the class too (``IAGConfig.photo_object``), its reading moves with ``g_i``, and ``cloud_object_top1`` /
-``photo_object_top1`` are each reading's share alone.
+``photo_object_top1`` are each reading's share alone (``photo_object_log_prob``: the photo's mean
+``log p(true class | photo)``).
 
 Prints one JSON object.
 
@@ -151,6 +152,8 @@ def measure(data: str, setting: str, checkpoint: str | None, seed: int = 0) -> d
         "object_gate": test_objects is not None,
         "object_top1": object_top1(test_objects), "photo_object": photo_objects is not None,
         "cloud_object_top1": object_top1(cloud_objects), "photo_object_top1": object_top1(photo_objects),
+        "photo_object_log_prob": (None if photo_objects is None
+                                  else float(photo_objects.gather(1, test_classes[:, None]).double().mean())),
     }
 
 

@@ -32,10 +32,13 @@ from iag.modules import (
 )
 from iag.ops import NearestNeighbours, three_nn
 
-__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CROP_MARGIN", "photo_crop"]
+__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CONTEXT_MARGIN", "PHOTO_CROP_MARGIN", "photo_crop"]
 
 # The photo's object crop (photo_crop, read by IAG.classify_photo): a square of this many times the object box's longer side.
 PHOTO_CROP_MARGIN = 1.1
+# With IAGConfig.photo_views = 4, the looser framing read beside it (each framing also mirrored).
+PHOTO_CONTEXT_MARGIN = 1.5
+PHOTO_VIEWS = (1, 4)
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,10 @@ class IAGConfig:
             (:meth:`IAG.classify_photo`) and the gate takes the product of both readings.
             It needs the trunk and its classifier as ImageNet trained them (a frozen
             trunk; ``iag-train --photo-object`` and ``scripts/make_assets.py --photo-object`` load the classifier).
+        photo_views: how many views of the object box the photo's reading averages: 1, the square of
+            :data:`PHOTO_CROP_MARGIN` times the box's longer side; 4, that square and one of
+            :data:`PHOTO_CONTEXT_MARGIN` times it, each also mirrored left to right (the classifier's
+            ImageNet probabilities are averaged before they are summed into PIAD's classes).
     """
 
     image_backbone: str = "resnet18"
@@ -72,6 +79,7 @@ class IAGConfig:
     heads: int = 4
     object_gate: bool = False
     photo_object: bool = False
+    photo_views: int = 1
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -91,6 +99,8 @@ class IAGConfig:
             raise InputError(f"photo_object: expected true or false, got {self.photo_object!r}")
         if self.photo_object and not self.object_gate:
             raise InputError("photo_object: needs object_gate (the photo's reading joins the object head's)")
+        if isinstance(self.photo_views, bool) or self.photo_views not in PHOTO_VIEWS:
+            raise InputError(f"photo_views: expected one of {PHOTO_VIEWS}, got {self.photo_views!r}")
 
     @property
     def is_published(self) -> bool:
@@ -295,7 +305,8 @@ class IAG(nn.Module):
 
     def classify_photo(self, img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None) -> Tensor:
         """``log p(class | photo)`` ``[B, 23]``: the trunk's ImageNet classifier on the object box's crop
-        (:func:`photo_crop`; ``image_aspect [B]``, each photo's width / height, keeps its proportions).
+        (:func:`photo_crop`; ``image_aspect [B]``, each photo's width / height, keeps its proportions), or the
+        mean of its ImageNet probabilities over four views with ``IAGConfig.photo_views = 4``.
 
         The classifier's 1000 classes are summed into PIAD's 23
         (:func:`iag.imagenet_classes.photo_class_matrix`); the classes that name no PIAD object are
@@ -303,8 +314,14 @@ class IAG(nn.Module):
         """
         if not self.config.photo_object:
             raise InputError("photo_object: this model does not read the class from the photo")
-        crop = photo_crop(img, obj_box, image_aspect)
-        imagenet = torch.softmax(self.img_encoder.imagenet_logits(crop).float(), dim=1)
+        b = img.shape[0]
+        if self.config.photo_views == 1:
+            crops = photo_crop(img, obj_box, image_aspect)
+        else:
+            framings = [photo_crop(img, obj_box, image_aspect, margin) for margin in (PHOTO_CROP_MARGIN, PHOTO_CONTEXT_MARGIN)]
+            crops = torch.cat([*framings, *(crop.flip(-1) for crop in framings)])
+        views = torch.softmax(self.img_encoder.imagenet_logits(crops).float(), dim=1)
+        imagenet = views.reshape(self.config.photo_views, b, -1).mean(0)
         return torch.log((imagenet @ self.photo_classes).clamp(min=1e-12)).to(img.dtype)
 
     # -- point branch -------------------------------------------------------
@@ -435,9 +452,10 @@ def _check_image(img: Tensor) -> Tensor:
     return img
 
 
-def photo_crop(img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None) -> Tensor:
+def photo_crop(img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None,
+               margin: float = PHOTO_CROP_MARGIN) -> Tensor:
     """``[B, 3, S, S]`` what :meth:`IAG.classify_photo` reads of ``img [B, 3, S, S]``: a square of the photo's
-    own pixels about the object box's centre, :data:`PHOTO_CROP_MARGIN` times the box's longer side (beyond
+    own pixels about the object box's centre, ``margin`` times the box's longer side (beyond
     the image: zeros, the mean colour of a normalised image), resampled to ``S x S``.
 
     ``obj_box [B, 4]`` is in ``img``'s pixels; ``image_aspect [B]`` is width / height of the photo that
@@ -449,7 +467,7 @@ def photo_crop(img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None)
     centre = (obj_box[:, :2] + obj_box[:, 2:]) / 2
     extent = obj_box[:, 2:] - obj_box[:, :2]
     # The square's side in the squashed image's vertical pixels; its width there is side / aspect.
-    side = torch.maximum(extent[:, 0] * aspect, extent[:, 1]).clamp(min=1.0) * PHOTO_CROP_MARGIN
+    side = torch.maximum(extent[:, 0] * aspect, extent[:, 1]).clamp(min=1.0) * margin
     theta = torch.zeros(img.shape[0], 2, 3, dtype=img.dtype, device=img.device)
     theta[:, 0, 0] = side / aspect / size
     theta[:, 1, 1] = side / size

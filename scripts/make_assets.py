@@ -114,6 +114,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--photo-object", action="store_true",
                         help="let the photo name the object's class too: load the trunk's ImageNet classifier from the "
                              "installed package and set photo_object (the model needs an object gate and an untouched trunk)")
+    parser.add_argument("--photo-views", type=int, choices=iag.model.PHOTO_VIEWS, default=None,
+                        help="how many views of the object box the photo's reading averages (IAGConfig.photo_views; "
+                             "default: the run's)")
     args = parser.parse_args(argv)
     if not args.model_only and not args.data:
         parser.error("--data is required unless --model-only")
@@ -122,7 +125,7 @@ def main(argv: list[str] | None = None) -> None:
     counts = {}
     if not args.model_only:
         _write_subset(src, out, args, counts)
-    _write_model(run, out, photo_object=args.photo_object)
+    _write_model(run, out, photo_object=args.photo_object, photo_views=args.photo_views)
     print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": str(run)}, indent=2))
 
 
@@ -137,11 +140,15 @@ def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) 
         (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
 
 
-def _write_model(run: Path, out: Path, *, photo_object: bool = False) -> None:
+def _write_model(run: Path, out: Path, *, photo_object: bool = False, photo_views: int | None = None) -> None:
     ckpt = run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
     model = iag.load_model(ckpt)
     if photo_object:
         model = _with_photo_object(model)
+    if photo_views is not None and photo_views != model.config.photo_views:
+        if not model.config.photo_object:
+            raise SystemExit(f"--photo-views: {ckpt} does not read the class from the photo (add --photo-object)")
+        model = _with_config(model, photo_views=photo_views)
     saved = iag.checkpoint.read_checkpoint(ckpt)
     iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
                         metrics=saved.get("metrics", {}), source=str(ckpt))
@@ -155,11 +162,16 @@ def _write_model(run: Path, out: Path, *, photo_object: bool = False) -> None:
 
 def _with_photo_object(model: iag.IAG) -> iag.IAG:
     """``model`` with ``photo_object`` on and its trunk's ImageNet classifier loaded (no other weight changes)."""
-    config = dataclasses.replace(model.config, photo_object=True)
-    photo = iag.IAG(config)
-    photo.load_state_dict(model.state_dict(), strict=True)
+    photo = _with_config(model, photo_object=True)
     load_imagenet_classifier(photo)
     return photo.eval()
+
+
+def _with_config(model: iag.IAG, **changes) -> iag.IAG:
+    """A model of ``model``'s config with ``changes``, holding its weights (every key matched)."""
+    changed = iag.IAG(dataclasses.replace(model.config, **changes))
+    changed.load_state_dict(model.state_dict(), strict=True)
+    return changed.eval()
 
 
 if __name__ == "__main__":
