@@ -101,6 +101,8 @@ class IAGConfig:
             raise InputError("photo_object: needs object_gate (the photo's reading joins the object head's)")
         if isinstance(self.photo_views, bool) or self.photo_views not in PHOTO_VIEWS:
             raise InputError(f"photo_views: expected one of {PHOTO_VIEWS}, got {self.photo_views!r}")
+        if self.photo_views != 1 and not self.photo_object:
+            raise InputError("photo_views: needs photo_object (the views are of the photo's reading)")
 
     @property
     def is_published(self) -> bool:

@@ -107,8 +107,10 @@ def test_four_views_average_two_framings_and_their_mirrors(photo_model):
             _assert_reads_probabilities(reading[row:row + 1], q)
     one = photo_model.classify_photo(img, boxes)
     assert float((one - reading).abs().max()) > 1e-3  # one view reads otherwise: the test can fail
-    with pytest.raises(InputError, match="photo_views"):
+    with pytest.raises(InputError, match="photo_views: expected one of"):
         IAGConfig(photo_object=True, photo_views=2, **LITE)
+    with pytest.raises(InputError, match="photo_views: needs photo_object"):
+        IAGConfig(photo_views=4, **LITE)
     assert IAGConfig.from_dict({k: v for k, v in IAGConfig(**LITE).to_dict().items() if k != "photo_views"}).photo_views == 1
 
 
