@@ -6,6 +6,11 @@ the explorer's and ``iag-infer``'s path (``Grounder.prepare_cloud``: PIAD normal
 for each PointCloud-C corruption at one level (seeded per cloud), as a user's partial scan, noisy capture
 or other sampling would change the cloud. Needs a checkpoint with ``object_gate``. Prints one JSON object.
 
+With ``--fit-temperature`` it also calibrates the object head: the temperature T (logits / T) on a grid from
+0.5 to 8 that minimises the mean negative log-likelihood of the files' classes over all the clouds, the
+clean and the seven corrupted conditions weighing alike (``IAGConfig.object_temperature``; the model's own
+temperature is taken out first, so T is the one to set).
+
     python benchmarks/object_head.py --data data/synth_small_photo16 --checkpoint assets/demo_model.pt
 """
 
@@ -36,7 +41,8 @@ def point_files(data: str, setting: str, splits: tuple[str, ...]) -> list[Path]:
     return sorted(p for split in splits for p in (root / split).glob("*/*.txt"))
 
 
-def measure(data: str, setting: str, checkpoint: str, splits: tuple[str, ...], level: int, seed: int) -> dict:
+def measure(data: str, setting: str, checkpoint: str, splits: tuple[str, ...], level: int, seed: int,
+            fit: bool = False) -> dict:
     model = iag.load_model(checkpoint)
     if model.object_head is None:
         raise SystemExit(f"{checkpoint}: this model has no object gate (IAGConfig.object_gate)")
@@ -48,6 +54,7 @@ def measure(data: str, setting: str, checkpoint: str, splits: tuple[str, ...], l
     conditions = ["clean", *POINTCLOUD_C]
     right = {name: [] for name in conditions}
     per_class = {name: {} for name in conditions}
+    logits = {name: [] for name in conditions}
     with torch.inference_mode():
         for k, cloud in enumerate(tqdm(clouds, desc="clouds", leave=False)):
             points, _, _ = normalize_cloud(cloud.points)
@@ -56,17 +63,39 @@ def measure(data: str, setting: str, checkpoint: str, splits: tuple[str, ...], l
                     xyz = points
                 else:
                     xyz, _ = corrupt(points, name, level, corruption_rng(seed, k))
-                named = OBJECTS[int(grounder.prepare_cloud(np.asarray(xyz, dtype=np.float32)).encoding.object_logits.argmax())]
+                read = grounder.prepare_cloud(np.asarray(xyz, dtype=np.float32)).encoding.object_logits[0]
+                logits[name].append(read * model.config.object_temperature)
+                named = OBJECTS[int(read.argmax())]
                 hit = named == cloud.object_class
                 right[name].append(hit)
                 per_class[name].setdefault(cloud.object_class, []).append(hit)
     shares = {name: float(np.mean(hits)) for name, hits in right.items()}
     corrupted = [shares[name] for name in POINTCLOUD_C]
-    return {
+    result = {
         "data": data, "setting": setting, "splits": list(splits), "checkpoint": checkpoint, "clouds": len(clouds),
         "level": level, "seed": seed, "object_top1": shares, "corrupted_mean": float(np.mean(corrupted)),
         "worst_class": {name: min(((float(np.mean(h)), c) for c, h in classes.items()))[::-1] for name, classes in per_class.items()},
     }
+    if fit:
+        classes = torch.tensor([OBJECTS.index(cloud.object_class) for cloud in clouds])
+        result["temperature"] = fit_temperature({name: torch.stack(rows) for name, rows in logits.items()}, classes)
+    return result
+
+
+TEMPERATURES = np.exp(np.linspace(np.log(0.5), np.log(8.0), 81))
+
+
+def pooled_nll(logits: dict[str, torch.Tensor], classes: torch.Tensor, t: float) -> float:
+    """The mean over conditions of the mean ``-log softmax(logits / t)[class]`` (each condition ``[K, 23]``)."""
+    return float(np.mean([torch.nn.functional.cross_entropy(rows.double() / t, classes).item() for rows in logits.values()]))
+
+
+def fit_temperature(logits: dict[str, torch.Tensor], classes: torch.Tensor) -> dict:
+    """The grid temperature of least pooled NLL, with the NLL at it and at 1 (the head as trained)."""
+    nll = [pooled_nll(logits, classes, float(t)) for t in TEMPERATURES]
+    best = int(np.argmin(nll))
+    return {"fitted": round(float(TEMPERATURES[best]), 4), "nll_fitted": nll[best], "nll_at_1": pooled_nll(logits, classes, 1.0),
+            "grid": [round(float(TEMPERATURES[0]), 4), round(float(TEMPERATURES[-1]), 4), len(TEMPERATURES)]}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -77,8 +106,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--splits", nargs="+", default=["Train", "Test"], choices=("Train", "Test"))
     parser.add_argument("--level", type=int, default=2, choices=range(5), help="PointCloud-C level, 0-4 (default: 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the corruptions")
+    parser.add_argument("--fit-temperature", action="store_true",
+                        help="also fit the object head's temperature (least NLL over the clean and corrupted clouds)")
     args = parser.parse_args(argv)
-    print(json.dumps(measure(args.data, args.setting, args.checkpoint, tuple(args.splits), args.level, args.seed), indent=2))
+    print(json.dumps(measure(args.data, args.setting, args.checkpoint, tuple(args.splits), args.level, args.seed,
+                             args.fit_temperature), indent=2))
 
 
 if __name__ == "__main__":

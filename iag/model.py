@@ -68,6 +68,9 @@ class IAGConfig:
             :data:`PHOTO_CROP_MARGIN` times the box's longer side; 4, that square and one of
             :data:`PHOTO_CONTEXT_MARGIN` times it, each also mirrored left to right (the classifier's
             ImageNet probabilities are averaged before they are summed into PIAD's classes).
+        object_temperature: with the object gate, the object head's logits are divided by this before
+            anything reads them (1: as trained; above 1, a less sure reading of the cloud, as
+            calibration on unfamiliar clouds may ask; ``benchmarks/object_head.py --fit-temperature``).
     """
 
     image_backbone: str = "resnet18"
@@ -80,6 +83,7 @@ class IAGConfig:
     object_gate: bool = False
     photo_object: bool = False
     photo_views: int = 1
+    object_temperature: float = 1.0
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -103,6 +107,11 @@ class IAGConfig:
             raise InputError(f"photo_views: expected one of {PHOTO_VIEWS}, got {self.photo_views!r}")
         if self.photo_views != 1 and not self.photo_object:
             raise InputError("photo_views: needs photo_object (the views are of the photo's reading)")
+        t = self.object_temperature
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.05 <= t <= 100:
+            raise InputError(f"object_temperature: expected a number in [0.05, 100], got {t!r}")
+        if t != 1 and not self.object_gate:
+            raise InputError("object_temperature: needs object_gate (it divides the object head's logits)")
 
     @property
     def is_published(self) -> bool:
@@ -289,10 +298,13 @@ class IAG(nn.Module):
     # -- object gate ----------------------------------------------------------
 
     def classify_cloud(self, f_p: Tensor) -> Tensor:
-        """The object head's logits ``[B, 23]`` from the sa3 features ``[B, C_p, 64]`` (mean and max pooled)."""
+        """The object head's logits ``[B, 23]`` from the sa3 features ``[B, C_p, 64]`` (mean and max pooled),
+        divided by ``IAGConfig.object_temperature``."""
         if self.object_head is None:
             raise InputError("object_gate: this model has no object head")
-        return self.object_head(torch.cat([f_p.mean(dim=2), f_p.amax(dim=2)], dim=1))
+        logits = self.object_head(torch.cat([f_p.mean(dim=2), f_p.amax(dim=2)], dim=1))
+        t = self.config.object_temperature
+        return logits if t == 1 else logits / t
 
     def gate(self, logits: Tensor, object_logits: Tensor) -> Tensor:
         """Affordance log-probabilities ``[B, 17]``: ``log sum_c p(c | cloud) softmax_{A(c)}(logits)``.
