@@ -273,3 +273,47 @@ def test_one_image_on_many_clouds_gates_each_by_its_own_cloud(gated):
         np.testing.assert_allclose(a.head_probabilities, b.head_probabilities, rtol=1e-5, atol=1e-6)
     assert len({tuple(n for n, _ in r.object_classes) for r in together}) > 1 or not np.allclose(
         together[0].probabilities, together[1].probabilities)
+
+
+def test_an_object_temperature_divides_the_object_heads_logits(gated, tmp_path):
+    """The same weights at T = 2: the object logits are half, and the gate reads them so (against the gate by
+    hand); the heatmap is untouched; the temperature survives a checkpoint; bad values are refused."""
+    warm = IAG(IAGConfig(object_gate=True, object_temperature=2.0, **LIGHT))
+    warm.load_state_dict(gated.state_dict())
+    warm.eval()
+    img, points, box = inputs(seed=3)
+    with torch.no_grad():
+        cold_out, warm_out = gated(img, points, box, box), warm(img, points, box, box)
+    torch.testing.assert_close(warm_out.object_logits, cold_out.object_logits / 2)
+    torch.testing.assert_close(warm_out.heatmap, cold_out.heatmap)
+    for row in range(2):
+        expected = gate_by_hand(warm_out.head_logits[row].double().numpy(), cold_out.object_logits[row].double().numpy() / 2)
+        np.testing.assert_allclose(warm_out.logits[row].exp().double().numpy(), expected, rtol=1e-4, atol=1e-6)
+    assert float((warm_out.logits - cold_out.logits).abs().max()) > 1e-4  # the temperature changes the answer
+    save_checkpoint(tmp_path / "warm.pt", warm)
+    assert load_model(tmp_path / "warm.pt").config.object_temperature == 2.0
+    for bad in (0.0, -1.0, float("nan"), "2", True):
+        with pytest.raises(InputError, match="object_temperature: expected"):
+            IAGConfig(object_gate=True, object_temperature=bad, **LIGHT)
+    with pytest.raises(InputError, match="object_temperature: needs object_gate"):
+        IAGConfig(object_temperature=2.0, **LIGHT)
+
+
+def test_the_fitted_temperature_is_the_least_nll_on_its_grid():
+    """benchmarks/object_head.py's fit, on logits whose right temperature is known: classes drawn from
+    softmax(z) and logits 3 z, so T = 3 gives back the classes' own distribution; with a second condition whose
+    logits are 1.5 z, the pooled fit lies between, at the grid's least pooled NLL."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from object_head import TEMPERATURES, fit_temperature, pooled_nll
+
+    g = torch.Generator().manual_seed(0)
+    z = 2 * torch.randn(3000, 23, generator=g, dtype=torch.float64)
+    classes = torch.multinomial(torch.softmax(z, dim=1), 1, generator=g)[:, 0]
+    alone = fit_temperature({"clean": 3 * z}, classes)
+    assert abs(alone["fitted"] - 3.0) / 3.0 < 0.1 and alone["nll_fitted"] < alone["nll_at_1"]
+    both = {"clean": 3 * z, "scale": 1.5 * z}
+    pooled = fit_temperature(both, classes)
+    assert 1.5 < pooled["fitted"] < 3.0
+    assert pooled["nll_fitted"] == min(pooled_nll(both, classes, float(t)) for t in TEMPERATURES)

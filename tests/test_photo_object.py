@@ -402,7 +402,7 @@ def test_the_crop_the_photo_reading_sees_as_pixels():
         photo_crop_pixels(square)
 
 
-def test_make_assets_sets_the_photo_views_and_keeps_every_weight(photo_model, tmp_path):
+def test_make_assets_sets_the_photo_views_or_the_temperature_and_keeps_every_weight(photo_model, tmp_path):
     import importlib.util
     import json
     from pathlib import Path
@@ -419,7 +419,12 @@ def test_make_assets_sets_the_photo_views_and_keeps_every_weight(photo_model, tm
     assert written.config.photo_views == 4 and photo_model.config.photo_views == 1
     for name, tensor in photo_model.state_dict().items():
         assert torch.equal(written.state_dict()[name], tensor), name
-    plain = IAG(IAGConfig(**LITE))
+    make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out3"), "--object-temperature", "0.5"])
+    cooled = load_model(tmp_path / "out3" / "demo_model.pt")
+    assert cooled.config.object_temperature == 0.5 and cooled.config.photo_views == 1
+    plain = IAG(IAGConfig(**{**LITE, "object_gate": False}))
     save_checkpoint(run / "best.pt", plain)
     with pytest.raises(SystemExit, match="does not read the class from the photo"):
         make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out2"), "--photo-views", "4"])
+    with pytest.raises(SystemExit, match="object_temperature: needs object_gate"):
+        make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out2"), "--object-temperature", "2"])
