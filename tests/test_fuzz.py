@@ -1101,7 +1101,9 @@ def wrong_checkpoints(draw, state: dict):
     elif kind == "config value":
         field = draw(st.sampled_from(sorted(config)))
         config[field] = draw(json_scalars | st.sampled_from([0, -1, 10**12, 1e9, 3, "resnet50"]))
-        loads = config == TINY.to_dict()
+        # Only the very same config must load: True == 1 and 1 == 1.0 in Python, but a flag given as a number,
+        # or a count or temperature given as true, may be refused.
+        loads = config == TINY.to_dict() and type(config[field]) is type(TINY.to_dict()[field])
     elif kind == "config field":
         config[draw(st.text(min_size=1, max_size=8).filter(lambda k: k not in config))] = 1
     elif kind == "model value":
