@@ -418,17 +418,12 @@ class ImageEncoder(nn.Module):
         """``[B, 1000]`` the trunk's own ImageNet classifier on ``img`` (average-pooled last map), without
         gradients or MixStyle; the folded trunk where nothing trains (as :meth:`forward`)."""
         with torch.no_grad():
-            if self._folded is not None and (self.trunk_frozen or not self.training):
-                x = self._folded(img)
-            else:
-                x = img
-                for stage in self._stages:
-                    x = stage(x)
+            x = self._trunk(img, mix=False)
             return getattr(self.model, TRUNK_CLASSIFIERS[self.backbone])(x.mean(dim=(2, 3)))
 
-    def _trunk(self, img: Tensor) -> Tensor:
-        # In training with MixStyle, the stages after which it mixes feature statistics (MIX_STYLE_AFTER).
-        mix_after = MIX_STYLE_AFTER[self.backbone] if self.mix_style is not None and self.training else ()
+    def _trunk(self, img: Tensor, mix: bool = True) -> Tensor:
+        # In training with MixStyle (unless mix is off), the stages after which it mixes feature statistics (MIX_STYLE_AFTER).
+        mix_after = MIX_STYLE_AFTER[self.backbone] if mix and self.mix_style is not None and self.training else ()
         if not mix_after and self._folded is not None and (self.trunk_frozen or not (self.training or torch.is_grad_enabled())):
             # Nothing to train and no gradient wanted: BatchNorms folded into their convolutions.
             with torch.no_grad():
