@@ -57,13 +57,17 @@ from iag.model import IAG, ImageEncoding, PointEncoding, photo_crop
 from iag.modules import OBJECT_ROI_PAD_CELLS
 
 __all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "photo_crop_pixels",
-           "FEATURE_GRID", "UNSURE_OBJECT"]
+           "FEATURE_GRID", "UNSURE_OBJECT", "GREY"]
 
 FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
 # Below this probability for its first class, an object gate is unsure what the object is (Grounding.object_unsure).
 UNSURE_OBJECT = 0.5
 
 log = logging.getLogger(__name__)
+
+
+GREY = (128, 128, 128)
+"""The flat grey that :meth:`Grounder.without_photo` puts in place of a photo."""
 
 
 class PreparedImage(NamedTuple):
@@ -241,6 +245,8 @@ class Grounder:
         self._features = _TensorCache(feature_cache)
         # With photo_object: the photo's class reading of the last few (image tensor, object box, photo's aspect).
         self._photos = _TensorCache(4 * max(0, int(feature_cache)))
+        # One grey tensor for every image the photo is hidden from, so its trunk features are cached once.
+        self._grey = image_to_tensor(Image.new("RGB", (IMAGE_SIZE, IMAGE_SIZE), GREY))
 
     # -- preparation ---------------------------------------------------------
 
@@ -300,6 +306,16 @@ class Grounder:
         with torch.inference_mode():
             encoding = self.model.encode_points(tensor)
         return PreparedCloud(raw, index, centre, scale, tensor, encoding, spread)
+
+    def without_photo(self, image: PreparedImage) -> PreparedImage:
+        """``image``'s boxes (and size) on a flat grey picture (:data:`GREY`).
+
+        Grounding it shows what the cloud and the boxes give alone: beside the
+        photo's own grounding, whether the photo decided.
+        """
+        if not isinstance(image, PreparedImage):
+            raise InputError(f"image: expected a PreparedImage, got {type(image).__name__}")
+        return image._replace(tensor=self._grey)
 
     # -- grounding -----------------------------------------------------------
 

@@ -144,3 +144,23 @@ def test_the_feature_cache_is_bounded_and_keyed_by_the_tensor_object():
         assert calls.calls == 5  # equal values, another tensor: not the same image to the cache
     finally:
         calls.close()
+
+
+def test_without_photo_grounds_the_same_boxes_on_flat_grey(grounder, picture):
+    boxes = BoxPair(object=(40.0, 30.0, 200.0, 250.0), subject=(10.0, 5.0, 390.0, 290.0))
+    photo = grounder.prepare_image(picture, boxes)
+    hidden = grounder.without_photo(photo)
+    # The boxes, their network coordinates and the size are the photo's; the pixels are one grey.
+    assert hidden.boxes == photo.boxes and hidden.image_size == photo.image_size
+    torch.testing.assert_close(hidden.sub_box, photo.sub_box, rtol=0, atol=0)
+    torch.testing.assert_close(hidden.obj_box, photo.obj_box, rtol=0, atol=0)
+    grey = Image.new("RGB", picture.size, (128, 128, 128))
+    by_hand = grounder.prepare_image(grey, boxes)
+    torch.testing.assert_close(hidden.tensor, by_hand.tensor, rtol=0, atol=1e-6)
+    cloud = grounder.prepare_cloud(np.random.default_rng(2).normal(size=(2048, 3)).astype(np.float32))
+    np.testing.assert_allclose(grounder.ground(hidden, cloud).heatmap, grounder.ground(by_hand, cloud).heatmap,
+                               rtol=0, atol=1e-5)
+    # Every hidden photo shares one grey tensor, so its trunk features are computed once.
+    assert grounder.without_photo(by_hand).tensor is hidden.tensor
+    with pytest.raises(InputError, match="PreparedImage"):
+        grounder.without_photo(picture)
