@@ -209,6 +209,38 @@ def test_cli_end_to_end_on_the_bag_sample(tmp_path, capsys):
     assert not list(tmp_path.glob(".*tmp"))  # atomic writes leave no temporary files
 
 
+def test_cli_prints_the_top_with_the_photo_and_hidden(tmp_path, capsys, grounder):
+    """One line: the top 3 with the photo and with a flat grey image of its size under the same boxes, grounded by hand."""
+    from PIL import Image
+
+    out = tmp_path / "bag.npz"
+    torch.manual_seed(0)  # the fixture's fresh weights, so the network is the one grounded by hand below
+    code = main(["--random-weights", "--image", str(BAG_IMAGE), "--boxes", str(BAG_BOXES), "--points", str(BAG_POINTS),
+                 "--out", str(out)])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    line = next(line for line in printed.out.splitlines() if line.startswith("with the photo: "))
+    shown, hidden = line.removeprefix("with the photo: ").split(" | photo hidden (grey, same boxes): ")
+    hidden, verdict = hidden.rsplit(" (", 1)
+
+    def parsed(text):
+        return [(name, float(p)) for name, p in (item.split() for item in text.split(", "))]
+
+    probs = torch.softmax(torch.from_numpy(np.load(out)["logits"]), 0).numpy()
+    top = np.argsort(-probs)[:3]
+    assert [n for n, _ in parsed(shown)] == [AFFORDANCES[k] for k in top]
+    assert [p for _, p in parsed(shown)] == pytest.approx(probs[top].tolist(), abs=6e-4)
+    # Hidden: a grey picture of the photo's size (128, 128, 128), its boxes, through the same weights.
+    image = load_image(BAG_IMAGE)
+    grey = Image.new("RGB", image.size, (128, 128, 128))
+    boxes = read_labelme_boxes(BAG_BOXES)
+    by_hand = grounder.ground(grounder.prepare_image(grey, boxes), grounder.prepare_cloud(read_piad_points(BAG_POINTS).points))
+    assert [n for n, _ in parsed(hidden)] == [n for n, _ in by_hand.top]
+    assert [p for _, p in parsed(hidden)] == pytest.approx([p for _, p in by_hand.top], abs=6e-4)
+    same = by_hand.top[0][0] == AFFORDANCES[top[0]]
+    assert verdict == ("the same top-1 without the photo)" if same else "the photo changed the top-1)")
+
+
 def test_cli_mesh_and_box_string(tmp_path, capsys):
     mesh = tmp_path / "box.obj"
     trimesh.creation.box(extents=(1.0, 2.0, 0.5)).export(mesh)

@@ -14,7 +14,9 @@ y-up first, ``(x, y, z) -> (x, z, -y)``. Each ``--out`` is a ``.npz``
 of the points coloured from grey (190, 190, 190) at heatmap 0 to red
 (255, 0, 0) at 1, with the heatmap as a vertex property. The network's top-3
 affordances are printed (with an object gate, after the classes the object
-head reads in the cloud) and, when the object's class is known (``--object``,
+head reads in the cloud), then one line beside them with the photo hidden (a
+flat grey image of its size, the same boxes), so a user sees whether the photo
+decided, and, when the object's class is known (``--object``,
 or the class a PIAD point file names), that class's affordances ranked among
 themselves. Bad input prints ``error: ...`` and exits 2.
 """
@@ -135,7 +137,10 @@ def run(args: argparse.Namespace) -> list[str]:
     model = iag.load_model(None if args.random_weights else args.checkpoint, device=args.device)
     grounder = Grounder(model, args.device, top_k=args.top_k)
     prepared_image = grounder.prepare_image(image, boxes, name=f"--boxes {args.boxes}")
-    result = grounder.ground(prepared_image, grounder.prepare_cloud(points))
+    cloud = grounder.prepare_cloud(points)
+    result = grounder.ground(prepared_image, cloud)
+    # The same boxes on a flat grey picture: what the cloud and the boxes give alone.
+    hidden = grounder.ground(grounder.without_photo(prepared_image), cloud)
 
     lines = []
     for out in args.out:
@@ -165,6 +170,8 @@ def run(args: argparse.Namespace) -> list[str]:
     width = max(len(name) for name, _ in result.top)
     lines.append(f"top {len(result.top)} affordances:")
     lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)
+    verdict = "the photo changed the top-1" if hidden.top[0][0] != result.top[0][0] else "the same top-1 without the photo"
+    lines.append(f"with the photo: {listed(result.top)} | photo hidden (grey, same boxes): {listed(hidden.top)} ({verdict})")
     if object_class is None and result.object_unsure:
         name, prob = result.object_classes[0]
         lines.append(f"the object gate is unsure what the object is ({name} {prob:.3f} at most), so is the top-1: "
