@@ -211,10 +211,9 @@ def score(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         by_photo[record["photo"]][record["condition"]].append(record)
     per_photo = []
     for name in sorted(by_photo):
-        entry: dict[str, Any] = {}
+        first = next(iter(by_photo[name].values()))[0]
+        entry: dict[str, Any] = {"photo": name, "object": first["object"], "affordance": first["affordance"]}
         for condition, pairs in sorted(by_photo[name].items()):
-            first = pairs[0]
-            entry.update(photo=name, object=first["object"], affordance=first["affordance"])
             aucs = [p["AUC"] for p in pairs if np.isfinite(p["AUC"])]
             votes = Counter(p["top1"] for p in pairs)
             entry[condition] = {
@@ -222,7 +221,7 @@ def score(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
                 "majority": majority([bool(p["top1_right"]) for p in pairs]),
                 "auc": float(np.mean(aucs)) if aucs else float("nan"),
                 # The most frequent top-1 over the clouds (the first met on a tie), for the table.
-                "top1": max(votes, key=lambda a: (votes[a], -[p["top1"] for p in pairs].index(a))),
+                "top1": votes.most_common(1)[0][0],
             }
         per_photo.append(entry)
 

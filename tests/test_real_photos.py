@@ -32,6 +32,7 @@ SYNTHPIAD = REPO / "assets" / "synthpiad"
 BUNDLED = REPO / "assets" / "demo_model.pt"
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"the shared PIAD samples are absent ({SAMPLES})")
 needs_real_dev = pytest.mark.skipif(not REAL_DEV.is_dir(), reason=f"the shared real validation photos are absent ({REAL_DEV})")
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _record(photo, object_class, affordance, condition, top1, auc=90.0):
@@ -183,6 +184,7 @@ def test_pairs_and_grey_control_against_the_grounder_by_hand(tmp_path, small_gro
     assert len(result["pairs"]) == 3 * 2 * 2 and result["summary"]["group_classes"] == ["Knife"]
     # Each record by hand: the photo (or a flat grey image of its size with its boxes) on the cloud.
     g = small_grounder
+    clouds = {}
     for record in result["pairs"]:
         path = photos / record["photo"]
         image = load_image(path)
@@ -190,9 +192,12 @@ def test_pairs_and_grey_control_against_the_grounder_by_hand(tmp_path, small_gro
         if record["condition"] == "grey":
             grey = Image.new("RGB", image.size, (128, 128, 128))
             prepared = g.prepare_tensor(image_to_tensor(grey), image.size, prepared.boxes)
-        loaded = read_cloud_with_labels(SYNTHPIAD / record["cloud"].split("/")[0] / "Point" / "Test" / record["object"]
-                                        / record["cloud"].split("/")[1])
-        grounding = g.ground(prepared, g.prepare_cloud(loaded.points))
+        setting, name = record["cloud"].split("/")
+        if name not in clouds:
+            loaded = read_cloud_with_labels(SYNTHPIAD / setting / "Point" / "Test" / record["object"] / name)
+            clouds[name] = (loaded, g.prepare_cloud(loaded.points))
+        loaded, cloud = clouds[name]
+        grounding = g.ground(prepared, cloud)
         truth = loaded.labels[:, AFFORDANCE_INDEX[record["affordance"]]]
         auc = per_sample_metrics(grounding.heatmap[None], truth[None])["AUC"][0]
         assert record["top1"] == AFFORDANCES[int(np.argmax(grounding.probabilities))]
