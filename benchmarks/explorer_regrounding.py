@@ -33,7 +33,7 @@ from iag.errors import IagError  # noqa: E402
 from iag.inference import Grounder  # noqa: E402
 from iag.model import IAG, IAGConfig  # noqa: E402
 
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads  # noqa: E402
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads  # noqa: E402
 from explorer.catalog import DatasetCatalog  # noqa: E402
 from explorer.state import ExplorerContext, ExplorerState  # noqa: E402
 

@@ -43,7 +43,8 @@ from iag.metrics import METRIC_NAMES  # noqa: E402
 from iag.results import ResultsCache, evaluate_split, read_eval_results, results_key  # noqa: E402
 
 from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, open_context  # noqa: E402
+from explorer.app import open_context  # noqa: E402
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA  # noqa: E402
 from explorer.headless import headless_session  # noqa: E402
 from explorer.panels.results import results_panel  # noqa: E402
 

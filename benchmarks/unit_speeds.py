@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from iag.metrics import piad_metrics  # noqa: E402
 
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, open_context  # noqa: E402
+from explorer.app import open_context  # noqa: E402
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA  # noqa: E402
 from explorer.state import ExplorerState  # noqa: E402
 from explorer.studies import ManyClouds, run_study  # noqa: E402
 

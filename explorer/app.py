@@ -54,18 +54,6 @@ from iag.errors import IagError, InputError
 from iag.inference import Grounder
 
 from explorer.catalog import DatasetCatalog
-from explorer.launch import (  # noqa: F401 (the command lives in explorer.launch, which starts without torch)
-    ASSETS,
-    DEFAULT_CHECKPOINT,
-    DEFAULT_DATA,
-    build_parser,
-    default_threads,
-    is_loopback,
-    main,
-    open_server,
-    serve,
-    server_url,
-)
 from explorer.loading import LoadingScreen
 from explorer.panels.boxes import build_boxes_panel
 from explorer.panels.compare import build_compare_panel
@@ -82,11 +70,12 @@ from explorer.panels.share import build_share_panel
 from explorer.panels.similarity import build_similarity_panel
 from explorer.panels.studies import build_studies_panel
 from explorer.panels.uploads import build_uploads_panel
+from explorer.server import open_server, server_url
 from explorer.session import ClientSession
 from explorer.state import MAX_UPLOAD_BYTES, CloudData, ExplorerContext, ImageData, safe_name
 from explorer.upload_guard import UploadGuard
 
-__all__ = ["ExplorerApp", "TABS", "open_context", "create_app", "serve", "main", "DEFAULT_DATA", "DEFAULT_CHECKPOINT"]
+__all__ = ["ExplorerApp", "TABS", "open_context", "create_app", "encode_first_sample", "first_sample", "build_client_gui"]
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +103,7 @@ class ExplorerApp:
         context: models and dataset, shared by every client.
         host / port: where to listen; viser moves to the next free port when
             ``port`` is taken (``port=0`` lets the system choose), see :attr:`port`.
-        server: serve on this running server (from :func:`~explorer.launch.open_server`)
+        server: serve on this running server (from :func:`~explorer.server.open_server`)
             instead of starting one; tabs already open get their GUI now.
         loading: the loading screen those tabs show, removed from each once its GUI is built.
     """
@@ -250,7 +239,7 @@ def open_context(
     )  # the Results tab's files and cache
     if warm_up:
         say("warming up the network on the first sample", 0.1 + 0.85 * (steps - 1) / steps)
-        image, cloud = _first_sample(context)
+        image, cloud = first_sample(context)
         context.warm_up(image, cloud)
     return context
 
@@ -262,13 +251,13 @@ def encode_first_sample(context: ExplorerContext) -> None:
     is waiting for the models, :meth:`ExplorerContext.warm_up`'s extra
     groundings would only delay its first heatmap (its first pass is the warm-up).
     """
-    _, cloud = _first_sample(context)
+    _, cloud = first_sample(context)
     if cloud is not None:
         for name in context.model_names:
             context.prepared_cloud(cloud, name)
 
 
-def _first_sample(context: ExplorerContext) -> tuple[ImageData | None, CloudData | None]:
+def first_sample(context: ExplorerContext) -> tuple[ImageData | None, CloudData | None]:
     """The sample every new tab starts on, read now, so that warming up also encodes its cloud."""
     catalog = context.catalog
     if catalog is None:

@@ -16,11 +16,7 @@ This module imports nothing heavy at the top: torch arrives in
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
-import ipaddress
 import logging
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -32,63 +28,17 @@ import viser
 from iag.constants import SETTINGS
 from iag.errors import CheckpointError, DatasetError, IagError, InputError
 
-from explorer import viser_icons
 from explorer.loading import LoadingScreen
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads, is_loopback, open_server, server_url
 
 if TYPE_CHECKING:
     from explorer.app import ExplorerApp
 
-__all__ = [
-    "main", "serve", "build_parser", "open_server", "server_url", "load_app", "check_paths",
-    "is_loopback", "default_threads", "DEFAULT_DATA", "DEFAULT_CHECKPOINT",
-]
+__all__ = ["main", "serve", "build_parser", "load_app", "check_paths"]
 
 log = logging.getLogger(__name__)
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
-DEFAULT_DATA = ASSETS / "synthpiad"
-DEFAULT_CHECKPOINT = ASSETS / "demo_model.pt"
 ERROR_SHOWN_S = 1.0  # how long open tabs get to receive a loading error before the server stops
-
-
-def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
-    """Start viser, themed and with the explorer's camera; ``port`` moves on when taken (see ``get_port()``)."""
-    viser_icons.install()
-    with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner; the command prints the URL itself
-        server = viser.ViserServer(host=host, port=port, label="iag-explore", verbose=False)
-    server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(200, 40, 30))
-    server.gui.main_panel.dock_right()  # the scene keeps the rest of the window to itself
-    server.scene.set_up_direction("+y")
-    # The image, the prediction and the comparison side by side, facing the camera.
-    server.initial_camera.up = (0.0, 1.0, 0.0)
-    server.initial_camera.position = (0.0, 0.3, 5.6)
-    server.initial_camera.look_at = (0.0, 0.0, 0.0)
-    return server
-
-
-def server_url(server: viser.ViserServer) -> str:
-    """The address to open in a browser (loopback for a server listening on every address)."""
-    host = server.get_host()
-    shown = "127.0.0.1" if host in ("", "0.0.0.0") else ("[::1]" if host == "::" else host)
-    if ":" in shown and not shown.startswith("["):
-        shown = f"[{shown}]"
-    return f"http://{shown}:{server.get_port()}"
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def default_threads() -> int:
-    """CPU threads for the network: half the cores. Groundings are small and one at a time; on
-    a busy machine more threads than free cores make torch's threads wait on each other (on
-    the 2-core development machine, 2 threads under load took 10x longer than 1)."""
-    return max(1, (os.cpu_count() or 2) // 2)
 
 
 def _default_paths(data: Path | None, checkpoints: Sequence[Path] | None) -> tuple[Path, list[Path]]:

@@ -17,7 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, _first_sample, open_context  # noqa: E402
+from explorer.app import first_sample, open_context
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA  # noqa: E402
 from explorer.panels.compare import compare_values  # noqa: E402
 from explorer.panels.export import (  # noqa: E402
     PANEL_SIZES,
@@ -39,7 +40,7 @@ def main() -> int:
     args = parser.parse_args()
     fmt = args.out.suffix.lower().lstrip(".")
     context = open_context(DEFAULT_DATA, "Seen", [DEFAULT_CHECKPOINT], warm_up=False)
-    image, cloud = _first_sample(context)
+    image, cloud = first_sample(context)
     state = ExplorerState(context)
     state.set_image(image)
     state.set_cloud(cloud)

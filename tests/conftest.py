@@ -36,8 +36,8 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def app_threads():
-    """Torch threads as the app sets them (explorer.app.default_threads) for a module, restored afterwards."""
-    from explorer.app import default_threads
+    """Torch threads as the app sets them (explorer.server.default_threads) for a module, restored afterwards."""
+    from explorer.server import default_threads
 
     before = torch.get_num_threads()
     torch.set_num_threads(default_threads())

@@ -22,7 +22,8 @@ from iag.errors import CheckpointError, DatasetError
 
 from explorer.catalog import DatasetCatalog
 from explorer.colors import heat_colors
-from explorer.launch import DEFAULT_CHECKPOINT, DEFAULT_DATA, check_paths, load_app, open_server, server_url
+from explorer.launch import check_paths, load_app
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA, open_server, server_url
 from explorer.loading import LoadingScreen
 
 from test_explorer_browser import wait_for, wait_settled

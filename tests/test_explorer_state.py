@@ -528,7 +528,7 @@ def test_image_plane_pixels_and_rays():
 
 
 def test_loopback_detection():
-    from explorer.app import is_loopback
+    from explorer.server import is_loopback
 
     assert all(is_loopback(h) for h in ("127.0.0.1", "127.1.2.3", "::1", "localhost"))
     assert not any(is_loopback(h) for h in ("0.0.0.0", "192.168.1.20", "::", "example.org"))

@@ -24,7 +24,8 @@ import pytest
 from matplotlib.text import Text
 from PIL import Image
 
-from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, _first_sample, open_context
+from explorer.app import first_sample, open_context
+from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA
 from explorer.panels.compare import compare_values
 from explorer.panels.export import (
     PANEL_SIZES,
@@ -220,7 +221,7 @@ def bundled():
 
 def state_on(context: ExplorerContext) -> ExplorerState:
     """A tab's state as the app opens it: the first test image and its cloud, grounded."""
-    image, cloud = _first_sample(context)
+    image, cloud = first_sample(context)
     state = ExplorerState(context)
     state.set_image(image)
     state.set_cloud(cloud)

@@ -575,7 +575,7 @@ def test_a_checkpoint_carrying_code_is_refused_and_never_runs(malicious):
 
 
 def test_every_command_line_refuses_such_a_checkpoint(malicious, tmp_path, capsys, monkeypatch):
-    from explorer.app import main as explore_main
+    from explorer.launch import main as explore_main
     from iag.cli.eval import main as eval_main
     from iag.cli.infer import main as infer_main
     from iag.cli.train import main as train_main

@@ -1,7 +1,6 @@
 """The Studies tab: what the scene shows, the grid's columns, following the inputs, the way back.
 
-The studies themselves live in :mod:`explorer.studies`; every name this
-module had is still importable from here.
+The studies themselves live in :mod:`explorer.studies`.
 """
 
 from __future__ import annotations
@@ -11,18 +10,16 @@ import viser
 
 
 from explorer.session import INPUT_CHANGES, ClientSession
-from explorer.studies import *  # noqa: F401,F403 (the names this module had)
-from explorer.studies import __all__ as _studies_names
 from explorer.studies.controller import study_state
-from explorer.studies.widgets import _status
+from explorer.studies.widgets import study_status
 
-__all__ = [*_studies_names, "build_studies_panel"]
+__all__ = ["build_studies_panel"]
 
 
 def build_studies_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     """What the scene shows, the grid's columns, following the inputs, and the way back to the main view."""
     studies = study_state(session)
-    status = gui.add_markdown(_status(studies))
+    status = gui.add_markdown(study_status(studies))
     back = gui.add_button("Back to the main view", icon=viser.Icon.ARROW_BACK_UP, disabled=True)
     with gui.add_folder("Grid", expand_by_default=False):
         columns = gui.add_slider("Columns", 0, 8, 1, 0, hint="copies per row; 0: automatic")
@@ -44,5 +41,5 @@ def build_studies_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     def _(changes: frozenset[str]) -> None:
         if not changes & ({"study", "layout"} | INPUT_CHANGES):
             return
-        status.content = _status(studies)
+        status.content = study_status(studies)
         back.disabled = studies.study is None

@@ -18,7 +18,7 @@ from explorer.studies.layout import GridLayout
 from explorer.studies.requests import Study, StudyRequest
 from explorer.studies.computing import run_study
 from explorer.studies.layout import camera_pose
-from explorer.studies.scene import StudyScene, _main_nodes
+from explorer.studies.scene import StudyScene, main_view_nodes
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ class StudyState:
 
     def _hide_main(self) -> None:
         # The main panels' redraws ran first in this pass and may have shown their nodes again.
-        for node in _main_nodes(self.session):
+        for node in main_view_nodes(self.session):
             node.visible = False
         self._main_hidden = True
 

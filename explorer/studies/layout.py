@@ -25,10 +25,10 @@ _THUMB_WIDTH = 1.6  # extra width of a cell that shows its image beside the clou
 _THUMB_HEIGHT = 1.8
 
 
-_LEAD_HEIGHT = 2.0
+LEAD_HEIGHT = 2.0
 
 
-_LEAD_MAX_WIDTH = 2.4
+LEAD_MAX_WIDTH = 2.4
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ def grid_layout(count: int, *, columns: int | None = None, thumbnails: bool = Fa
     total_w = columns * width
     total_h = rows * _CELL_HEIGHT
     left = -width / 2.0
-    lead_width = _LEAD_MAX_WIDTH + 0.3 if lead else 0.0
+    lead_width = LEAD_MAX_WIDTH + 0.3 if lead else 0.0
     # Centre everything (lead included) on the origin.
     x0 = (left - lead_width + left + total_w) / 2.0
     y0 = -(rows - 1) * _CELL_HEIGHT / 2.0

@@ -15,9 +15,9 @@ from explorer.drawing import BoxDrawing, plane_pixel_mapping
 from explorer.figures import preview_image
 from explorer.session import ClientSession
 from explorer.state import ImageData
-from explorer.studies.titles import _TITLE_CHARS, _TITLE_CHARS_WIDE
+from explorer.studies.titles import TITLE_CHARS, TITLE_CHARS_WIDE
 from explorer.studies.requests import Study
-from explorer.studies.layout import _LEAD_HEIGHT, _LEAD_MAX_WIDTH, GridLayout, grid_layout
+from explorer.studies.layout import LEAD_HEIGHT, LEAD_MAX_WIDTH, GridLayout, grid_layout
 from explorer.studies.titles import fit_titles, lead_title
 
 
@@ -85,7 +85,7 @@ class StudyScene:
         if not same_shape:
             self.clear()
             new_images = True
-        titles = fit_titles([c.title for c in study.cells], _TITLE_CHARS_WIDE if study.thumbnails else _TITLE_CHARS)
+        titles = fit_titles([c.title for c in study.cells], TITLE_CHARS_WIDE if study.thumbnails else TITLE_CHARS)
         for i, (cell, colour, title) in enumerate(zip(study.cells, colours, titles)):
             centre = layout.positions[i]
             title_at = tuple(centre + (0.0, 1.12, 0.0))
@@ -120,8 +120,8 @@ class StudyScene:
                         nodes.thumb.image = _texture(cell.image, cell.boxes, 200)
                     nodes.thumb.render_width, nodes.thumb.render_height, nodes.thumb.position = width, height, at
         if study.lead is not None:
-            name = lead_title(study.lead, _TITLE_CHARS)
-            width, height = _plane_size(study.lead, _LEAD_HEIGHT, _LEAD_MAX_WIDTH)
+            name = lead_title(study.lead, TITLE_CHARS)
+            width, height = _plane_size(study.lead, LEAD_HEIGHT, LEAD_MAX_WIDTH)
             at = tuple(layout.lead)
             label_at = tuple(layout.lead + (0.0, height / 2.0 + 0.12, 0.0))
             if self.lead is None:
@@ -142,7 +142,7 @@ class StudyScene:
         return layout
 
 
-def _main_nodes(session: ClientSession) -> list:
+def main_view_nodes(session: ClientSession) -> list:
     """The main view's nodes (the boxes are children of the image plane)."""
     view = session.view
     return [view.image, view.prediction, view.compare, view.centres, view.centre, *view.labels.values()]

@@ -10,7 +10,7 @@ from explorer.state import ImageData
 
 
 # Characters of a label above a copy that stay clear of its neighbours (wider cells with a thumbnail).
-_TITLE_CHARS, _TITLE_CHARS_WIDE = 24, 34
+TITLE_CHARS, TITLE_CHARS_WIDE = 24, 34
 
 
 def format_seconds(seconds: float) -> str:

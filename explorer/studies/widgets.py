@@ -72,7 +72,7 @@ class HandPicked:
                 count.disabled = how.value == "chosen by hand"
 
 
-def _status(studies: StudyState) -> str:
+def study_status(studies: StudyState) -> str:
     study, problem = studies.study, studies.problem
     lines = []
     if study is None:
