@@ -29,6 +29,8 @@ class Change(str, Enum):
     LAYOUT = "layout"  # the study grid's columns
     ORIENTATION = "orientation"  # the orientation controls (up axis, rotation rings), not the cloud
     OBJECT_CLASS = "object_class"  # the class whose affordances the top line ranks: never the grounding
+    PHOTO_AFFORDANCE = "photo_affordance"  # the affordance named for an upload: the ground truth, never the grounding
+    WITHOUT_PHOTO = "without_photo"  # the grounding with the photo hidden (asked for once the inputs pause)
 
     def __str__(self) -> str:
         return self.value

@@ -58,6 +58,8 @@ class ClientSession:
         self.last_pass_seconds = 0.0  # server time of the last pass: grounding and every redraw
         # Objects several panels of this tab share, one per type (e.g. the studies); see shared().
         self.panel_data: dict[object, object] = {}
+        self._notice = None  # the notification on show: a new one replaces it, so they never pile up
+        self._later: dict[Change, threading.Timer] = {}  # passes asked for after a pause (see later())
 
     # -- wiring ------------------------------------------------------------
 
@@ -103,11 +105,45 @@ class ClientSession:
         self.changed(Change.IMAGE, Change.BOXES, Change.CLOUD, Change.DISPLAY, Change.COMPARE, Change.SELECTION)
 
     def notify(self, title: str, body: str, *, error: bool = False) -> None:
-        """Show a notification in this tab only."""
+        """Show a notification in this tab only, in place of the one on show (they replace, never pile up)."""
+        with self._lock:
+            before, self._notice = self._notice, None
         try:
-            self.client.add_notification(title, body, color="red" if error else "blue", auto_close_seconds=None if error else 6.0)
+            if before is not None:
+                before.remove()
+            notice = self.client.add_notification(title, body, color="red" if error else "blue",
+                                                  auto_close_seconds=None if error else 6.0)
         except Exception:  # a tab that just closed; nothing to tell
             log.debug("notification to a closed client dropped", exc_info=True)
+            return
+        with self._lock:
+            self._notice = notice
+
+    def later(self, seconds: float, change: Change) -> None:
+        """Schedule a pass for ``change`` once ``seconds`` have passed without another call for it.
+
+        Work a fast drag would only repeat (the grounding with the photo hidden) waits for the drag to pause.
+        The tab counts as busy (:meth:`wait_idle`) until that pass has run.
+        """
+        change = next(iter(check_changes([change])))
+        with self._lock:
+            if self._closed:
+                return
+            waiting = self._later.pop(change, None)
+            timer = threading.Timer(seconds, self._run_later, args=(change,))
+            timer.daemon = True
+            self._later[change] = timer
+            self._idle.clear()
+        if waiting is not None:
+            waiting.cancel()
+        timer.start()
+
+    def _run_later(self, change: Change) -> None:
+        with self._lock:
+            if self._later.get(change) is not threading.current_thread():
+                return  # a later call replaced this one
+            self._later.pop(change)
+        self.changed(change)
 
     # -- the update loop ---------------------------------------------------
 
@@ -143,6 +179,9 @@ class ClientSession:
         with self._lock:
             self._closed = True
             self._pending.clear()
+            timers, self._later = list(self._later.values()), {}
+        for timer in timers:
+            timer.cancel()
         self._worker.shutdown(wait=False, cancel_futures=True)
         self._idle.set()
 
@@ -153,7 +192,7 @@ class ClientSession:
             self._pass()
         finally:
             with self._lock:
-                if not self._pending and not self._scheduled:
+                if not self._pending and not self._scheduled and not self._later:
                     self._idle.set()
 
     def _pass(self) -> None:

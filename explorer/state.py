@@ -21,6 +21,7 @@ tensor is made once per image.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections.abc import Hashable
@@ -64,6 +65,8 @@ __all__ = [
     "DRAW_MODES",
     "COMPARE_VIEWS",
     "IMAGE_AFFORDANCE",
+    "UNKNOWN_AFFORDANCE",
+    "whole_image_box",
     "MAX_UPLOAD_BYTES",
     "MAX_UPLOAD_PIXELS",
     "MAX_UPLOAD_POINTS",
@@ -76,6 +79,7 @@ BOX_NAMES: tuple[str, ...] = ("subject", "object")
 DRAW_MODES: tuple[str, ...] = ("off", "subject", "object")
 COMPARE_VIEWS: tuple[str, ...] = ("ground truth", "error |pred - gt|", "hidden")
 IMAGE_AFFORDANCE = "image's affordance"  # the GT column that follows the image
+UNKNOWN_AFFORDANCE = "unknown"  # a photo whose affordance neither its file name nor the user gives
 MIN_BOX_PX = 2.0  # smallest box side; keeps a dragged click from making a degenerate box
 
 
@@ -123,6 +127,12 @@ def clamp_box(box: Box, image_size: tuple[int, int], min_size: float = MIN_BOX_P
     return (x1, y1, x2, y2)
 
 
+def whole_image_box(image_size: tuple[int, int]) -> Box:
+    """The box of the whole image: where an upload's boxes start (nothing else about the photo is known)."""
+    width, height = image_size
+    return (0.0, 0.0, float(width), float(height))
+
+
 # --------------------------------------------------------------------- state
 
 
@@ -144,6 +154,7 @@ class ExplorerState:
         self.cloud: CloudData | None = None
         self.prepared: PreparedCloud | None = None
         self.result: GroundingResult | None = None
+        self.without_photo: GroundingResult | None = None  # the same inputs with the photo hidden (grey, same boxes)
         self.problem: str | None = None  # why the current inputs could not be grounded
         # Display settings: they change colours, never the grounding.
         self.colormap: str = COLORMAPS[0]
@@ -159,6 +170,9 @@ class ExplorerState:
         # The class the user named for a cloud (its source_key, so that turning it keeps the name; class or None),
         # over the one its file names.
         self._object_class: tuple[Hashable, str | None] | None = None
+        # The affordance the user named for the current photo (the image it was named for, the affordance).
+        self._photo_affordance: tuple[ImageData, str] | None = None
+        self._boxes_before_reset: dict[str, Box | None] | None = None  # what "Undo reset" puts back
 
     # -- inputs ------------------------------------------------------------
 
@@ -166,21 +180,66 @@ class ExplorerState:
         self.version += 1
 
     def set_image(self, image: ImageData) -> None:
-        """Use ``image``; its own boxes when it has them, else the whole image as the object box."""
+        """Use ``image``; its own boxes when it has them, else both boxes are the whole image."""
         with self.lock:
             self.image = image
-            if image.boxes is not None:
-                self.boxes = {"subject": image.boxes.subject, "object": image.boxes.object}
-            else:
-                width, height = image.size
-                self.boxes = {"subject": None, "object": (0.0, 0.0, float(width), float(height))}
+            self.boxes = self.image_boxes(image)
+            self._boxes_before_reset = None
             self._changed()
 
-    def reset_boxes(self) -> None:
-        """Back to the image's own boxes (or the whole image)."""
+    @staticmethod
+    def image_boxes(image: ImageData) -> dict[str, Box | None]:
+        """The boxes ``image`` starts with: its own (a dataset image, or boxes uploaded for it), else the whole
+        image for both (the network then reads the whole photo as the person acting and as the object)."""
+        if image.boxes is not None:
+            return {"subject": image.boxes.subject, "object": image.boxes.object}
+        whole = whole_image_box(image.size)
+        return {"subject": whole, "object": whole}
+
+    def use_boxes(self, boxes: BoxPair) -> None:
+        """Take ``boxes`` (already checked against the current image, e.g. an uploaded LabelMe file) as the
+        image's own: they are set now, and Reset goes back to them.
+
+        Raises:
+            InputError: no image yet.
+        """
         with self.lock:
-            if self.image is not None:
-                self.set_image(self.image)
+            if self.image is None:
+                raise InputError("boxes: choose or upload an image first")
+            before, self.image = self.image, dataclasses.replace(self.image, boxes=boxes)
+            if self._photo_affordance is not None and self._photo_affordance[0] is before:
+                self._photo_affordance = (self.image, self._photo_affordance[1])  # the same photo, named as before
+            self.boxes = self.image_boxes(self.image)
+            self._boxes_before_reset = None
+            self._changed()
+
+    def reset_boxes(self) -> bool:
+        """Back to the image's own boxes (or the whole image); :meth:`undo_reset` puts the boxes back. True if
+        they changed."""
+        with self.lock:
+            if self.image is None:
+                return False
+            wanted = self.image_boxes(self.image)
+            if wanted == self.boxes:
+                return False
+            self._boxes_before_reset = dict(self.boxes)
+            self.boxes = wanted
+            self._changed()
+            return True
+
+    @property
+    def can_undo_reset(self) -> bool:
+        with self.lock:
+            return self._boxes_before_reset is not None
+
+    def undo_reset(self) -> bool:
+        """The boxes as they were before the last :meth:`reset_boxes` (until another box or image change)."""
+        with self.lock:
+            if self._boxes_before_reset is None:
+                return False
+            self.boxes, self._boxes_before_reset = self._boxes_before_reset, None
+            self._changed()
+            return True
 
     def set_box(self, which: str, box: Box | None) -> Box | None:
         """Set the subject or object box (image pixels), clamped into the image; the value kept.
@@ -204,6 +263,7 @@ class ExplorerState:
                 kept = clamp_box(box, self.image.size)
             if self.boxes[which] != kept:
                 self.boxes[which] = kept
+                self._boxes_before_reset = None  # an edit after a reset: the reset is no longer the last change
                 self._changed()
             return kept
 
@@ -296,6 +356,32 @@ class ExplorerState:
                 self.problem = None
         return result
 
+    def ground_without_photo(self) -> GroundingResult | None:
+        """Ground the current boxes on a flat grey picture (:meth:`iag.inference.Grounder.without_photo`) on the
+        current cloud: what the cloud and the boxes give alone. Kept in :attr:`without_photo`; None (nothing
+        kept) when the inputs cannot be grounded."""
+        with self.lock:
+            version, prepared, model = self.version, self.prepared, self.model
+            cloud_key = self.cloud.key if self.cloud is not None else None
+        if prepared is None:
+            return None
+        try:
+            grey = self.context.grounder(model).without_photo(self.prepared_image())
+            grounding, seconds = self.context.ground(grey, prepared, model)
+        except IagError:
+            return None
+        result = GroundingResult(grounding, seconds, model, version, cloud_key)
+        with self.lock:
+            if self.without_photo is None or self.without_photo.version <= version:
+                self.without_photo = result
+        return result
+
+    @property
+    def without_photo_is_current(self) -> bool:
+        """True when :attr:`without_photo` is of the current inputs."""
+        with self.lock:
+            return self.without_photo is not None and self.without_photo.version == self.version
+
     @property
     def is_current(self) -> bool:
         """True when the last grounding is of the current inputs."""
@@ -304,16 +390,51 @@ class ExplorerState:
 
     # -- ground truth and metrics -----------------------------------------
 
+    @property
+    def photo_affordance(self) -> str | None:
+        """The current image's affordance: from its file name (a dataset image, a PIAD-named upload), else the
+        one the user named for it; None while unknown (never the model's own guess)."""
+        with self.lock:
+            image, named = self.image, self._photo_affordance
+        if image is None:
+            return None
+        if image.affordance is not None:
+            return image.affordance
+        if named is not None and named[0] is image:
+            return named[1]
+        return None
+
+    @property
+    def photo_affordance_named(self) -> bool:
+        """True when the current image's affordance comes from its file name (so the user cannot change it)."""
+        with self.lock:
+            return self.image is not None and self.image.affordance is not None
+
+    def set_photo_affordance(self, affordance: str | None) -> None:
+        """Name the current photo's affordance (None or :data:`UNKNOWN_AFFORDANCE`: not known); it picks the
+        ground truth compared, never the grounding.
+
+        Raises:
+            InputError: no image, an image whose file name gives its affordance, or not one of the 17.
+        """
+        if affordance == UNKNOWN_AFFORDANCE:
+            affordance = None
+        if affordance is not None and affordance not in AFFORDANCE_INDEX:
+            raise InputError(f"photo's affordance: {affordance!r}, expected {UNKNOWN_AFFORDANCE!r} or one of {', '.join(AFFORDANCES)}")
+        with self.lock:
+            if self.image is None:
+                raise InputError("photo's affordance: choose or upload an image first")
+            if self.image.affordance is not None:
+                raise InputError(f"photo's affordance: {self.image.name} is {self.image.affordance} by its file name")
+            self._photo_affordance = (self.image, affordance) if affordance is not None else None
+
     def gt_affordance(self) -> str | None:
-        """The affordance whose ground-truth column is compared: chosen, the image's, or the predicted one."""
+        """The affordance whose ground-truth column is compared: the one chosen, else the photo's; None while the
+        photo's affordance is unknown (a ground truth is never made up from the prediction)."""
         with self.lock:
             if self.gt_column != IMAGE_AFFORDANCE:
                 return self.gt_column
-            if self.image is not None and self.image.affordance is not None:
-                return self.image.affordance
-            if self.result is not None:
-                return self.result.grounding.top[0][0]
-            return None
+        return self.photo_affordance
 
     def ground_truth(self) -> np.ndarray | None:
         """``[N]`` the current cloud's soft ground truth of :meth:`gt_affordance`; None without labels."""

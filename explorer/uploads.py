@@ -13,22 +13,19 @@ from pathlib import PurePath
 
 from iag.errors import InputError
 from iag.inference import image_tensor
-from iag.io import (
-    load_image,
-    read_cloud_with_labels,
-)
+from iag.io import BoxPair, check_boxes, load_image, read_cloud_with_labels, read_labelme_boxes
+from iag.piad_files import image_affordance, parse_image_name
 
 from explorer.inputs import CloudData, ImageData
 
+__all__ = [
+    "read_image_upload", "read_cloud_upload", "read_boxes_upload", "safe_name",
+    "MAX_UPLOAD_BYTES", "MAX_UPLOAD_PIXELS", "MAX_UPLOAD_POINTS", "UPLOAD_IMAGE_SUFFIXES", "MESH_SAMPLES",
+]
 
 MAX_UPLOAD_BYTES = 20_000_000
-
-
 MAX_UPLOAD_PIXELS = 20_000_000
-
-
 MAX_UPLOAD_POINTS = 500_000
-
 
 UPLOAD_IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".webp")
 
@@ -76,7 +73,28 @@ def read_image_upload(content: bytes, filename: str) -> ImageData:
         raise InputError(f"{name}: expected a JPEG, PNG or WebP image ({accepted}), got {suffix or 'no suffix'}")
     image = load_image((bytes(content), name), max_bytes=MAX_UPLOAD_BYTES, max_pixels=MAX_UPLOAD_PIXELS, name=name,
                        shrink_jpeg=True)
-    return ImageData(name=name, image=image, tensor=image_tensor(image), source="upload")
+    # A photo named as PIAD names its images (Img_Test_Bag_lift_1.jpg) states its affordance; any other is unknown.
+    affordance = image_affordance(name)
+    object_class = parse_image_name(name)[0] if affordance is not None else None
+    return ImageData(name=name, image=image, tensor=image_tensor(image), source="upload", affordance=affordance,
+                     object_class=object_class)
+
+
+def read_boxes_upload(content: bytes, filename: str, image_size: tuple[int, int]) -> BoxPair:
+    """Check and read an uploaded LabelMe JSON (at most 20 MB) of the boxes of a photo of ``image_size``.
+
+    The same reader and checks as a dataset's box files (:func:`iag.io.read_labelme_boxes`,
+    :func:`iag.io.check_boxes`): boxes drawn on a resized copy are scaled, boxes that do not fit are refused.
+
+    Raises:
+        InputError / FileFormatError: naming the file and what is wrong.
+    """
+    name = safe_name(filename)
+    _check_upload_size(content, name)
+    if PurePath(name).suffix.lower() != ".json":
+        raise InputError(f"{name}: expected a LabelMe JSON (.json) with 'object' and 'subject' rectangles")
+    boxes = read_labelme_boxes((bytes(content), name), name=name)
+    return check_boxes(boxes, image_size, name=f"{name} (boxes of a {image_size[0]}x{image_size[1]} photo)")
 
 
 def read_cloud_upload(content: bytes, filename: str, key: Hashable) -> CloudData:

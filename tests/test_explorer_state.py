@@ -227,6 +227,16 @@ def test_grounding_matches_the_grounder_and_follows_box_changes(context, checkpo
     assert not np.allclose(second.grounding.heatmap, first.grounding.heatmap, atol=1e-4)
 
 
+def answer_of(result, threshold: float = 0.5) -> str:
+    """The top line's answer, computed here: the top-1 and its probability, the share of points at or above the
+    threshold counted one by one, then the next two."""
+    (name, p), *others = result.grounding.top
+    above = sum(1 for value in result.grounding.heatmap.tolist() if value >= threshold)
+    share = 100 * above / len(result.grounding.heatmap)
+    line = f"**{name} {100 * p:.0f}%**, on {share:.0f}% of the points"
+    return line, " · then " + ", ".join(f"{n} {100 * q:.0f}%" for n, q in others)
+
+
 def test_summary_says_what_an_object_gate_reads_the_cloud_as(tree):
     """With a gated model the top line names the class the object head reads, with its probability, between
     the network's top-3 and the file's class's ranking; the Heatmap table lists the head's top-3 classes."""
@@ -237,10 +247,14 @@ def test_summary_says_what_an_object_gate_reads_the_cloud_as(tree):
     result = state.ground()
     classes = result.grounding.object_classes
     assert len(classes) == 3
-    shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
     name, p = classes[0]
-    reads = f"the cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
-    assert summary_text(state).startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + f"  \n{reads}  \nas a Chair: ")
+    reads = f"the cloud reads as {a_class(name)} ({100 * p:.0f}%)"
+    answer, rest = answer_of(result)
+    text = summary_text(state)
+    assert text.startswith(answer) and rest + "  \nas a Chair: " in text
+    # The gate's reading comes after the answer, folded one click away.
+    assert f"<summary>why: the object " in text and f"{reads}</details>" in text
+    assert text.index("as a Chair: ") < text.index("<details>")
     table = affordance_table(state)
     assert "| the cloud reads as | probability |" in table
     assert photo_crop_view(state) is None  # no photo reading: no crop to show
@@ -266,11 +280,11 @@ def test_summary_asks_for_the_class_where_the_gate_is_unsure_and_none_is_known(t
     state.set_object_class(None)
     sure = grounding._replace(object_classes=(("Chair", UNSURE_OBJECT),) + grounding.object_classes[1:])
     state.result = dataclasses.replace(state.result, grounding=sure)
-    assert asks not in summary_text(state) and "the cloud reads as a Chair (50%" in summary_text(state)
+    assert asks not in summary_text(state) and "the cloud reads as a Chair (50%)" in summary_text(state)
 
 
 def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
-    """The top line adds the cloud's class's affordances, renormalised; a cloud without a class gets none."""
+    """The top line adds the cloud's class's affordances, ranked among themselves; a cloud without a class gets none."""
     state = _state_on(context)
     result = state.ground()
     logits = result.grounding.logits.astype(np.float64)
@@ -278,8 +292,11 @@ def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     p_sit = 1 / (1 + np.exp(move - sit))
     best, other = (("sit", p_sit), ("move", 1 - p_sit)) if p_sit >= 0.5 else (("move", 1 - p_sit), ("sit", p_sit))
     text = summary_text(state)
-    shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
-    assert text.startswith(" · ".join([f"**{shares[0]}**", *shares[1:]]) + "  \nas a Chair: ")
+    answer, rest = answer_of(result)
+    assert text.startswith(answer) and rest + "  \nas a Chair: " in text
+    state.threshold = 0.8  # the share follows the threshold
+    assert summary_text(state).startswith(answer_of(result, 0.8)[0])
+    state.threshold = 0.5
     assert f"as a Chair: **{best[0]} {100 * best[1]:.0f}%** · {other[0]} {100 * other[1]:.0f}%" in text
     buffer = io.BytesIO()
     np.save(buffer, read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points)
@@ -293,7 +310,7 @@ def test_summary_ranks_the_clouds_class_and_not_an_unnamed_cloud(context):
     assert state.version == version and state.object_class == "Chair"  # nothing to re-ground
     grounded = state.result.grounding
     assert f"as a Chair: **{grounded.top_for('Chair')[0][0]}" in summary_text(state)
-    assert "| as a Chair | renormalised |" in affordance_table(state)
+    assert "| as a Chair | among its affordances |" in affordance_table(state)
     state.set_model(state.model)
     assert state.object_class == "Chair"
     upload = state.cloud
@@ -535,30 +552,28 @@ def test_loopback_detection():
 
 
 def test_command_line_errors_are_messages(tmp_path, checkpoint, capsys, monkeypatch):
-    from explorer import app as app_module
+    from explorer import launch
 
-    assert app_module.main(["--data", str(tmp_path / "nope"), "--checkpoint", str(checkpoint)]) == 2
+    assert launch.main(["--data", str(tmp_path / "nope"), "--checkpoint", str(checkpoint)]) == 2
     err = capsys.readouterr().err
     assert "iag-explore: error:" in err and "nope" in err and "no such folder" in err and "Traceback" not in err
 
-    assert app_module.main(["--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path)]) == 2
+    assert launch.main(["--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path)]) == 2
     assert "missing.pt: no such checkpoint file" in capsys.readouterr().err
 
     # Without arguments the bundled assets are used; when absent, the message says how to make them.
-    from explorer import launch
-
     monkeypatch.setattr(launch, "DEFAULT_DATA", tmp_path / "assets" / "synthpiad")
     monkeypatch.setattr(launch, "DEFAULT_CHECKPOINT", tmp_path / "assets" / "demo_model.pt")
-    assert app_module.main([]) == 2
+    assert launch.main([]) == 2
     err = capsys.readouterr().err
     assert "iag-synth" in err and "--data" in err
     (tmp_path / "assets" / "synthpiad").mkdir(parents=True)
-    assert app_module.main([]) == 2
+    assert launch.main([]) == 2
     err = capsys.readouterr().err
     assert "demo_model.pt" in err and "--checkpoint" in err
 
     # Listening beyond loopback is announced before anything else happens.
-    assert app_module.main(["--host", "0.0.0.0", "--data", str(tmp_path / "nope"), "--checkpoint", str(checkpoint)]) == 2
+    assert launch.main(["--host", "0.0.0.0", "--data", str(tmp_path / "nope"), "--checkpoint", str(checkpoint)]) == 2
     assert "warning: listening on 0.0.0.0, not on loopback" in capsys.readouterr().err
 
 
@@ -589,9 +604,9 @@ def test_summary_says_what_the_cloud_and_the_photo_read_when_both_name_the_class
     state = _state_on(context)
     grounding = state.ground().grounding
     (name, p), (cloud, p_cloud), (photo, p_photo) = grounding.object_classes[0], grounding.cloud_classes[0], grounding.photo_classes[0]
-    reads = (f"the object reads as {a_class(name)} ({100 * p:.0f}%; the object gate: the cloud alone {cloud} "
-             f"{100 * p_cloud:.0f}%, the photo {photo} {100 * p_photo:.0f}%)")
-    assert f"  \n{reads}  \nas a Chair: " in summary_text(state)
+    reads = (f"the object reads as {a_class(name)} ({100 * p:.0f}%): the cloud alone {cloud} "
+             f"{100 * p_cloud:.0f}%, the photo alone {photo} {100 * p_photo:.0f}%")
+    assert f"{reads}</details>" in summary_text(state) and "\nas a Chair: " in summary_text(state)
     # The Heatmap folder shows the crop the photo reading sees: the current object box's.
     from iag.inference import photo_crop_pixels
 

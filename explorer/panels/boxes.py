@@ -7,6 +7,9 @@ study's lead image takes drags the same way, see :mod:`explorer.drawing`); with
 ``Draw`` off, the plane is an ordinary scene object and a click on one of the
 4x4 object regions picks that column of phi. The four numbers of each box
 (image pixels) can be edited by hand; every box is clamped into the image.
+An uploaded photo starts with both boxes on the whole photo; its LabelMe box
+file can be uploaded too (read and checked as a dataset's box files are).
+"Reset" goes back to the image's own boxes and can be undone.
 """
 
 from __future__ import annotations
@@ -20,33 +23,64 @@ from iag.errors import IagError
 
 from explorer.drawing import box_drawing
 from explorer.figures import object_regions, region_of_pixel
+from explorer.glossary import hint
 from explorer.panels import user_event
 from explorer.scene import IMAGE_CENTRE
 from explorer.session import ClientSession
-from explorer.state import BOX_NAMES, DRAW_MODES
+from explorer.state import BOX_NAMES, DRAW_MODES, ExplorerState, whole_image_box
+from explorer.uploads import read_boxes_upload, safe_name
 
-__all__ = ["build_boxes_panel"]
+__all__ = ["build_boxes_panel", "BOXES_EXPLAINED", "boxes_note", "drawing_label", "IMAGE_LABEL"]
+
+BOXES_EXPLAINED = "**Subject** (yellow): the person or hand acting. **Object** (red): the thing acted on."
+IMAGE_LABEL = "interaction image"  # the image plane's label when nothing is being drawn
 
 log = logging.getLogger(__name__)
 
 _CORNERS = ("x1", "y1", "x2", "y2")
 
 
+def boxes_note(state: ExplorerState) -> str:
+    """Where the current boxes come from."""
+    image = state.image
+    if image is None:
+        return ""
+    if image.boxes is not None:
+        return f"Starting boxes: {'the dataset' if image.source == 'dataset' else 'the uploaded box file'}'s."
+    return ("Both boxes start on the whole photo (nothing else is known about it): draw them tighter, type them, "
+            "or upload the photo's LabelMe boxes.")
+
+
+def drawing_label(mode: str) -> str:
+    """The image plane's label: which box a drag draws, while drawing."""
+    if mode == "subject":
+        return "drag on the image: draws the SUBJECT box (yellow, the person or hand acting)"
+    if mode == "object":
+        return "drag on the image: draws the OBJECT box (red, the thing acted on)"
+    return IMAGE_LABEL
+
+
 def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     state, view = session.state, session.view
 
     with gui.add_folder("Boxes"):
+        gui.add_markdown(BOXES_EXPLAINED)
+        note = gui.add_markdown("")
         gui.add_markdown(
             "Pick a box to draw, then drag on the image in the 3D view. "
             "With drawing off, click a cell of the object box to pick that column of phi."
         )
         mode = gui.add_dropdown("Draw", DRAW_MODES, initial_value=state.draw_mode, hint="the box a drag on the image draws")
-        has_subject = gui.add_checkbox("Subject box", True, hint="the network takes zeros when there is no subject box")
+        has_subject = gui.add_checkbox("Subject box", True, hint=hint("subject") + "; without one the network takes zeros")
         fields: dict[str, list[viser.GuiNumberHandle]] = {}
         for which, title in (("subject", "Subject (yellow)"), ("object", "Object (red)")):
             with gui.add_folder(title):
-                fields[which] = [gui.add_number(f"{which} {corner}", 0.0, min=0.0, step=1.0) for corner in _CORNERS]
+                fields[which] = [gui.add_number(f"{which} {corner}", 0.0, min=0.0, step=1.0, hint=hint(which))
+                                 for corner in _CORNERS]
+        upload = gui.add_upload_button("Upload boxes (.json)", icon=viser.Icon.UPLOAD, mime_type="application/json",
+                                       hint="the photo's LabelMe file (object and subject rectangles), at most 20 MB")
         reset = gui.add_button("Reset to the image's boxes", icon=viser.Icon.RESTORE)
+        undo = gui.add_button("Undo reset", icon=viser.Icon.ARROW_BACK_UP, visible=False)
 
     # -- drawing with the mouse --------------------------------------------
 
@@ -68,6 +102,7 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     @mode.on_update
     def _(event) -> None:
         drawing.set_mode(mode.value)
+        view.labels["image"].text = drawing_label(state.draw_mode)
 
     # -- typing the numbers ------------------------------------------------
 
@@ -92,16 +127,41 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if not user_event(event) or state.image is None:
             return
         if has_subject.value and state.boxes["subject"] is None:
-            width, height = state.image.size
-            state.set_box("subject", (0.05 * width, 0.05 * height, 0.35 * width, 0.6 * height))
+            own = state.image_boxes(state.image)["subject"]
+            state.set_box("subject", own or whole_image_box(state.image.size))
         elif not has_subject.value:
             state.set_box("subject", None)
         session.changed("boxes")
 
     @reset.on_click
     def _(event) -> None:
-        state.reset_boxes()
+        if state.reset_boxes():
+            session.changed("boxes")
+
+    @undo.on_click
+    def _(event) -> None:
+        if state.undo_reset():
+            session.changed("boxes")
+
+    @upload.on_upload
+    def _(event) -> None:
+        file = upload.value
+        if state.image is None:
+            session.notify("Boxes not loaded", "choose or upload the photo first", error=True)
+            return
+        try:
+            boxes = read_boxes_upload(file.content, file.name, state.image.size)
+            state.use_boxes(boxes)
+        except IagError as exc:
+            session.notify("Boxes not loaded", str(exc), error=True)
+            return
+        except Exception as exc:  # a reader failure we did not foresee must not end the session
+            log.exception("reading uploaded boxes failed")
+            session.notify("Boxes not loaded", f"{safe_name(file.name)}: could not be read ({type(exc).__name__})", error=True)
+            return
         session.changed("boxes")
+        subject = "with a subject box" if boxes.subject is not None else "no subject box"
+        session.notify("Boxes loaded", f"{safe_name(file.name)}: object box {subject}, on {state.image.name}.")
 
     # -- redraw --------------------------------------------------------------
 
@@ -115,12 +175,15 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if not changes & {"image", "boxes", "selection"}:
             return
         subject, obj = state.boxes["subject"], state.boxes["object"]
+        note.content = boxes_note(state)
+        undo.visible = state.can_undo_reset
         for which, box in (("subject", subject), ("object", obj)):
             for handle in fields[which]:
                 handle.disabled = box is None
-            if box is not None:
-                for handle, value in zip(fields[which], box):
-                    handle.value = round(float(value), 1)
+            # A box that is off shows what ticking it gives on this image, never an older image's numbers.
+            shown = box if box is not None else (state.image_boxes(image)[which] or whole_image_box(image.size))
+            for handle, value in zip(fields[which], shown):
+                handle.value = round(float(value), 1)
         has_subject.value = subject is not None
         regions = object_regions(obj, image.size) if obj is not None and state.show_regions else None
         view.show_boxes(subject, obj, regions, state.selected_column if regions is not None else None)

@@ -1,7 +1,9 @@
 """Ground-truth comparison: the GT of an affordance beside the prediction, the error, the pair's metrics.
 
-The column compared is the image's affordance by default (for an uploaded
-image without one, the predicted top-1), or any of the 17. Beside the
+The column compared is the image's affordance by default (a dataset image's
+from its file name; an upload's once the user names it under Heatmap ›
+Photo's affordance: until then nothing is compared, never the model's own
+guess), or any of the 17. Beside the
 prediction the scene shows the ground truth or the error ``|pred - gt|`` in
 the same colour map; the metrics are this pair's AUC and aIOU (percent), SIM
 and MAE, computed as the PIAD protocol does (:func:`iag.metrics.per_sample_metrics`).
@@ -18,10 +20,17 @@ import viser
 from iag.constants import AFFORDANCES
 
 from explorer.colors import heat_colors
+from explorer.glossary import term
 from explorer.session import ClientSession
 from explorer.state import COMPARE_VIEWS, IMAGE_AFFORDANCE
 
-__all__ = ["build_compare_panel", "compare_values"]
+__all__ = ["build_compare_panel", "compare_values", "metrics_text", "NEEDS_AFFORDANCE"]
+
+NEEDS_AFFORDANCE = (
+    "No ground truth compared: this photo's affordance is **unknown**. Name it under Heatmap › Photo's affordance "
+    "(or choose a column above) to see the cloud's ground truth of it beside the prediction and this pair's "
+    f"{term('AUC')}, {term('aIOU')}, {term('SIM')} and {term('MAE')}."
+)
 
 
 def compare_values(session: ClientSession) -> tuple[np.ndarray | None, str]:
@@ -65,7 +74,7 @@ def build_compare_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
-        if not changes & {"grounding", "compare", "display", "cloud", "image"}:
+        if not changes & {"grounding", "compare", "display", "cloud", "image", "photo_affordance"}:
             return
         prepared = state.prepared
         values, label = compare_values(session)
@@ -73,17 +82,24 @@ def build_compare_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             view.show_compare(None, None, state.point_size)
         else:
             view.show_compare(prepared.normalised, heat_colors(values, state.colormap), state.point_size, label)
-        cloud = state.cloud
-        if cloud is None or cloud.labels is None:
-            metrics.content = "This cloud has no labels (upload a PIAD point file to compare)."
-            return
-        found = state.metrics()
-        affordance = state.gt_affordance()
-        if found is None:
-            metrics.content = "No grounding to compare yet."
-            return
-        rows = " | ".join(_format(name, found[name]) for name in ("AUC", "aIOU", "SIM", "MAE"))
-        note = ""
-        if math.isnan(found["AUC"]):
-            note = "\n\nAUC and aIOU are undefined: no point of this column reaches 0.5."
-        metrics.content = f"Against **{affordance}**:\n\n| AUC | aIOU | SIM | MAE |\n|---|---|---|---|\n| {rows} |{note}"
+        metrics.content = metrics_text(state)
+
+
+def metrics_text(state) -> str:
+    """The Ground truth folder's text: the pair's metrics against the compared column, or what they would need."""
+    cloud = state.cloud
+    if cloud is None or cloud.labels is None:
+        return ("This cloud has no labels, so there is no ground truth to compare: a PIAD point file carries them "
+                "(upload one, or pick a dataset cloud).")
+    affordance = state.gt_affordance()
+    if affordance is None:
+        return NEEDS_AFFORDANCE
+    found = state.metrics()
+    if found is None:
+        return "No grounding to compare yet."
+    head = " | ".join(term(name) for name in ("AUC", "aIOU", "SIM", "MAE"))
+    rows = " | ".join(_format(name, found[name]) for name in ("AUC", "aIOU", "SIM", "MAE"))
+    note = ""
+    if math.isnan(found["AUC"]):
+        note = "\n\nAUC and aIOU are undefined: no point of this column reaches 0.5."
+    return f"Against **{affordance}**:\n\n| {head} |\n|---|---|---|---|\n| {rows} |{note}"

@@ -1,9 +1,14 @@
 """Live grounding: the heatmap on the cloud, the top-3 affordances, and how long grounding took.
 
-:func:`build_summary_panel` is the line at the top of the sidebar (top-3
-with probabilities and, when the cloud's class is known, that class's
-affordances ranked among themselves; the server time of the last grounding,
-what is being grounded). :func:`build_grounding_panel` holds the display: the model (when
+:func:`build_summary_panel` is the line at the top of the sidebar: the answer
+first (the top affordance and the share of the points at or above the
+threshold), then, when the cloud's class is known, that class's affordances
+ranked among themselves, the object gate's readings folded one click away, the
+server time of the last grounding and what is being grounded.
+:func:`build_grounding_panel` starts with the top-3 with the photo and with the
+photo hidden (a grey picture, the same boxes: whether the photo decided) and
+the Photo's affordance (``unknown`` for an upload until the user names it: it
+picks the ground truth compared, never the heatmap); then the display: the model (when
 several are loaded), the colour map with its colour bar, the binary mask at
 a threshold, the point size, the Object class whose affordances are
 ranked among themselves (the cloud file's own when it names one; the user
@@ -18,18 +23,21 @@ import numpy as np
 import viser
 
 from iag.affordances import a_class
-from iag.constants import OBJECT_AFFORDANCES
+from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES
 from iag.errors import IagError
 from iag.inference import photo_crop_pixels
 
+from explorer.changes import INPUT_CHANGES, Change
 from explorer.colors import COLORMAPS, colorbar_image, heat_colors, mask_colors
+from explorer.glossary import hint, term
 from explorer.panels import escape_markdown, user_event
 from explorer.session import ClientSession
-from explorer.state import ExplorerState, GroundingResult
+from explorer.state import UNKNOWN_AFFORDANCE, ExplorerState, GroundingResult
 
 __all__ = [
     "build_summary_panel", "build_grounding_panel", "prediction_colors", "object_ranking", "summary_text", "affordance_table",
-    "photo_crop_view", "NOT_KNOWN",
+    "photo_crop_view", "NOT_KNOWN", "answer_text", "gate_text", "share_above", "photo_decides_text",
+    "photo_affordance_note",
 ]
 
 NOT_KNOWN = "not known"  # the Object class dropdown's value for a cloud of no known class
@@ -57,11 +65,42 @@ def prediction_colors(session: ClientSession) -> np.ndarray | None:
     return heat_colors(heatmap, state.colormap)
 
 
+def share_above(heatmap: np.ndarray, threshold: float) -> float:
+    """The fraction of the points whose heatmap value is at or above ``threshold`` (what the binary mask colours)."""
+    return float(np.mean(heatmap >= threshold)) if heatmap.size else 0.0
+
+
+def answer_text(state: ExplorerState, result: GroundingResult) -> str:
+    """The answer in plain words: the top affordance with its probability, and the share of the points the heatmap
+    puts at or above the threshold (e.g. ``**sit 64%**, on 23% of the points (at or above 0.50)``); then the next two."""
+    (name, p), *others = result.grounding.top
+    heatmap = result.grounding.heatmap
+    share = share_above(heatmap, state.threshold)
+    line = (f"**{name} {100 * p:.0f}%**, on {100 * share:.0f}% of the points "
+            f"(at or above the {term('threshold')} {state.threshold:.2f})")
+    if others:
+        line += " · then " + ", ".join(f"{other} {100 * q:.0f}%" for other, q in others)
+    return line
+
+
+def gate_text(grounding) -> str:
+    """The object gate's readings in one line ('' for a model without one)."""
+    if grounding.photo_classes:
+        name, p = grounding.object_classes[0]
+        (cloud_name, cloud_p), (photo_name, photo_p) = grounding.cloud_classes[0], grounding.photo_classes[0]
+        return (f"the object reads as {a_class(name)} ({100 * p:.0f}%): the cloud alone {cloud_name} "
+                f"{100 * cloud_p:.0f}%, the photo alone {photo_name} {100 * photo_p:.0f}%")
+    if grounding.object_classes:
+        name, p = grounding.object_classes[0]
+        return f"the cloud reads as {a_class(name)} ({100 * p:.0f}%)"
+    return ""
+
+
 def summary_text(state: ExplorerState) -> str:
-    """The sidebar's top line: the network's top-3, the class its object gate reads in the cloud (a model
-    with one), and, when the cloud's class is known, that class's affordances ranked among themselves;
-    the server time; what is grounded. Where the gate is unsure of the class (``Grounding.object_unsure``) and
-    none is known, it asks the user to name it."""
+    """The sidebar's top line: the answer first (:func:`answer_text`); when the cloud's class is known, that class's
+    affordances ranked among themselves; the object gate's readings folded one click away; the server time; what
+    is grounded. Where the gate is unsure of the class (``Grounding.object_unsure``) and none is known, it asks the
+    user to name it."""
     image = state.image.name if state.image is not None else "none"
     cloud = state.cloud.name if state.cloud is not None else "none"
     inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
@@ -70,17 +109,8 @@ def summary_text(state: ExplorerState) -> str:
         return f"**Not grounded:** {escape_markdown(state.problem)}  \n{inputs}"
     if result is None:
         return f"Waiting for an image and a cloud.  \n{inputs}"
-    shares = [f"{name} {100 * p:.1f}%" for name, p in result.grounding.top]
-    top = " · ".join([f"**{shares[0]}**", *shares[1:]])
+    top = answer_text(state, result)
     grounding = result.grounding
-    if grounding.photo_classes:
-        name, p = grounding.object_classes[0]
-        (cloud_name, cloud_p), (photo_name, photo_p) = grounding.cloud_classes[0], grounding.photo_classes[0]
-        top += (f"  \nthe object reads as {a_class(name)} ({100 * p:.0f}%; the object gate: the cloud alone "
-                f"{cloud_name} {100 * cloud_p:.0f}%, the photo {photo_name} {100 * photo_p:.0f}%)")
-    elif grounding.object_classes:
-        name, p = grounding.object_classes[0]
-        top += f"  \nthe cloud reads as {a_class(name)} ({100 * p:.0f}%; the object gate)"
     ranking = object_ranking(state, result)
     if ranking is not None:
         object_class, ranked = ranking
@@ -89,7 +119,28 @@ def summary_text(state: ExplorerState) -> str:
     elif grounding.object_unsure:
         top += ("  \n*unsure what the object is, so is the top-1: name it under Heatmap > Object class to rank "
                 "its affordances*")
-    return f"{top}  \ngrounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
+    gate = gate_text(grounding)
+    if gate:
+        top += f"\n\n<details><summary>why: the object {term('gate')}</summary>{gate}</details>\n\n"
+    else:
+        top += "  \n"
+    return f"{top}grounded in **{1000 * result.seconds:.0f} ms** (server) · {inputs}"
+
+
+def photo_decides_text(state: ExplorerState) -> str:
+    """One line: the top-3 with the photo and with the photo hidden (a flat grey picture, the same boxes), and
+    whether the photo changed the top-1; '' before both are of the current inputs."""
+    result, hidden = state.current_result(), state.without_photo
+    if result is None or hidden is None or not (state.is_current and state.without_photo_is_current):
+        return "With the photo and without it: *grounding the photo hidden ...*" if result is not None else ""
+
+    def top(grounding) -> str:
+        return ", ".join(f"{name} {100 * p:.0f}%" for name, p in grounding.top)
+
+    decided = result.grounding.top[0][0] != hidden.grounding.top[0][0]
+    verdict = ("**the photo decided**: without it the top-1 is another" if decided
+               else "the same top-1 without it: the cloud and the boxes decide")
+    return f"With the photo: {top(result.grounding)} · photo hidden (grey, same boxes): {top(hidden.grounding)} · {verdict}"
 
 
 def affordance_table(state: ExplorerState) -> str:
@@ -111,7 +162,7 @@ def affordance_table(state: ExplorerState) -> str:
     if ranking is not None:
         object_class, ranked = ranking
         rows = "\n".join(f"| {name} | {100 * p:.1f}% |" for name, p in ranked)
-        text += f"\n\n| as {a_class(object_class)} | renormalised |\n|---|---|\n{rows}"
+        text += f"\n\n| as {a_class(object_class)} | among its affordances |\n|---|---|\n{rows}"
     return text
 
 
@@ -132,30 +183,65 @@ def build_summary_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
-        if changes & {"grounding", "image", "cloud", "object_class"}:
+        if changes & {Change.GROUNDING, Change.IMAGE, Change.CLOUD, Change.OBJECT_CLASS, Change.DISPLAY}:
             summary.content = summary_text(session.state)
+
+
+WITHOUT_PHOTO_PAUSE_S = 0.25  # the inputs must rest this long before the photo-hidden grounding runs (drags stay fast)
+OBJECT_CLASS_NOTE = ("Object class: ranks this class's affordances among themselves (the top line's \"as a ...\"); "
+                     "the heatmap stays as it is.")
+
+
+def photo_affordance_note(state: ExplorerState) -> str:
+    """What the Photo's affordance control stands for now."""
+    image = state.image
+    if image is None:
+        return ""
+    if state.photo_affordance_named:
+        return f"Photo's affordance: **{image.affordance}**, from its file name."
+    if state.photo_affordance is None:
+        return ("Photo's affordance: *unknown*: name what the person does in your photo to compare with the cloud's "
+                "ground truth of it (Ground truth, below).")
+    return f"Photo's affordance: **{state.photo_affordance}**, as you named it."
 
 
 def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     state, context, view = session.state, session.context, session.view
 
     with gui.add_folder("Heatmap"):
+        photo_line = gui.add_markdown("")
+        affordance = gui.add_dropdown(
+            "Photo's affordance", (UNKNOWN_AFFORDANCE, *AFFORDANCES), initial_value=UNKNOWN_AFFORDANCE,
+            hint="what the person in your photo does; it picks the ground truth compared, never the heatmap "
+                 "(a dataset image's comes from its file name)",
+        )
+        photo_note = gui.add_markdown("")
         model = gui.add_dropdown("Model", context.model_names, initial_value=state.model, visible=len(context.model_names) > 1)
         colormap = gui.add_dropdown(
             "Colour map", COLORMAPS, initial_value=state.colormap, hint="grey-red: the paper's; viridis: perceptual"
         )
         colorbar = gui.add_image(colorbar_image(state.colormap), label="heatmap value")
-        show_mask = gui.add_checkbox("Binary mask", state.show_mask, hint="colour points at or above the threshold only")
-        threshold = gui.add_slider("Threshold", 0.0, 1.0, 0.01, state.threshold)
+        show_mask = gui.add_checkbox("Binary mask", state.show_mask, hint="colour the points at or above the threshold only")
+        threshold = gui.add_slider("Threshold", 0.0, 1.0, 0.01, state.threshold, disabled=not state.show_mask,
+                                   hint=hint("threshold") + "; tick Binary mask to see the cut")
         point_size = gui.add_slider("Point size", 0.005, 0.08, 0.0025, state.point_size)
         object_class = gui.add_dropdown(
             "Object class", (NOT_KNOWN, *OBJECT_AFFORDANCES), initial_value=state.object_class or NOT_KNOWN,
-            hint="rank this class's affordances among themselves too; a PIAD point file names its own",
+            hint="rank this class's affordances among themselves too (the heatmap does not change); a PIAD point "
+                 "file names its own",
         )
+        gui.add_markdown(OBJECT_CLASS_NOTE)
         top = gui.add_markdown("")
         crop = gui.add_image(np.full((112, 112, 3), 240, dtype=np.uint8), visible=False,
                              label="what the photo's class reading sees: the object box, in the photo's proportions")
     shown_crop: list = [None, None]  # the image and object box whose crop is shown, so that it is sent once
+
+    @affordance.on_update
+    def _(event) -> None:
+        if not user_event(event) or state.photo_affordance_named:
+            return
+        state.set_photo_affordance(affordance.value)
+        session.changed(Change.PHOTO_AFFORDANCE, Change.COMPARE)
 
     @model.on_update
     def _(event) -> None:
@@ -171,6 +257,7 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     @show_mask.on_update
     def _(event) -> None:
         state.show_mask = bool(show_mask.value)
+        threshold.disabled = not state.show_mask
         session.changed("display")
 
     @threshold.on_update
@@ -189,8 +276,23 @@ def build_grounding_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             state.set_object_class(None if object_class.value == NOT_KNOWN else object_class.value)
             session.changed("object_class")
 
+    @session.on_compute
+    def _(changes: frozenset[str]) -> None:
+        # The photo-hidden grounding waits for the inputs to rest, so that a drag re-grounds as fast as before.
+        if changes & INPUT_CHANGES:
+            session.later(WITHOUT_PHOTO_PAUSE_S, Change.WITHOUT_PHOTO)
+        elif Change.WITHOUT_PHOTO in changes and state.is_current and not state.without_photo_is_current:
+            state.ground_without_photo()
+
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
+        if changes & {Change.IMAGE, Change.PHOTO_AFFORDANCE}:
+            named = state.photo_affordance_named
+            affordance.disabled = named or state.image is None
+            affordance.value = state.photo_affordance or UNKNOWN_AFFORDANCE
+            photo_note.content = photo_affordance_note(state)
+        if changes & {Change.GROUNDING, Change.WITHOUT_PHOTO}:
+            photo_line.content = photo_decides_text(state)
         if "cloud" in changes:
             object_class.value = state.object_class or NOT_KNOWN
         if "display" in changes:

@@ -25,7 +25,7 @@ from explorer.state import (
     safe_name,
 )
 
-__all__ = ["build_uploads_panel", "image_from_upload"]
+__all__ = ["build_uploads_panel", "image_from_upload", "image_loaded_text"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,15 @@ def image_from_upload(session: ClientSession, upload, failure_title: str) -> Ima
         log.exception("reading an uploaded image failed")
         session.notify(failure_title, f"{safe_name(upload.name)}: could not be read ({type(exc).__name__})", error=True)
     return None
+
+
+def image_loaded_text(image: ImageData) -> str:
+    """What an upload notification says: the photo, where its boxes start, whether its affordance is known."""
+    width, height = image.size
+    known = (f"Its affordance, {image.affordance}, comes from its file name." if image.affordance is not None
+             else "Its affordance is unknown: name it under Heatmap › Photo's affordance to compare with the ground truth.")
+    return (f"{image.name} ({width}x{height}). Both boxes start on the whole photo: draw the subject (the person or "
+            f"hand acting) and the object (the thing acted on) under Boxes, or upload its LabelMe boxes. {known}")
 
 
 def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
@@ -59,11 +68,8 @@ def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if image is None:
             return
         state.set_image(image)
-        session.changed("image", "boxes")
-        width, height = image.size
-        session.notify(
-            "Image loaded", f"{image.name} ({width}x{height}). The object box is the whole image: draw the boxes (Boxes)."
-        )
+        session.changed("image", "boxes", "photo_affordance")
+        session.notify("Image loaded", image_loaded_text(image))
 
     @cloud_button.on_upload
     def _(event) -> None:

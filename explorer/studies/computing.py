@@ -35,9 +35,12 @@ def _has_truth(labels: np.ndarray | None, affordance: str | None) -> bool:
 
 
 def _truth_affordance(state: ExplorerState, image: ImageData | None) -> str | None:
-    """The ground-truth column of a study: the one chosen on the Heatmap tab, else the image's affordance."""
+    """The ground-truth column of a study: the one chosen on the Heatmap tab, else the image's affordance (for the
+    tab's own photo, the one its file name gives or the user named)."""
     if state.gt_column != IMAGE_AFFORDANCE:
         return state.gt_column
+    if image is not None and image is state.image:
+        return state.photo_affordance
     return image.affordance if image is not None else None
 
 
