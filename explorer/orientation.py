@@ -181,6 +181,17 @@ class CloudOrientation:
         """Back to the source as read (up ``"y"``, no turn); True if it changed."""
         return self._change(lambda now: Orientation())
 
+    def restore(self, source: CloudData, orientation: Orientation) -> None:
+        """Show ``source`` under ``orientation`` again (a cloud and orientation this object had before).
+
+        Raises:
+            IagError: the oriented cloud cannot be encoded (then nothing changes).
+        """
+        with self._lock:
+            cloud = self._oriented(source, orientation)
+            self.state.set_cloud(cloud)
+            self._source, self._shown, self._orientation = source, cloud, orientation
+
     def _change(self, update) -> bool:
         with self._lock:
             self._adopt()

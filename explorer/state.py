@@ -301,6 +301,24 @@ class ExplorerState:
                 raise InputError("object class: choose or upload a cloud first")
             self._object_class = (source_key(self.cloud), object_class)
 
+    @property
+    def object_class_record(self) -> tuple[Hashable, str | None] | None:
+        """The class the user named and for which cloud (its source key): kept and put back whole by
+        :mod:`explorer.saved_input`."""
+        with self.lock:
+            return self._object_class
+
+    def restore_object_class(self, record: tuple[Hashable, str | None] | None) -> None:
+        with self.lock:
+            self._object_class = record
+
+    def restore_boxes(self, boxes: dict[str, Box | None]) -> None:
+        """Put back boxes this state had for its current image (as :mod:`explorer.saved_input` kept them)."""
+        with self.lock:
+            self.boxes = {"subject": boxes["subject"], "object": boxes["object"]}
+            self._boxes_before_reset = None
+            self._changed()
+
     def set_model(self, model: str) -> None:
         """Ground with another of the context's models; the cloud is re-encoded by it."""
         self.context.grounder(model)  # checks the name

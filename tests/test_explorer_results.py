@@ -88,7 +88,8 @@ def test_evaluate_shows_iag_eval_figures(tab, reference):
     lowest = sorted(range(len(samples)), key=lambda i: (samples[i]["AUC"], i))[:3]
     rows = [line for line in panel.table.content.splitlines() if line.startswith(("| 1 |", "| 2 |", "| 3 |"))]
     for row, i in zip(rows, lowest):
-        assert Path(samples[i]["image"]).stem.replace("_", "\\_") in row and digits("AUC", samples[i]["AUC"]) in row
+        assert Path(samples[i]["image"]).stem.replace("_", "\\_") in row.replace("\u200b", "")
+        assert row.split(" | ")[1] == digits("AUC", samples[i]["AUC"])  # AUC first, right after the rank
     assert panel.confusion.label.endswith(f"{100 * results.confusion.accuracy:.1f}%")
     assert panel.bars_object.image.shape[0] > 200  # drawn (23 objects a row each), not the blank placeholder
     # A second Evaluate comes from the cache (nothing evaluated), with the same figures.
@@ -255,7 +256,9 @@ def test_the_path_field_reads_only_under_the_data_cache_and_starting_folders(tab
         assert not panel.load_path(typed), typed
         title, body = client.notes[-1]
         assert title == "Results not loaded" and "upload the file instead" in body, body
-        assert str(out.parent.resolve()) in body and str(panel.sources.cache.folder.resolve()) in body
+        # It says which folders, in words: no server path is shown in the page.
+        assert "the data folder, the results cache or the folder iag-explore started in" in body
+        assert str(out.parent.resolve()) not in body and str(panel.sources.cache.folder.resolve()) not in body
         assert panel.shown is shown
     # A relative path is taken from the folder iag-explore started in, whatever the process's folder is now.
     assert panel.load_path(out.name)

@@ -17,6 +17,7 @@ from iag.errors import IagError
 
 from explorer.catalog import ALL, CloudItem
 from explorer.panels import escape_markdown
+from explorer.studies.choosing import shortfall_note
 from explorer.studies import CLOUD_SETS, MAX_CELLS, HandPicked, ManyClouds, choose_clouds, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 
@@ -56,6 +57,7 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             clear = gui.add_button("Clear the list", icon=viser.Icon.TRASH)
             listed = gui.add_markdown("No cloud chosen yet.")
         run = gui.add_button("Ground on these clouds", icon=viser.Icon.LAYOUT_GRID)
+        shortfall = gui.add_markdown("")
         result = gui.add_markdown("")
 
     picked = HandPicked(session, listed, "cloud", name=lambda c: c.name,
@@ -104,6 +106,7 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             if not picked.items:
                 session.notify("No clouds", "add clouds to the list first (Chosen by hand)", error=True)
                 return
+            shortfall.content = ""
             studies.ask(ManyClouds(tuple(picked.items), "chosen by hand"))
             return
         image, cloud = state.image, state.cloud
@@ -119,6 +122,11 @@ def build_many_clouds_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         except IagError as exc:
             session.notify("No clouds", str(exc), error=True)
             return
+        shortfall.content = shortfall_note(
+            len(clouds), int(count.value), "clouds", f"of class {object_class}" if how.value == "same class" else "of other classes"
+        )
+        if shortfall.content:
+            session.notify("Fewer clouds than asked", shortfall.content)
         studies.ask(ManyClouds(tuple(clouds), how.value))
 
     def show(study) -> None:

@@ -17,6 +17,7 @@ from iag.errors import IagError
 from iag.io import BoxPair
 
 from explorer.panels import escape_markdown
+from explorer.studies.choosing import shortfall_note
 from explorer.studies import IMAGE_SETS, MAX_CELLS, HandPicked, ManyImages, choose_images, follow_study_table, format_seconds, study_state
 from explorer.session import ClientSession
 from explorer.panels.uploads import image_from_upload
@@ -55,6 +56,7 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             clear = gui.add_button("Clear the list", icon=viser.Icon.TRASH)
             listed = gui.add_markdown("No image chosen yet.")
         run = gui.add_button("Ground through these images", icon=viser.Icon.LAYOUT_GRID)
+        shortfall = gui.add_markdown("")
         result = gui.add_markdown("")
 
     picked = HandPicked(session, listed, "image", name=lambda chosen: chosen[0].name)
@@ -81,6 +83,7 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
             if not picked.items:
                 session.notify("No images", "add images to the list first (Chosen by hand)", error=True)
                 return
+            shortfall.content = ""
             studies.ask(ManyImages(tuple(picked.items), "chosen by hand"))
             return
         image, cloud = state.image, state.cloud
@@ -91,6 +94,10 @@ def build_many_images_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         except IagError as exc:
             session.notify("No images", str(exc), error=True)
             return
+        kind = "test images" if how.value == IMAGE_SETS[0] else "images"
+        shortfall.content = shortfall_note(len(images), int(count.value), kind, f"of class {object_class}")
+        if shortfall.content:
+            session.notify("Fewer images than asked", shortfall.content)
         studies.ask(ManyImages(images, how.value))
 
     def show(study) -> None:

@@ -12,6 +12,8 @@ from iag.errors import InputError
 from explorer.catalog import ALL, CloudItem, DatasetCatalog, ImageItem
 from explorer.studies.layout import MAX_CELLS
 
+__all__ = ["CLOUD_SETS", "IMAGE_SETS", "choose_clouds", "choose_images", "shortfall_note"]
+
 log = logging.getLogger(__name__)
 
 
@@ -60,6 +62,15 @@ def choose_clouds(
         wanted = f"class {object_class}" if how == "same class" else "another class"
         raise InputError(f"clouds: the dataset has no cloud of {wanted}")
     return chosen
+
+
+def shortfall_note(found: int, asked: int, noun: str, which: str) -> str:
+    """Why a study has fewer items than asked for ('' when it has them all), e.g. ``3 clouds, not 12: the dataset
+    has only 3 clouds of class Chair`` for ``noun="clouds", which="of class Chair"``."""
+    asked = max(1, min(int(asked), MAX_CELLS))
+    if found >= asked:
+        return ""
+    return f"{found} {noun}, not {asked}: the dataset has only {found} {noun} {which}"
 
 
 def choose_images(catalog: DatasetCatalog, how: str, object_class: str | None, count: int) -> list[ImageItem]:
