@@ -11,11 +11,14 @@ on the points, without writing code. Features:
 - the cloud's up axis (y or z) and a turn with the mouse, re-grounded at once;
 - boxes drawn with the mouse on the image plane in the 3D view, or typed;
 - live grounding on every change of image, box, cloud or model, on the
-  cloud's cached point encoding, with the top-3 affordances and the time it
-  took; colour maps (the paper's grey to red, viridis) with a colour bar, a
+  cloud's cached point encoding; the top line opens with the answer (the
+  top affordance and the share of the points at the threshold), the top-3
+  with the photo and with it hidden (a grey picture, the same boxes) show
+  whether the photo decided; colour maps (the paper's grey to red, viridis) with a colour bar, a
   threshold for the binary mask, the point size;
 - ground truth beside the prediction, the error view, and the pair's AUC,
-  aIOU, SIM and MAE;
+  aIOU, SIM and MAE: a dataset image's affordance comes from its file name,
+  an upload's is unknown until the user names it (Photo's affordance);
 - the cross-similarity phi with its rows (sa3 centres) and columns (object
   regions) shown in the cloud and on the image;
 - studies: one image against many clouds, one cloud through many images,
@@ -23,8 +26,8 @@ on the points, without writing code. Features:
   side by side (repeat ``--checkpoint``);
 - results: a whole test split evaluated as ``iag-eval`` does (or its saved
   results loaded), charts per affordance / object, the confusion matrix,
-  pairs ranked worst first and opened in the main view, two models and
-  corruptions compared;
+  pairs ranked worst first and opened in the main view ("Back to my input"
+  puts the user's own back), two models and corruptions compared;
 - export: a paper-style PNG, PDF or SVG at 150 or 300 dpi (or the browser's
   view), ``.ply`` with colours and ``.npz`` heatmaps of what is shown, sent
   as downloads;

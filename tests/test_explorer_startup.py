@@ -140,11 +140,13 @@ def test_a_tab_open_while_loading_gets_the_heatmap_without_a_reload(page):
         wait_for(lambda: "Heatmap" in page_text(page) and "loading model" not in page_text(page), what="the full GUI")
         assert page.evaluate("window.openedBeforeLoading") is True
         assert loading.tabs == 0 and page.locator(".mantine-Progress-root").count() == 0
-        # The bundled model's object gate reads the class from the cloud and the photo: its top line says both.
+        # The bundled model's object gate reads the class from the cloud and the photo: the top line says both,
+        # one click away (after the answer).
         grounding = session.state.result.grounding
         (cloud, _), (photo, _) = grounding.cloud_classes[0], grounding.photo_classes[0]
+        page.get_by_text("why: the object").first.click()
         wait_for(lambda: "the object reads as" in page_text(page) and f"the cloud alone {cloud}" in page_text(page)
-                 and f"the photo {photo}" in page_text(page), what="the object gate's line")
+                 and f"the photo alone {photo}" in page_text(page), what="the object gate's line")
         # The Heatmap tab shows the crop the photo reading sees.
         page.get_by_role("tab", name="Heatmap").click()
         wait_for(lambda: "what the photo's class reading sees" in page_text(page), what="the photo reading's crop")

@@ -97,3 +97,45 @@ def test_the_explorer_uses_only_the_librarys_door():
             if isinstance(node, ast.Attribute) and node.attr in ("encoding", "network_points"):
                 problems.append(f"{where(node.lineno)} reads .{node.attr}")
     assert not problems, "\n".join(problems)
+
+
+def _explorer_imports() -> dict[str, list[tuple[str, list[str], int]]]:
+    """explorer module -> its imports of other explorer modules (module, names, line); lazy imports included."""
+    found = {}
+    for path in sorted(REPO.joinpath("explorer").rglob("*.py")):
+        here = _module_name(path)
+        found[here] = [(m, names, line) for m, names, line in _imports(path) if m.split(".")[0] == "explorer" and m != here]
+    return found
+
+
+def test_the_explorer_has_no_import_circles():
+    """Following the imports between explorer modules never leads back to where it started (explorer.app and
+    explorer.launch once imported each other)."""
+    modules = _explorer_imports()
+    edges = {here: {m for m, _, _ in imports if m in modules} for here, imports in modules.items()}
+    # A package's __init__ is reached through its modules' names; an edge to it is an edge to the package itself.
+    problems = []
+    for start in edges:
+        stack, seen = [(start, (start,))], set()
+        while stack:
+            node, path = stack.pop()
+            for nxt in edges.get(node, ()):
+                if nxt == start and not start.startswith(nxt + ".") and not nxt.startswith(start + "."):
+                    problems.append(" -> ".join((*path, nxt)))
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, (*path, nxt)))
+    assert not problems, "\n".join(sorted(set(problems)))
+
+
+def test_the_explorer_imports_no_private_name_of_another_module():
+    problems = [f"{here}:{line} imports {module}.{name}"
+                for here, imports in _explorer_imports().items() for module, names, line in imports
+                for name in names if name.startswith("_") and not name.startswith("__")]
+    assert not problems, "\n".join(problems)
+
+
+def test_no_explorer_module_is_over_700_lines():
+    long = {str(p.relative_to(REPO)): n for p in REPO.joinpath("explorer").rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 700}
+    assert not long, long

@@ -67,8 +67,9 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         gui.add_markdown(BOXES_EXPLAINED)
         note = gui.add_markdown("")
         gui.add_markdown(
-            "Pick a box to draw, then drag on the image in the 3D view. "
-            "With drawing off, click a cell of the object box to pick that column of phi."
+            "Pick a box to draw, then drag on the image in the 3D view. With drawing off, click a cell of the white "
+            "4x4 grid on the object box (phi's object regions; it runs past the box on the right by half a feature "
+            "cell, as the network reads it) to pick that column of phi."
         )
         mode = gui.add_dropdown("Draw", DRAW_MODES, initial_value=state.draw_mode, hint="the box a drag on the image draws")
         has_subject = gui.add_checkbox("Subject box", True, hint=hint("subject") + "; without one the network takes zeros")

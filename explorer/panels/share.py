@@ -48,9 +48,10 @@ __all__ = ["browser_camera", "build_share_panel", "page_of_view"]
 
 log = logging.getLogger(__name__)
 
-def _metrics_line(metrics, against: str | None) -> str:
+def _metrics_line(metrics, against: str | None, labelled: bool = False) -> str:
     if metrics is None:
-        return "no ground truth for this cloud"
+        return "no ground truth: the photo's affordance is unknown" if labelled and against is None else (
+            "no ground truth for this cloud")
     return (f"against {against}: " if against else "") + metrics_line(metrics)
 
 
@@ -75,7 +76,8 @@ def _main_page(session: ClientSession, camera: PageCamera | None) -> SharePage:
                         name=study.title, metrics=metrics)]
     images = [PageImage(study.lead.image, study.lead_boxes, tuple(layout.images[0]), title=study.lead.name)]
     title = study.title + (f" · model {study.model}" if study.model else "")
-    return SharePage(title, clouds, images, subtitle=_metrics_line(metrics, state.gt_affordance()),
+    return SharePage(title, clouds, images, subtitle=_metrics_line(
+                         metrics, state.gt_affordance(), state.cloud is not None and state.cloud.labels is not None),
                      cmap=canonical_cmap(state.colormap), camera=camera, point_size=float(state.point_size),
                      metadata={"exported_from": "iag-explore main view"})
 

@@ -15,6 +15,7 @@ import viser
 
 from explorer.colors import heat_colors
 from explorer.figures import SimilarityFigure, region_close_up
+from explorer.glossary import hint, term
 from explorer.panels import user_event
 from explorer.session import ClientSession
 
@@ -29,16 +30,25 @@ def _unit(values: np.ndarray) -> np.ndarray:
     return (values - values.min()) / spread if spread > 0 else np.zeros_like(values)
 
 
+GRID_EXPLAINED = ("phi's 16 object regions, one column each; the grid runs past the object box on the right by "
+                  "half a feature cell, as the network widens the box it reads")
+PHI_EXPLAINED = (f"{term('phi')} between the cloud and the object box: a row is an {term('sa3 centre')} of the cloud, "
+                 f"a column one cell of the white 4x4 grid on the image ({GRID_EXPLAINED}).")
+
+
 def build_similarity_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     state, view = session.state, session.view
     figure = SimilarityFigure()
 
     with gui.add_folder("Cross-similarity phi"):
+        gui.add_markdown(PHI_EXPLAINED)
         picture = gui.add_image(figure.render(None), label="rows: sa3 centres of the cloud; columns: object-box regions")
-        row = gui.add_slider("Row (sa3 centre)", NONE, 63, 1, NONE, hint="-1: none; marks the centre in the cloud")
+        row = gui.add_slider("Row (sa3 centre)", NONE, 63, 1, NONE,
+                             hint=hint("sa3 centre") + "; -1: none; marks the centre in the cloud")
         column = gui.add_slider("Column (region)", NONE, 15, 1, NONE, hint="-1: none; outlines the region on the image")
         close_up = gui.add_image(np.full((60, 80, 3), 240, dtype=np.uint8), label="object regions (shaded by the chosen row)")
-        regions = gui.add_checkbox("Show the 4x4 regions", state.show_regions, hint="on the image plane and the preview")
+        regions = gui.add_checkbox("Show the 4x4 regions", state.show_regions,
+                                   hint="the white grid on the image plane and the preview: " + GRID_EXPLAINED)
         centres = gui.add_checkbox("Show the 64 centres", True, hint="coloured by the chosen column of phi")
 
     def chosen(value: int) -> int | None:
