@@ -21,7 +21,7 @@ from explorer.app import create_app
 from explorer.panels.orientation import cloud_orientation
 from explorer.panels.results import results_panel
 
-from test_explorer_browser import SHOTS, choose, open_explorer, wait_for, wait_settled
+from test_explorer_browser import SHOTS, camera_known, choose, open_explorer, wait_for, wait_settled
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 
 pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(180)]
@@ -78,6 +78,10 @@ def test_back_to_my_input_after_opening_the_worst_pair(app, page):
     choose(page, "Photo's affordance", "sit")
     wait_for(lambda: state.photo_affordance == "sit" and session.wait_idle(0.1), what="the affordance named")
     mine = (state.image, dict(state.boxes), state.cloud.key, cloud_orientation(session).orientation)
+    camera = session.client.camera
+    wait_for(lambda: camera_known(session), what="the browser's camera")
+    camera.position = (1.5, 0.8, 4.5)  # the user's own view, as after an orbit
+    wait_for(lambda: np.allclose(camera.position, (1.5, 0.8, 4.5), atol=1e-3), what="the view moved")
 
     page.get_by_role("tab", name="Results").click()
     page.get_by_role("button", name="Evaluate", exact=True).click()
@@ -86,10 +90,13 @@ def test_back_to_my_input_after_opening_the_worst_pair(app, page):
     page.get_by_role("button", name="Open worst pair").click()
     wait_settled(session, lambda: state.image.source == "dataset", "the worst pair opened")
     assert state.cloud.source == "dataset" and state.photo_affordance_named
+    camera.position = (-2.0, 1.0, 3.0)  # looking around the opened pair
+    wait_for(lambda: np.allclose(camera.position, (-2.0, 1.0, 3.0), atol=1e-3), what="the view moved again")
     page.get_by_role("button", name="Back to my input").click()
     wait_settled(session, lambda: state.image is mine[0], "my input back")
     assert (state.image, state.boxes, state.cloud.key, cloud_orientation(session).orientation) == mine
     assert state.photo_affordance == "sit" and state.metrics() is not None
+    wait_for(lambda: np.allclose(camera.position, (1.5, 0.8, 4.5), atol=1e-3), what="the user's view back")
     assert not panel.input_button.visible
     page.screenshot(path=str(SHOTS / "back_to_my_input.png"))
 

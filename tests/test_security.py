@@ -676,9 +676,10 @@ def test_torch_load_is_called_weights_only(checkpoint, monkeypatch, tmp_path):
 
 def test_loopback_is_the_default():
     from explorer import app as app_module
+    from explorer import launch, server
 
-    assert app_module.build_parser().parse_args([]).host == "127.0.0.1"
-    for function in (app_module.serve, app_module.create_app, app_module.ExplorerApp.__init__, app_module.open_server):
+    assert launch.build_parser().parse_args([]).host == "127.0.0.1"
+    for function in (launch.serve, app_module.create_app, app_module.ExplorerApp.__init__, server.open_server):
         assert inspect.signature(function).parameters["host"].default == "127.0.0.1", function.__qualname__
 
 
@@ -688,7 +689,7 @@ def test_loopback_is_the_default():
      ("127.0.0.1", False), ("localhost", False), ("::1", False), ("127.0.0.2", False)],
 )
 def test_a_warning_when_listening_beyond_loopback(host, warned, checkpoint, tmp_path, monkeypatch, capsys):
-    from explorer import app as app_module
+    from explorer import launch
 
     hosts = []
 
@@ -698,7 +699,7 @@ def test_a_warning_when_listening_beyond_loopback(host, warned, checkpoint, tmp_
 
     monkeypatch.setattr("explorer.launch.open_server", stop_here)
     monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # serve() would change this process's threads
-    assert app_module.main(["--host", host, "--data", str(tmp_path), "--checkpoint", str(checkpoint)]) == 2
+    assert launch.main(["--host", host, "--data", str(tmp_path), "--checkpoint", str(checkpoint)]) == 2
     err = capsys.readouterr().err
     assert hosts == [host]  # the address asked for is the one bound
     assert ("warning: listening on" in err and "not on loopback" in err) == warned, err
