@@ -133,7 +133,7 @@ class SimilarityFigure:
         colorbar = self.figure.colorbar(self.picture, cax=colorbar_axes, ticks=[0.0, 0.5, 1.0])
         colorbar.ax.set_yticklabels(["min", "mid", "max"])
         colorbar_axes.tick_params(labelsize=7)
-        self.axes.set_xlabel("object-box cell j (4x4 grid, read left to right, top to bottom)", fontsize=8)
+        self.axes.set_xlabel("object-box cell j (4x4 grid, by rows)", fontsize=8)
         self.axes.set_ylabel("cloud centre i (sa3)", fontsize=8)
         self.axes.set_xticks(range(0, 16, 3))
         self.axes.set_yticks(range(0, 64, 8))
@@ -155,7 +155,7 @@ class SimilarityFigure:
             data = np.asarray(phi, dtype=np.float64)
             low, high = float(data.min()), float(data.max())
             self.picture.set_data((data - low) / (high - low) if high > low else np.zeros_like(data))
-            self.title.set_text(f"phi: how well each cloud part matches each box cell ({low:.3g} .. {high:.3g})")
+            self.title.set_text(f"phi: cloud centre vs box cell ({low:.3g} .. {high:.3g})")
         self.axes.draw_artist(self.picture)
         self.axes.draw_artist(self.title)
         if row is not None:

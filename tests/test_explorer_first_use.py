@@ -165,8 +165,8 @@ def test_reset_can_be_undone_until_the_next_edit(context):
 
 
 def test_while_drawing_the_view_says_which_box_the_drag_draws():
-    assert "SUBJECT" in drawing_label("subject") and "person or hand" in drawing_label("subject")
-    assert "OBJECT" in drawing_label("object") and "thing acted on" in drawing_label("object")
+    assert drawing_label("subject") == "drag to draw the SUBJECT box (yellow)"
+    assert drawing_label("object") == "drag to draw the OBJECT box (red)"
     assert drawing_label("off") == "interaction image"
 
 

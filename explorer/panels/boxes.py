@@ -53,10 +53,10 @@ def boxes_note(state: ExplorerState) -> str:
 
 def drawing_label(mode: str) -> str:
     """The image plane's label: which box a drag draws, while drawing."""
-    if mode == "subject":
-        return "drag on the image: draws the SUBJECT box (yellow, the person or hand acting)"
+    if mode == "subject":  # short: the label sits between the image and the prediction
+        return "drag to draw the SUBJECT box (yellow)"
     if mode == "object":
-        return "drag on the image: draws the OBJECT box (red, the thing acted on)"
+        return "drag to draw the OBJECT box (red)"
     return IMAGE_LABEL
 
 
