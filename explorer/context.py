@@ -9,6 +9,7 @@ import logging
 import threading
 import time
 from collections.abc import Iterator, Mapping
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
@@ -52,6 +53,21 @@ class ExplorerContext:
         self._encodings = LruCache(cache_size)
         self._upload_ids = itertools.count(1)
         self.results_sources = None  # the Results tab's checkpoint files and cache (explorer.panels.results.ResultsSources)
+
+    def page_text(self, text: str) -> str:
+        """``text`` as the page may show it: the server's folders (the dataset's, the results cache, the folder the
+        app started in, the home folder) named by their last part only, so that no server path reaches a browser."""
+        folders = []
+        if self.catalog is not None:
+            folders.append(Path(self.catalog.root))
+        cache = getattr(getattr(self.results_sources, "cache", None), "folder", None)
+        if cache is not None:
+            folders.append(Path(cache))
+        folders += [Path.cwd(), Path.home()]
+        for folder in sorted({f.resolve() for f in folders} | set(folders), key=lambda f: -len(str(f))):
+            if len(folder.parts) > 1:  # never the file system's root
+                text = text.replace(str(folder) + "/", folder.name + "/").replace(str(folder), folder.name)
+        return text
 
     @property
     def model_names(self) -> tuple[str, ...]:

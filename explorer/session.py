@@ -105,7 +105,9 @@ class ClientSession:
         self.changed(Change.IMAGE, Change.BOXES, Change.CLOUD, Change.DISPLAY, Change.COMPARE, Change.SELECTION)
 
     def notify(self, title: str, body: str, *, error: bool = False) -> None:
-        """Show a notification in this tab only, in place of the one on show (they replace, never pile up)."""
+        """Show a notification in this tab only, in place of the one on show (they replace, never pile up); a server
+        folder in ``body`` (an error naming a file) shows as its last part only."""
+        body = self.context.page_text(body)
         with self._lock:
             before, self._notice = self._notice, None
         try:

@@ -8,6 +8,7 @@ import json
 import re
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -284,7 +285,7 @@ def test_bar_charts_scale_their_axis_to_the_data():
     assert all(text.get_position()[0] == high for text in figure.axes[0].texts)
 
 
-def test_notifications_replace_each_other():
+def test_notifications_replace_each_other(context):
     class Notice:
         def __init__(self, shown, title):
             self.shown, self.title = shown, title
@@ -305,16 +306,22 @@ def test_notifications_replace_each_other():
 
     session = ClientSession.__new__(ClientSession)
     session.client, session._lock, session._notice = Client(), threading.Lock(), None  # noqa: SLF001 (no scene needed)
+    session.context = context
     for title in ("Image loaded", "Point cloud loaded", "Upload refused"):
         session.notify(title, "...")
     assert [notice.title for notice in session.client.shown] == ["Upload refused"]
 
 
-def test_no_server_path_in_the_page(tmp_path):
+def test_no_server_path_in_the_page(tmp_path, context):
     sources = ResultsSources({}, None, (tmp_path / "data", tmp_path / "cache"))
     with pytest.raises(InputError) as info:
         sources.readable("/etc/passwd")
     assert str(tmp_path) not in str(info.value) and "passwd" in str(info.value)
+    # A message naming a file under the dataset or the home folder shows it from that folder's name on.
+    root = context.catalog.root
+    shown = context.page_text(f"{root}/Seen/Img/a.jpg: not a JPEG; see {Path.home()}/notes and {Path.cwd()}")
+    assert shown == f"{root.name}/Seen/Img/a.jpg: not a JPEG; see {Path.home().name}/notes and {Path.cwd().name}"
+    assert context.page_text("/etc/passwd: refused") == "/etc/passwd: refused"  # not a server folder of ours
 
 
 # ------------------------------------------------------------------ back to my input
@@ -344,3 +351,65 @@ def test_save_and_restore_the_users_input(context):
         assert (state.image, state.boxes, state.cloud.key, orientation.orientation) == before
         assert state.object_class == "Chair" and state.photo_affordance == "sit" and state.is_current
         np.testing.assert_allclose(state.cloud.points[:, 1], saved.cloud.points[:, 2], atol=1e-6)  # z-up, turned y-up
+
+
+# ------------------------------------------------------------------ the controls, as a tab shows them
+
+
+def controls(session) -> dict[str, object]:
+    """This tab's GUI controls by label (the first of a label)."""
+    found = {}
+    for handle in session.client.gui._gui_input_handle_from_uuid.values():  # noqa: SLF001 (the tab's own controls)
+        found.setdefault(getattr(handle, "label", None), handle)
+    return found
+
+
+def press(handle) -> None:
+    """Run a control's callbacks as a browser's click or edit would."""
+    event = type("Event", (), {"client": object(), "target": handle})()
+    for callback in handle._impl.update_cb:  # noqa: SLF001
+        callback(event)
+
+
+def test_a_tab_shows_an_uploads_boxes_affordance_and_drawing(context):
+    with headless_session(context) as session:
+        state, gui = session.state, controls(session)
+        assert session.wait_idle(30)
+        affordance = gui["Photo's affordance"]
+        assert affordance.disabled and affordance.value == state.image.affordance  # a dataset image: its file's
+        state.set_box("subject", None)
+        session.changed(Change.BOXES)
+        assert session.wait_idle(30)
+        state.set_image(read_image_upload(png((160, 159)), "folding chair.png"))
+        session.changed(Change.IMAGE, Change.BOXES, Change.PHOTO_AFFORDANCE)
+        assert session.wait_idle(30)
+        # The fields show the new photo's numbers (its whole size), enabled: both boxes are on.
+        for which in ("subject", "object"):
+            fields = [gui[f"{which} {corner}"] for corner in ("x1", "y1", "x2", "y2")]
+            assert [f.value for f in fields] == [0.0, 0.0, 160.0, 159.0] and not any(f.disabled for f in fields)
+        assert gui["Subject box"].value is True
+        assert not affordance.disabled and affordance.value == UNKNOWN_AFFORDANCE
+        affordance.value = "sit"
+        press(affordance)
+        assert session.wait_idle(30) and state.photo_affordance == "sit"
+        # Reset, then undo it from its button.
+        state.set_box("object", (10, 10, 80, 80))
+        session.changed(Change.BOXES)
+        assert session.wait_idle(30) and not gui["Undo reset"].visible
+        press(gui["Reset to the image's boxes"])
+        assert session.wait_idle(30) and state.boxes["object"] == (0.0, 0.0, 160.0, 159.0) and gui["Undo reset"].visible
+        press(gui["Undo reset"])
+        assert session.wait_idle(30) and state.boxes["object"] == (10.0, 10.0, 80.0, 80.0) and not gui["Undo reset"].visible
+        # Unticking the subject box greys its fields but keeps this photo's numbers; ticking it brings the whole photo.
+        gui["Subject box"].value = False
+        press(gui["Subject box"])
+        assert session.wait_idle(30) and state.boxes["subject"] is None
+        assert [gui[f"subject {c}"].value for c in ("x1", "y1", "x2", "y2")] == [0.0, 0.0, 160.0, 159.0]
+        assert gui["subject x1"].disabled
+        # While drawing, the image plane's label says which box a drag draws.
+        gui["Draw"].value = "subject"
+        press(gui["Draw"])
+        assert session.view.labels["image"].text == drawing_label("subject")
+        gui["Draw"].value = "off"
+        press(gui["Draw"])
+        assert session.view.labels["image"].text == "interaction image"

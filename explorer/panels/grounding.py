@@ -106,7 +106,7 @@ def summary_text(state: ExplorerState) -> str:
     inputs = f"image `{image}` · cloud `{cloud}`"  # names never hold a backtick (safe_name)
     result = state.result
     if state.problem is not None and not state.is_current:
-        return f"**Not grounded:** {escape_markdown(state.problem)}  \n{inputs}"
+        return f"**Not grounded:** {escape_markdown(state.context.page_text(state.problem))}  \n{inputs}"
     if result is None:
         return f"Waiting for an image and a cloud.  \n{inputs}"
     top = answer_text(state, result)

@@ -10,6 +10,7 @@ from iag.metrics import format_metric
 from iag.render import figure_to_image
 from iag.results import ALL, SplitResults, compare_results
 
+from explorer.glossary import term
 from explorer.panels import escape_markdown
 from explorer.panels.results.shown import ShownResults, ROWS_SHOWN, DIFFERENT_SHOWN, ORDERS, cell
 
@@ -94,7 +95,8 @@ class ResultsRanking:
         if self.rank.value > self.rank.max:
             self.rank.value = 1
         # Metrics first (AUC leads), the pair last with names that wrap; the table scrolls on its own, not the sidebar.
-        head = "| # | AUC | aIOU | SIM | MAE | top-1 | pair |\n|---|---|---|---|---|---|---|\n"
+        metrics = " | ".join(term(name) for name in ("AUC", "aIOU", "SIM", "MAE"))
+        head = f"| # | {metrics} | top-1 | pair |\n|---|---|---|---|---|---|---|\n"
         lines = []
         for row in results.rows(positions[:ROWS_SHOWN]):
             values = " | ".join(cell(m, row[m]) for m in ("AUC", "aIOU", "SIM", "MAE"))
