@@ -42,7 +42,8 @@ import pytest
 import torch
 from PIL import Image
 
-from explorer.app import create_app, default_threads
+from explorer.app import create_app
+from explorer.server import default_threads
 from explorer.colors import heat_colors
 from explorer.session import ClientSession
 
