@@ -1,4 +1,8 @@
-"""The Results tab's charts: per affordance, per object, the per-pair histogram, the confusion matrix, two models.
+"""The Results tab's charts: per affordance, per object, the per-pair histogram, the confusion matrix, two
+models.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""The Results tab's controls, built top to bottom in the order the user reads them, each wired to the panel's method it calls.
+"""The Results tab's controls, built top to bottom in the order the user reads them, each wired to the panel's
+method it calls.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations
@@ -11,8 +15,8 @@ from iag.metrics import METRIC_NAMES
 from iag.results import ALL
 
 from explorer.panels import escape_markdown, user_event
-from explorer.panels.robustness import LEVEL_RANGES
 from explorer.panels.results.shown import CLEAN, ORDERS, CHARTS, MAX_UPLOAD_NOTE
+from explorer.panels.robustness import LEVEL_RANGES
 
 __all__ = ["ResultsControls"]
 

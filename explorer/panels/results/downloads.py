@@ -1,4 +1,7 @@
 """The Results tab's downloads: each chart as a paper-style PNG, the ranked table as CSV.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""Evaluating a split in a background thread (``iag-eval``'s protocol), with progress and Cancel; comparing two models.
+"""Evaluating a split in a background thread (``iag-eval``'s protocol), with progress and Cancel; comparing two
+models.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations

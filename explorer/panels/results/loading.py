@@ -1,4 +1,7 @@
 """Loading ``iag-eval``'s saved results: a path under the allowed folders, or an upload.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""Opening a pair of the results in the main view (as the Input tab's lists would), and going back: to the results, or to the user's own input.
+"""Opening a pair of the results in the main view (as the Input tab's lists would), and going back: to the
+results, or to the user's own input.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations
@@ -13,9 +17,9 @@ from explorer.changes import Change
 from explorer.panels import escape_markdown
 from explorer.panels.dataset import PairOpener
 from explorer.panels.orientation import cloud_orientation
+from explorer.panels.results.shown import cell
 from explorer.saved_input import restore_input, save_input
 from explorer.studies.controller import study_state
-from explorer.panels.results.shown import cell
 
 __all__ = ["PairOpening"]
 

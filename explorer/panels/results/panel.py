@@ -9,17 +9,17 @@ import viser
 
 from iag.results import PairDifferences
 
-from explorer.saved_input import SavedInput
-from explorer.session import ClientSession
-from explorer.panels.results.sources import results_sources
-from explorer.panels.results.shown import ShownResults
+from explorer.panels.results.charts import ResultsCharts
 from explorer.panels.results.controls import ResultsControls
+from explorer.panels.results.downloads import ResultsDownloads
 from explorer.panels.results.evaluation import EvaluationJob
 from explorer.panels.results.loading import ResultsLoading
-from explorer.panels.results.ranking import ResultsRanking
-from explorer.panels.results.charts import ResultsCharts
 from explorer.panels.results.opening import PairOpening
-from explorer.panels.results.downloads import ResultsDownloads
+from explorer.panels.results.ranking import ResultsRanking
+from explorer.panels.results.shown import ShownResults
+from explorer.panels.results.sources import results_sources
+from explorer.saved_input import SavedInput
+from explorer.session import ClientSession
 
 __all__ = ["ResultsPanel", "results_panel", "build_results_panel"]
 

@@ -1,4 +1,8 @@
-"""Putting results on show: the overall line, the ranked pairs (filtered, worst or best first), the two models' differences.
+"""Putting results on show: the overall line, the ranked pairs (filtered, worst or best first), the two models'
+differences.
+
+A part of :class:`~explorer.panels.results.panel.ResultsPanel` (a mixin): it works on the panel's shared
+state and controls (``self.shown``, ``self.lock``, ``self.session``, the control handles).
 """
 
 from __future__ import annotations
