@@ -41,7 +41,6 @@ in memory, parsed, for this instance only): a bad sample raises a
 from __future__ import annotations
 
 import logging
-import math
 import re
 import time
 from collections import Counter
@@ -55,7 +54,7 @@ import torch
 from PIL import Image, ImageFilter
 from torch.utils.data import Dataset
 
-from iag.augment import photometric_jitter, shape_augment
+from iag.augment import photometric_jitter
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.corrupt import corrupt, corruption_rng, labels_after, parse_corruption
 from iag.errors import DatasetError, FileFormatError, InputError
@@ -150,11 +149,6 @@ class PiadDataset(Dataset):
             only; 0, the published recipe, is off).
         flip: probability of mirroring a ``"train"`` image and its boxes.
         zoom_out: probability of a looser crop (:func:`zoom_out_with_boxes`).
-        occluder: probability of a rectangle hiding part of a ``"train"``
-            image (:func:`occlude`), the boxes unchanged.
-        shape: probability that a ``"train"`` cloud is stretched, patched and
-            shaken (:func:`iag.augment.shape_augment`), its labels following its
-            points, then PIAD-normalised again.
         val_fraction: share of the training images held out for ``"val"``.
         seed: seeds the validation split, its pairing and the per-epoch
             pairing and crops of ``"train"``.
@@ -192,8 +186,6 @@ class PiadDataset(Dataset):
         photometric: float = 0.0,
         flip: float = 0.0,
         zoom_out: float = 0.0,
-        occluder: float = 0.0,
-        shape: float = 0.0,
         val_fraction: float = 0.1,
         seed: int = 0,
         skip_bad: bool = False,
@@ -225,13 +217,11 @@ class PiadDataset(Dataset):
         if not (isinstance(photometric, (int, float)) and 0.0 <= photometric <= 2.0):
             raise InputError(f"photometric: {photometric!r}, expected a strength in [0, 2]")
         self.photometric = float(photometric) if split == "train" else 0.0
-        for name, chance in (("flip", flip), ("zoom_out", zoom_out), ("occluder", occluder), ("shape", shape)):
+        for name, chance in (("flip", flip), ("zoom_out", zoom_out)):
             if not (isinstance(chance, (int, float)) and 0.0 <= chance <= 1.0):
                 raise InputError(f"{name}: {chance!r}, expected a probability in [0, 1]")
         self.flip = float(flip) if split == "train" else 0.0
         self.zoom_out = float(zoom_out) if split == "train" else 0.0
-        self.occluder = float(occluder) if split == "train" else 0.0
-        self.shape = float(shape) if split == "train" else 0.0
         self.val_fraction = float(val_fraction)
         self.seed = int(seed)
         self.skip_bad = bool(skip_bad)
@@ -321,12 +311,10 @@ class PiadDataset(Dataset):
             image, boxes = mirror_with_boxes(image, boxes)
         if self.zoom_out > 0 and rng.random() < self.zoom_out:
             image, boxes = zoom_out_with_boxes(image, boxes, rng)
-        if self.occluder > 0 and rng.random() < self.occluder:
-            image = occlude(image, boxes, rng)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
-        clouds = self._cloud_tensors(index, cloud_paths, affordance, rng)
+        clouds = self._cloud_tensors(index, cloud_paths, affordance)
         return {
             "img": image_to_tensor(image),
             **clouds,
@@ -365,16 +353,11 @@ class PiadDataset(Dataset):
         chosen = rng.choice(len(pool), size=self.pairs_per_image, replace=len(pool) < self.pairs_per_image)
         return [pool[i] for i in chosen]
 
-    def _cloud_tensors(self, index: int, cloud_paths: list[Path], affordance: int,
-                       rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+    def _cloud_tensors(self, index: int, cloud_paths: list[Path], affordance: int) -> dict[str, torch.Tensor]:
         points, labels, point_index = [], [], []
         for j, path in enumerate(cloud_paths):
             cloud = self._clouds[path]
             xyz, label, order = cloud.points, cloud.label(affordance), np.arange(cloud.points.shape[0])
-            if self.shape > 0 and rng is not None and rng.random() < self.shape:
-                xyz, order = shape_augment(xyz, rng)
-                xyz, _, _ = normalize_cloud(xyz)
-                label = label[order]
             if self.corruption is not None:
                 kind, level = self.corruption
                 xyz, order = corrupt(xyz, kind, level, corruption_rng(self.corruption_seed, index * self.pairs_per_image + j))
@@ -752,54 +735,6 @@ def zoom_out_with_boxes(image: Image.Image, boxes: BoxPair, rng: np.random.Gener
     canvas = rgb.resize(canvas_size, Image.Resampling.BILINEAR).filter(ImageFilter.GaussianBlur(radius))
     canvas.paste(rgb, (left, top))
     return canvas, _shifted(boxes, left, top, canvas_size)
-
-
-# An occluder covers this share of the image's area, and at most these shares of the object and subject boxes.
-OCCLUDER_AREA = (0.02, 0.12)
-OCCLUDER_MAX_COVER = {"object": 0.35, "subject": 0.5}
-_OCCLUDER_TRIES = 10
-
-
-def occlude(image: Image.Image, boxes: BoxPair, rng: np.random.Generator) -> Image.Image:
-    """``image`` with a rectangle in front of part of it, as a hand, a cup or a passer-by hides part of a photo.
-
-    The rectangle covers :data:`OCCLUDER_AREA` of the picture (aspect 1:3 to 3:1) and shows another
-    part of the same image, mirrored and darkened or lightened (a thing nearer the camera), or one
-    flat colour. It hides at most :data:`OCCLUDER_MAX_COVER` of each box, so the interaction stays
-    in view; where no place tried allows that, the image is returned as it is. The boxes do not
-    change: the things they mark are where they were, only partly hidden.
-    """
-    width, height = image.size
-    rgb = image.convert("RGB")
-    for _ in range(_OCCLUDER_TRIES):
-        area = rng.uniform(*OCCLUDER_AREA) * width * height
-        aspect = math.exp(rng.uniform(math.log(1 / 3), math.log(3)))
-        w = int(round(min(width, math.sqrt(area * aspect))))
-        h = int(round(min(height, math.sqrt(area / aspect))))
-        if w < 2 or h < 2:
-            continue
-        x0, y0 = int(rng.integers(0, width - w + 1)), int(rng.integers(0, height - h + 1))
-        if not all(box is None or _covered(box, (x0, y0, x0 + w, y0 + h)) <= OCCLUDER_MAX_COVER[name]
-                   for name, box in (("object", boxes.object), ("subject", boxes.subject))):
-            continue
-        if rng.random() < 0.7:
-            sx, sy = int(rng.integers(0, width - w + 1)), int(rng.integers(0, height - h + 1))
-            patch = rgb.crop((sx, sy, sx + w, sy + h)).transpose(Image.Transpose.FLIP_LEFT_RIGHT)
-            patch = Image.fromarray(np.clip(np.asarray(patch, dtype=np.float32) * rng.uniform(0.5, 1.3), 0, 255).astype(np.uint8))
-        else:
-            patch = Image.new("RGB", (w, h), tuple(int(v) for v in rng.integers(0, 256, 3)))
-        out = rgb.copy()
-        out.paste(patch, (x0, y0))
-        return out
-    return rgb
-
-
-def _covered(box, rect) -> float:
-    """The share of ``box`` (x1, y1, x2, y2) that ``rect`` covers."""
-    ix = max(0.0, min(box[2], rect[2]) - max(box[0], rect[0]))
-    iy = max(0.0, min(box[3], rect[3]) - max(box[1], rect[1]))
-    area = max(box[2] - box[0], 1e-9) * max(box[3] - box[1], 1e-9)
-    return ix * iy / area
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -142,16 +142,3 @@ def iag_loss(
     w_heatmap, w_ce, w_kl = weights
     total = w_heatmap * heatmap + w_ce * ce + w_kl * kl
     return LossTerms(total=total, heatmap=heatmap, ce=ce, kl=kl)
-
-
-def outside_class_loss(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
-    """``-log`` of the probability the softmax of ``logits [M, 17]`` puts inside ``allowed [M, 17]`` (bool),
-    averaged over rows: how far each row's mass lies outside the affordances its cloud's class affords.
-    How the mass is shared among those affordances is left free.
-    """
-    if allowed.shape != logits.shape or allowed.dtype != torch.bool:
-        raise InputError(f"allowed: expected a bool mask of shape {list(logits.shape)}, got {allowed.dtype} {list(allowed.shape)}")
-    if not allowed.any(dim=1).all():
-        raise InputError("allowed: every row needs at least one affordance")
-    inside = torch.logsumexp(logits.masked_fill(~allowed, float("-inf")), dim=1)
-    return (torch.logsumexp(logits, dim=1) - inside).mean()

@@ -32,13 +32,10 @@ from iag.modules import (
 )
 from iag.ops import NearestNeighbours, three_nn
 
-__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CONTEXT_MARGIN", "PHOTO_CROP_MARGIN", "photo_crop"]
+__all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "PHOTO_CROP_MARGIN", "photo_crop"]
 
 # The photo's object crop (photo_crop, read by IAG.classify_photo): a square of this many times the object box's longer side.
 PHOTO_CROP_MARGIN = 1.1
-# With IAGConfig.photo_views = 4, the looser framing read beside it (each framing also mirrored).
-PHOTO_CONTEXT_MARGIN = 1.5
-PHOTO_VIEWS = (1, 4)
 
 
 @dataclass(frozen=True)
@@ -64,13 +61,6 @@ class IAGConfig:
             (:meth:`IAG.classify_photo`) and the gate takes the product of both readings.
             It needs the trunk and its classifier as ImageNet trained them (a frozen
             trunk; ``iag-train --photo-object`` and ``scripts/make_assets.py --photo-object`` load the classifier).
-        photo_views: how many views of the object box the photo's reading averages: 1, the square of
-            :data:`PHOTO_CROP_MARGIN` times the box's longer side; 4, that square and one of
-            :data:`PHOTO_CONTEXT_MARGIN` times it, each also mirrored left to right (the classifier's
-            ImageNet probabilities are averaged before they are summed into PIAD's classes).
-        object_temperature: with the object gate, the object head's logits are divided by this before
-            anything reads them (1: as trained; above 1, a less sure reading of the cloud, as
-            calibration on unfamiliar clouds may ask; ``benchmarks/object_head.py --fit-temperature``).
     """
 
     image_backbone: str = "resnet18"
@@ -82,8 +72,6 @@ class IAGConfig:
     heads: int = 4
     object_gate: bool = False
     photo_object: bool = False
-    photo_views: int = 1
-    object_temperature: float = 1.0
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -103,15 +91,6 @@ class IAGConfig:
             raise InputError(f"photo_object: expected true or false, got {self.photo_object!r}")
         if self.photo_object and not self.object_gate:
             raise InputError("photo_object: needs object_gate (the photo's reading joins the object head's)")
-        if isinstance(self.photo_views, bool) or self.photo_views not in PHOTO_VIEWS:
-            raise InputError(f"photo_views: expected one of {PHOTO_VIEWS}, got {self.photo_views!r}")
-        if self.photo_views != 1 and not self.photo_object:
-            raise InputError("photo_views: needs photo_object (the views are of the photo's reading)")
-        t = self.object_temperature
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.05 <= t <= 100:
-            raise InputError(f"object_temperature: expected a number in [0.05, 100], got {t!r}")
-        if t != 1 and not self.object_gate:
-            raise InputError("object_temperature: needs object_gate (it divides the object head's logits)")
 
     @property
     def is_published(self) -> bool:
@@ -298,13 +277,10 @@ class IAG(nn.Module):
     # -- object gate ----------------------------------------------------------
 
     def classify_cloud(self, f_p: Tensor) -> Tensor:
-        """The object head's logits ``[B, 23]`` from the sa3 features ``[B, C_p, 64]`` (mean and max pooled),
-        divided by ``IAGConfig.object_temperature``."""
+        """The object head's logits ``[B, 23]`` from the sa3 features ``[B, C_p, 64]`` (mean and max pooled)."""
         if self.object_head is None:
             raise InputError("object_gate: this model has no object head")
-        logits = self.object_head(torch.cat([f_p.mean(dim=2), f_p.amax(dim=2)], dim=1))
-        t = self.config.object_temperature
-        return logits if t == 1 else logits / t
+        return self.object_head(torch.cat([f_p.mean(dim=2), f_p.amax(dim=2)], dim=1))
 
     def gate(self, logits: Tensor, object_logits: Tensor) -> Tensor:
         """Affordance log-probabilities ``[B, 17]``: ``log sum_c p(c | cloud) softmax_{A(c)}(logits)``.
@@ -319,8 +295,7 @@ class IAG(nn.Module):
 
     def classify_photo(self, img: Tensor, obj_box: Tensor, image_aspect: Tensor | None = None) -> Tensor:
         """``log p(class | photo)`` ``[B, 23]``: the trunk's ImageNet classifier on the object box's crop
-        (:func:`photo_crop`; ``image_aspect [B]``, each photo's width / height, keeps its proportions), or the
-        mean of its ImageNet probabilities over four views with ``IAGConfig.photo_views = 4``.
+        (:func:`photo_crop`; ``image_aspect [B]``, each photo's width / height, keeps its proportions).
 
         The classifier's 1000 classes are summed into PIAD's 23
         (:func:`iag.imagenet_classes.photo_class_matrix`); the classes that name no PIAD object are
@@ -328,14 +303,7 @@ class IAG(nn.Module):
         """
         if not self.config.photo_object:
             raise InputError("photo_object: this model does not read the class from the photo")
-        b = img.shape[0]
-        if self.config.photo_views == 1:
-            crops = photo_crop(img, obj_box, image_aspect)
-        else:
-            framings = [photo_crop(img, obj_box, image_aspect, margin) for margin in (PHOTO_CROP_MARGIN, PHOTO_CONTEXT_MARGIN)]
-            crops = torch.cat([*framings, *(crop.flip(-1) for crop in framings)])
-        views = torch.softmax(self.img_encoder.imagenet_logits(crops).float(), dim=1)
-        imagenet = views.reshape(self.config.photo_views, b, -1).mean(0)
+        imagenet = torch.softmax(self.img_encoder.imagenet_logits(photo_crop(img, obj_box, image_aspect)).float(), dim=1)
         return torch.log((imagenet @ self.photo_classes).clamp(min=1e-12)).to(img.dtype)
 
     # -- point branch -------------------------------------------------------

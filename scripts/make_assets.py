@@ -114,11 +114,6 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--photo-object", action="store_true",
                         help="let the photo name the object's class too: load the trunk's ImageNet classifier from the "
                              "installed package and set photo_object (the model needs an object gate and an untouched trunk)")
-    parser.add_argument("--photo-views", type=int, choices=iag.model.PHOTO_VIEWS, default=None,
-                        help="how many views of the object box the photo's reading averages (IAGConfig.photo_views; "
-                             "default: the run's)")
-    parser.add_argument("--object-temperature", type=float, default=None,
-                        help="divide the object head's logits by this (IAGConfig.object_temperature; default: the run's)")
     args = parser.parse_args(argv)
     if not args.model_only and not args.data:
         parser.error("--data is required unless --model-only")
@@ -127,8 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     counts = {}
     if not args.model_only:
         _write_subset(src, out, args, counts)
-    _write_model(run, out, photo_object=args.photo_object, photo_views=args.photo_views,
-                 object_temperature=args.object_temperature)
+    _write_model(run, out, photo_object=args.photo_object)
     print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": str(run)}, indent=2))
 
 
@@ -143,21 +137,11 @@ def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) 
         (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
 
 
-def _write_model(run: Path, out: Path, *, photo_object: bool = False, photo_views: int | None = None,
-                 object_temperature: float | None = None) -> None:
+def _write_model(run: Path, out: Path, *, photo_object: bool = False) -> None:
     ckpt = run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
     model = iag.load_model(ckpt)
     if photo_object:
         model = _with_photo_object(model)
-    if photo_views is not None and photo_views != model.config.photo_views:
-        if not model.config.photo_object:
-            raise SystemExit(f"--photo-views: {ckpt} does not read the class from the photo (add --photo-object)")
-        model = _with_config(model, photo_views=photo_views)
-    if object_temperature is not None and object_temperature != model.config.object_temperature:
-        try:
-            model = _with_config(model, object_temperature=object_temperature)
-        except iag.InputError as error:
-            raise SystemExit(f"--object-temperature: {ckpt}: {error}") from None
     saved = iag.checkpoint.read_checkpoint(ckpt)
     iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
                         metrics=saved.get("metrics", {}), source=str(ckpt))

@@ -15,13 +15,10 @@ from PIL import Image, ImageDraw
 import iag.data
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
 from iag.data import (
-    OCCLUDER_AREA,
-    OCCLUDER_MAX_COVER,
     ZOOM_OUT_MAX,
     PiadDataset,
     collate,
     mirror_with_boxes,
-    occlude,
     parse_image_name,
     random_crop_keeping_boxes,
     zoom_out_with_boxes,
@@ -525,32 +522,6 @@ def test_zoom_out_places_the_image_and_its_boxes_on_a_larger_canvas():
     assert len(sizes) > 10
 
 
-def test_an_occluder_hides_one_rectangle_and_leaves_the_interaction_in_view():
-    rng = np.random.default_rng(0)
-    image = Image.fromarray(rng.integers(0, 256, (90, 120, 3), dtype=np.uint8))
-    boxes = BoxPair(object=(30.0, 20.0, 70.0, 60.0), subject=(60.0, 10.0, 110.0, 85.0), image_size=(120, 90))
-    flat = 0
-    for seed in range(60):
-        out = np.asarray(occlude(image, boxes, np.random.default_rng(seed))).astype(int)
-        changed = np.abs(out - np.asarray(image).astype(int)).max(axis=2) > 0
-        ys, xs = np.nonzero(changed)
-        y1, y2, x1, x2 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        # One rectangle: what changed fills its bounding rectangle (a copied patch may match a pixel here and there).
-        assert changed[y1:y2, x1:x2].mean() > 0.97 and not changed[:y1].any() and not changed[y2:].any()
-        share = (y2 - y1) * (x2 - x1) / (120 * 90)
-        assert OCCLUDER_AREA[0] * 0.8 <= share <= OCCLUDER_AREA[1] * 1.2
-        for name, (bx1, by1, bx2, by2) in (("object", boxes.object), ("subject", boxes.subject)):
-            cover = changed[int(by1):int(by2), int(bx1):int(bx2)].mean()
-            assert cover <= OCCLUDER_MAX_COVER[name] + 0.02, (seed, name, cover)
-        flat += len(np.unique(out[y1:y2, x1:x2].reshape(-1, 3), axis=0)) == 1
-    assert 5 < flat < 35  # a flat colour about 30% of the time, else a patch of the image
-    # Where no place keeps the boxes in view, nothing is hidden.
-    whole = BoxPair(object=(0.0, 0.0, 120.0, 90.0), subject=None, image_size=(120, 90))
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setitem(OCCLUDER_MAX_COVER, "object", 0.0)
-        assert np.array_equal(np.asarray(occlude(image, whole, np.random.default_rng(1))), np.asarray(image))
-
-
 @needs_samples
 def test_flip_mirrors_training_images_and_boxes(tmp_path):
     root = tmp_path / "Data"
@@ -570,11 +541,6 @@ def test_flip_mirrors_training_images_and_boxes(tmp_path):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, flip=1.5)
     with pytest.raises(InputError, match="zoom_out"):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, zoom_out=-0.1)
-    occluded = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False, occluder=1.0)[0]
-    assert not torch.equal(occluded["img"], plain["img"])
-    assert torch.equal(occluded["obj_box"], plain["obj_box"]) and torch.equal(occluded["sub_box"], plain["sub_box"])
-    with pytest.raises(InputError, match="occluder"):
-        PiadDataset(root, "Seen", "train", val_fraction=0.0, occluder=2)
     zoomed = PiadDataset(root, "Seen", "train", val_fraction=0.0, pairs_per_image=1, augment=False, zoom_out=1.0)[0]
     for key in ("obj_box", "sub_box"):  # smaller in the 224 frame
         x1, y1, x2, y2 = zoomed[key].tolist()
@@ -707,51 +673,3 @@ def test_bad_training_cloud_and_unpairable_image(tree):
         PiadDataset(root, "Seen", "train", val_fraction=0.0, skip_bad=True)
 
 
-def test_shape_augment_stretches_patches_and_shakes_keeping_each_points_origin():
-    """Each output point is its origin (index) stretched per axis by 2/3-3/2, plus at most 3 x 0.015 of noise;
-    patches taken out are whole neighbourhoods, refilled by repeats; the input is left as it was."""
-    from iag.augment import shape_augment
-
-    rng = np.random.default_rng(0)
-    points = rng.normal(size=(2048, 3))
-    before = points.copy()
-    patched = 0
-    for seed in range(40):
-        out, index = shape_augment(points, np.random.default_rng(seed))
-        assert out.shape == (2048, 3) and index.shape == (2048,) and index.min() >= 0 and index.max() < 2048
-        origin = points[index]
-        scale = (out * origin).sum(0) / (origin * origin).sum(0)  # least squares per axis
-        assert ((scale > 2 / 3 - 0.01) & (scale < 3 / 2 + 0.01)).all()
-        assert np.abs(out - origin * scale).max() <= 3 * 0.015 + 1e-3
-        missing = np.setdiff1d(np.arange(2048), index)
-        if len(missing):
-            patched += 1
-            assert 0.03 * 2048 - 1 <= len(missing) <= 3 * 0.12 * 2048 + 1
-            # A patch is a neighbourhood: every missing point is closer to another missing point than the
-            # typical spacing of the kept ones.
-            d = ((points[missing, None] - points[None, missing]) ** 2).sum(-1)
-            np.fill_diagonal(d, np.inf)
-            kept = np.unique(index)
-            spacing = np.median(np.sort(((points[kept[:200], None] - points[None, kept]) ** 2).sum(-1), 1)[:, 1])
-            assert np.median(d.min(1)) <= 4 * spacing
-    assert 10 <= patched <= 30  # about half of the draws
-    np.testing.assert_array_equal(points, before)
-
-
-def test_shape_augmented_training_clouds_keep_their_labels():
-    """PiadDataset(shape=1): the same clouds are drawn, each PIAD-normalised again, with the labels of the
-    points they came from; validation and test clouds are never augmented."""
-    root = Path(__file__).resolve().parents[1] / "assets" / "synthpiad"
-    plain = PiadDataset(root, "Seen", "train", pairs_per_image=1, val_fraction=0.0, seed=1)
-    shaped = PiadDataset(root, "Seen", "train", pairs_per_image=1, val_fraction=0.0, seed=1, shape=1.0)
-    for i in range(0, len(plain), 7):
-        a, b = plain[i], shaped[i]
-        assert a["cloud_paths"] == b["cloud_paths"]
-        index = b["point_index"][0]
-        torch.testing.assert_close(b["labels"][0], a["labels"][0][index])
-        xyz = b["points"][0].T.double()
-        assert xyz.mean(0).abs().max() < 1e-5 and xyz.norm(dim=1).max() == pytest.approx(1.0, abs=1e-5)
-        assert not torch.allclose(b["points"], a["points"][..., index])
-    assert PiadDataset(root, "Seen", "test", shape=1.0).shape == 0.0
-    with pytest.raises(InputError, match="shape"):
-        PiadDataset(root, "Seen", "train", shape=1.5)

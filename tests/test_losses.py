@@ -124,22 +124,3 @@ def test_bad_affordance_index():
         iag_loss(output, t, torch.tensor([0, 1]))
 
 
-def test_outside_class_loss_is_minus_log_of_the_mass_inside():
-    from iag.losses import outside_class_loss
-
-    torch.manual_seed(0)
-    logits = torch.randn(5, 17, dtype=torch.float64) * 3
-    allowed = torch.zeros(5, 17, dtype=torch.bool)
-    for row, columns in enumerate(([0], [1, 2], [3, 4, 5], list(range(17)), [16])):
-        allowed[row, columns] = True
-    probabilities = torch.softmax(logits, dim=1)
-    expected = -torch.log((probabilities * allowed).sum(dim=1)).mean()
-    torch.testing.assert_close(outside_class_loss(logits, allowed), expected)
-    # All the mass inside costs nothing, whatever its spread there.
-    inside = torch.full((1, 17), -1e4, dtype=torch.float64)
-    inside[0, [3, 4]] = torch.tensor([2.0, -1.0], dtype=torch.float64)
-    assert float(outside_class_loss(inside, allowed[2:3])) == pytest.approx(0.0, abs=1e-12)
-    with pytest.raises(InputError, match="at least one"):
-        outside_class_loss(logits[:1], torch.zeros(1, 17, dtype=torch.bool))
-    with pytest.raises(InputError, match="bool mask"):
-        outside_class_loss(logits, allowed.double())

@@ -85,35 +85,6 @@ def test_the_crop_is_square_in_the_photos_own_pixels(photo_model):
             photo_model.classify_photo(img, box, bad)
 
 
-def test_four_views_average_two_framings_and_their_mirrors(photo_model):
-    """``photo_views = 4``: the classifier's ImageNet probabilities averaged over the box's 1.1x and 1.5x squares
-    and their mirrors, each square made as the centre 112 pixels of the image upsampled twice."""
-    four = IAG(IAGConfig(photo_object=True, photo_views=4, **LITE))
-    four.load_state_dict(photo_model.state_dict())
-    four.eval()
-    g = torch.Generator().manual_seed(5)
-    img = torch.randn(2, 3, 224, 224, generator=g)
-    centre = F.interpolate(img[:, :, 55:169, 55:169], size=(228, 228), mode="bilinear", align_corners=False)[:, :, 2:226, 2:226]
-    # Row 0's box has the centre as its 1.1x square, row 1's as its 1.5x square (its longer side is x).
-    half = torch.tensor([56 / 1.1, 56 / 1.5])[:, None]
-    boxes = torch.cat([112 - half, 112 - half * 0.7, 112 + half, 112 + half * 0.7], dim=1)
-    reading = four.classify_photo(img, boxes)
-    with torch.no_grad():
-        for row, centred in ((0, 0), (1, 1)):
-            views = [iag.model.photo_crop(img[row:row + 1], boxes[row:row + 1], None, m) for m in (1.1, 1.5)]
-            torch.testing.assert_close(views[centred], centre[row:row + 1], atol=2e-4, rtol=1e-3)
-            crops = torch.cat([*views, *(v.flip(-1) for v in views)])
-            q = torch.softmax(four.img_encoder.model(crops), dim=1).mean(0, keepdim=True)
-            _assert_reads_probabilities(reading[row:row + 1], q)
-    one = photo_model.classify_photo(img, boxes)
-    assert float((one - reading).abs().max()) > 1e-3  # one view reads otherwise: the test can fail
-    with pytest.raises(InputError, match="photo_views: expected one of"):
-        IAGConfig(photo_object=True, photo_views=2, **LITE)
-    with pytest.raises(InputError, match="photo_views: needs photo_object"):
-        IAGConfig(photo_views=4, **LITE)
-    assert IAGConfig.from_dict({k: v for k, v in IAGConfig(**LITE).to_dict().items() if k != "photo_views"}).photo_views == 1
-
-
 def _assert_reads_the_crop(model: IAG, got: torch.Tensor, crop: torch.Tensor) -> None:
     """``got`` (classify_photo's log-probabilities) is the classifier on ``crop``, its 1000 classes summed by hand."""
     with torch.no_grad():
@@ -402,29 +373,3 @@ def test_the_crop_the_photo_reading_sees_as_pixels():
         photo_crop_pixels(square)
 
 
-def test_make_assets_sets_the_photo_views_or_the_temperature_and_keeps_every_weight(photo_model, tmp_path):
-    import importlib.util
-    import json
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("make_assets", Path(__file__).resolve().parents[1] / "scripts" / "make_assets.py")
-    make_assets = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_assets)
-    run = tmp_path / "run"
-    run.mkdir()
-    save_checkpoint(run / "best.pt", photo_model, epoch=3)
-    (run / "train_config.json").write_text(json.dumps({"epochs": 3}))
-    make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out"), "--photo-views", "4"])
-    written = load_model(tmp_path / "out" / "demo_model.pt")
-    assert written.config.photo_views == 4 and photo_model.config.photo_views == 1
-    for name, tensor in photo_model.state_dict().items():
-        assert torch.equal(written.state_dict()[name], tensor), name
-    make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out3"), "--object-temperature", "0.5"])
-    cooled = load_model(tmp_path / "out3" / "demo_model.pt")
-    assert cooled.config.object_temperature == 0.5 and cooled.config.photo_views == 1
-    plain = IAG(IAGConfig(**{**LITE, "object_gate": False}))
-    save_checkpoint(run / "best.pt", plain)
-    with pytest.raises(SystemExit, match="does not read the class from the photo"):
-        make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out2"), "--photo-views", "4"])
-    with pytest.raises(SystemExit, match="object_temperature: needs object_gate"):
-        make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out2"), "--object-temperature", "2"])

@@ -426,66 +426,6 @@ def test_whole_body_decides_how_often_the_whole_person_is_framed():
     assert framed == 4
 
 
-def test_prints_change_only_the_clothes():
-    """Printed clothes: the same boxes, and the pixels that change are the figure's (inside its box, give or
-    take the blur), with the grain of a photograph: more variation across the top than a flat cloth has."""
-    def render(prints):
-        return render_interaction(make_object("Bag", np.random.default_rng(5)), "lift", np.random.default_rng(5),
-                                  photo_like=True, bodies=np.random.default_rng(105), whole_body=1.0, prints=prints)
-
-    plain, printed = render(None), render(np.random.default_rng(9))
-    assert printed[1:] == plain[1:]
-    a, b = np.asarray(plain[0], dtype=np.int16), np.asarray(printed[0], dtype=np.int16)
-    changed = np.abs(a - b).max(axis=2) > 3
-    x1, y1, x2, y2 = (int(round(v)) for v in printed[1])
-    inside = np.zeros_like(changed)
-    inside[max(0, y1 - 2) : y2 + 2, max(0, x1 - 2) : x2 + 2] = True
-    assert changed.sum() > 200 and not (changed & ~inside).any()
-    assert b[changed].std(axis=0).mean() > a[changed].std(axis=0).mean()
-
-
-def test_hair_covers_each_heads_crown_and_never_a_worn_hat():
-    from iag.synth.images import _BALD_SHARE, HAIR_COLOURS, _hair
-    from iag.synth.raster import SUBJECT, RenderItem
-    from iag.synth.subjects import HEAD, figure
-
-    person = figure(np.array([0.0, 0.9, 0.0]), np.array([0.0, 0.0, 1.0]))
-    items = [RenderItem(p, SUBJECT, (0.5, 0.5, 0.5)) for p in person.primitives]
-    heads = [i.primitive for i in items if i.primitive.material == HEAD]
-    assert len(heads) == 1
-    bare, dressed = 0, 0
-    for seed in range(40):
-        hair = _hair(items, np.random.default_rng(seed))
-        if not hair:
-            bare += 1
-            continue
-        dressed += 1
-        (item,) = hair
-        assert item.layer == SUBJECT and item.primitive.material == "hair"
-        assert all(h > r for h, r in zip(item.primitive.radii, heads[0].radii))
-        assert -0.45 <= item.primitive.y_range[0] <= -0.1 and item.primitive.y_range[1] == 1.0
-        assert min(np.abs(np.array(item.colour) - np.array(c)).max() for c in HAIR_COLOURS) < 0.12
-        # Over the crown and back, not the face: its centre sits above and behind the head's.
-        offset = np.asarray(heads[0].rotation).T @ (np.asarray(item.primitive.translation) - np.asarray(heads[0].translation))
-        assert offset[1] > 0 and offset[2] < 0
-    assert 0 < bare < 40 * _BALD_SHARE * 3 and dressed > 25
-    # A hat is worn on the head: the render with a hair stream is the render without one, byte for byte.
-    def render(stream):
-        return render_interaction(make_object("Hat", np.random.default_rng(3)), "wear", np.random.default_rng(3),
-                                  photo_like=True, hair=stream)
-
-    plain, with_hair = render(None), render(np.random.default_rng(0))
-    assert with_hair[1:] == plain[1:] and np.array_equal(np.asarray(with_hair[0]), np.asarray(plain[0]))
-    # A person behind the hands with hair: the subject box reaches higher (the renderer's samples differ, so its
-    # other sides may move by a pixel or two).
-    def lifted(stream):
-        return render_interaction(make_object("Bag", np.random.default_rng(2)), "lift", np.random.default_rng(2),
-                                  photo_like=True, bodies=np.random.default_rng(102), whole_body=1.0, hair=stream)
-
-    a, b = lifted(None)[1], lifted(np.random.default_rng(9))[1]
-    assert b[1] < a[1] - 1 and all(abs(u - v) <= 2 for u, v in zip((b[0], b[2], b[3]), (a[0], a[2], a[3])))
-
-
 def test_the_background_photos_are_bundled_with_their_licences():
     from iag.synth.images import _BACKGROUND_DIR, _background_photos
 
@@ -784,8 +724,7 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
         generate_dataset(tmp_path / "bad", scale="tiny", textured=-0.1, progress=False)
     # Bodies, clutter and a drawn light likewise change only photo-like images, never the clouds or lists: bodies
     # those whose subject is hands, clutter those with a ground to stand on, a light every one.
-    for option, bad_share, every_one in (("bodies", 2, False), ("clutter", 1.5, False), ("lighting", -0.5, True),
-                                         ("prints", 3, False), ("hair", 1.01, False)):
+    for option, bad_share, every_one in (("bodies", 2, False), ("clutter", 1.5, False), ("lighting", -0.5, True)):
         extra = generate_dataset(tmp_path / option, scale="tiny", seed=0, progress=False, photo_like=0.5, **{option: 1.0})
         extra_images = files(extra, "*.jpg")
         assert files(extra, "*.txt") == files(tiny, "*.txt")
@@ -801,7 +740,7 @@ def test_a_photo_like_share_changes_only_that_share_of_images(tiny, tmp_path):
                          (dict(photo_like=0.5, whole_body=0.6), "whole_body 0.6: frames the people that bodies adds")):
         with pytest.raises(InputError, match=message):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **bad)
-    for option in ("textured", "bodies", "clutter", "lighting", "prints", "hair"):  # without photo-like images they would do nothing: said, not ignored
+    for option in ("textured", "bodies", "clutter", "lighting"):  # without photo-like images they would do nothing: said, not ignored
         with pytest.raises(InputError, match=f"{option} 0.5: applies to photo-like images only"):
             generate_dataset(tmp_path / "bad", scale="tiny", progress=False, **{option: 0.5})
     assert not (tmp_path / "bad").exists()

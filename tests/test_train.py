@@ -183,48 +183,6 @@ def test_two_steps_lower_the_loss_on_a_fixed_batch(tiny, tmp_path):
     assert torch.allclose(joint * 2, pair_sum, rtol=1e-5)
 
 
-def test_mismatched_pairs_cross_classes_only():
-    from iag.train.step import mismatched_pairs
-
-    classes = ["Bag", "Bag", "Chair", "Chair", "Mug"]
-    for seed in range(20):
-        torch.manual_seed(seed)
-        images, clouds = mismatched_pairs(classes, 1.0)
-        assert all(classes[i] != classes[c] for i, c in zip(images, clouds, strict=True))
-        assert len(set(clouds)) == len(clouds)
-        torch.manual_seed(seed)
-        assert mismatched_pairs(classes, 1.0) == (images, clouds)  # the global generator decides
-    assert mismatched_pairs(classes, 0.0) == ([], []) and mismatched_pairs(["Bag"], 1.0) == ([], [])
-
-
-def test_a_step_with_mismatched_pairs_adds_the_outside_term(tiny, tmp_path):
-    """--mismatch: the mismatched pairs add 0.3 x outside_class_loss to the logged loss, and head-only steps on a
-    fixed batch push the mass of (other class's image, cloud) pairs into the cloud's class."""
-    from iag.train.trunk_weights import set_head_only
-
-    config = small_config(tiny, tmp_path / "unused")
-    torch.manual_seed(0)
-    model = build_model(config).train()
-    set_head_only(model)
-    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
-    dataset = PiadDataset(tiny, "Seen", "train", val_fraction=0.34)
-    bag = next(i for i in range(len(dataset)) if dataset[i]["object_class"] == "Bag")
-    chair = next(i for i in range(len(dataset)) if dataset[i]["object_class"] == "Chair")
-    batch = collate([dataset[bag], dataset[chair]])
-    plain = train_step(model, optimizer, batch, loss_weights=config.loss_weights)
-    assert "outside" not in plain
-    logged = []
-    for seed in range(40):
-        torch.manual_seed(seed)
-        if torch.randperm(2).tolist() == [1, 0]:  # the partner train_step will draw: across the classes
-            torch.manual_seed(seed)
-            logged.append(train_step(model, optimizer, batch, loss_weights=config.loss_weights, mismatch=1.0))
-    assert len(logged) >= 5
-    for terms in logged:
-        assert terms["loss"] == pytest.approx(terms["heatmap"] + 0.3 * terms["ce"] + 0.5 * terms["kl"] + 0.3 * terms["outside"], rel=1e-5)
-    assert logged[0]["outside"] > 0 and logged[-1]["outside"] < logged[0]["outside"]
-
-
 def test_unused_classifier_is_frozen_and_the_rest_trains(tiny, tmp_path):
     model = build_model(small_config(tiny, tmp_path / "unused"))
     frozen = {n for n, p in model.named_parameters() if not p.requires_grad}

@@ -30,8 +30,6 @@ _EXTRAS = {
     "bodies": "whose subject, when it is hands and arms only, gets the rest of a person behind it",
     "clutter": "with one to three other objects standing beside the object",
     "lighting": "lit from a random side, harder or softer, instead of the fixed light",
-    "prints": "whose figure's clothes wear the grain of a bundled photograph (prints, weave)",
-    "hair": "whose people have hair (not under a worn hat or earphones)",
 }
 
 

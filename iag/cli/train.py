@@ -60,16 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     add("--flip", type=float, default=keep, help="probability of mirroring a training image left to right, boxes too (default: 0)")
     add("--zoom-out", type=float, default=keep, help="probability of a looser crop: the image placed on a larger, "
         "blurred copy of itself, boxes moved (default: 0)")
-    add("--occluder", type=float, default=keep, help="probability of a rectangle hiding part of a training image "
-        "(another part of it, or a flat colour; at most 35%% of the object box), the boxes unchanged (default: 0)")
-    add("--shape-augment", type=float, default=keep, help="probability that a training cloud is stretched along its axes "
-        "(2/3-3/2 each), has patches taken out and its points shaken, labels following (default: 0)")
     add("--mix-style", type=float, default=keep, help="probability, after each of the image trunk's first three stages, "
         "of mixing feature statistics between a step's images (MixStyle, against the render-to-photo gap) (default: 0)")
     add("--head-image-swap", type=float, default=keep, help="probability per pair that the affordance head reads the image half "
         "(g_i) of another pair, so that it classifies from the point half the heatmap reads (default: 0)")
-    add("--mismatch", type=float, default=keep, help="probability that an item's cloud is also paired with the image of "
-        "another class, trained only to keep the affordance mass inside what the cloud's class affords (default: 0)")
     add("--head-only", action=argparse.BooleanOptionalAction, default=keep, help="train the affordance head alone, the rest "
         "frozen and run as at inference: the heatmaps do not change (default: off)")
     add("--object-gate", action=argparse.BooleanOptionalAction, default=keep, help="add an object head that names the "

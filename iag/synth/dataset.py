@@ -59,8 +59,6 @@ _EXTRAS = {
     "bodies": (0xB0D, "bodies"),
     "clutter": (0xC1A, "clutters"),
     "lighting": (0x119, "lights"),
-    "prints": (0x9A1, "prints"),
-    "hair": (0x4A1, "hair"),
 }
 
 JPEG_QUALITY = 90
@@ -317,8 +315,8 @@ def _pool_context():
 
 def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwrite: bool = False, progress: bool = True,
                      *, workers: int | None = None, photo_like: float = 0.0, textured: float = 0.0,
-                     bodies: float = 0.0, clutter: float = 0.0, lighting: float = 0.0, prints: float = 0.0,
-                     hair: float = 0.0, whole_body: float | None = None) -> Path:
+                     bodies: float = 0.0, clutter: float = 0.0, lighting: float = 0.0,
+                     whole_body: float | None = None) -> Path:
     """Generate SynthPIAD into the folder ``out`` and return its path.
 
     Args:
@@ -346,10 +344,6 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             (:func:`~iag.synth.images.clutter`).
         lighting: likewise, the share of the photo-like images lit from a
             random side, harder or softer (:func:`~iag.synth.images.lighting`).
-        prints: likewise, the share of the photo-like images whose figure's
-            clothes wear the grain of a bundled photograph (prints, weave).
-        hair: likewise, the share of the photo-like images whose people get
-            hair (not under a worn hat or earphones).
         whole_body: the share (0 to 1) of the images given a person by
             ``bodies`` that frame the whole person, not only the part of them
             around the hands. ``None`` is
@@ -365,8 +359,7 @@ def generate_dataset(out: str | Path, scale: str = "tiny", seed: int = 0, overwr
             ``overwrite``), or cannot be written.
     """
     config = _scale_config(scale)
-    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter), ("lighting", lighting), ("prints", prints),
-              ("hair", hair))
+    extras = (("textured", textured), ("bodies", bodies), ("clutter", clutter), ("lighting", lighting))
     framing = () if whole_body is None else (("whole_body", whole_body),)
     for name, share in (("photo_like", photo_like), *extras, *framing):
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:

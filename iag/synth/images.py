@@ -26,7 +26,7 @@ from iag.synth.geometry import Primitive, apply_rotation, clearance, rotation_ab
 from iag.synth.objects import SynthObject, object_primitives
 from iag.synth.raster import BACKGROUND, OBJECT, PROP, SUBJECT, Camera, RenderItem, look_at_camera, render_items
 from iag.synth.scenes import Scene, build_scene
-from iag.synth.subjects import HEAD, HEAD_RADII, with_body
+from iag.synth.subjects import with_body
 
 __all__ = ["render_interaction", "IMAGE_SIDES", "SKIN_COLOUR", "SKIN_TONES", "PHOTO_BACKGROUND_SHARE", "TEXTURED_MATERIALS"]
 
@@ -127,42 +127,6 @@ def _dress(rng: np.random.Generator) -> dict:
     shoes = (rng.uniform(0.05, 0.9),) * 3
     # Short sleeves show the skin of the upper arm.
     return {"skin": skin, "top": top, "sleeve": top if rng.random() < 0.7 else skin, "bottoms": bottoms, "shoes": shoes}
-
-
-def _prints(dress: dict, rng: np.random.Generator) -> dict:
-    """The clothes of a dressed figure (:func:`_dress`) in the grain of photographs: one print for the top (its
-    sleeves too, when they are not bare), one for the trousers, each over the cloth's own colour."""
-    top = _photo_texture(dress["top"], rng)
-    return {"top": top, "sleeve": top if dress["sleeve"] == dress["top"] else dress["sleeve"],
-            "bottoms": _photo_texture(dress["bottoms"], rng)}
-
-
-# Hair colours (black, dark brown, brown, auburn, blond, grey), and the share of heads a render with hair leaves bare.
-HAIR_COLOURS = ((0.04, 0.035, 0.03), (0.14, 0.08, 0.05), (0.3, 0.18, 0.1), (0.42, 0.17, 0.07), (0.72, 0.58, 0.34), (0.58, 0.57, 0.55))
-_BALD_SHARE = 0.1
-_HEAD_WORN = frozenset({"Hat", "Earphone"})  # objects worn on the head: no hair under them
-
-
-def _hair(items: list[RenderItem], rng: np.random.Generator) -> list[RenderItem]:
-    """Hair for every head among ``items``: a dome a little larger than the head, over its crown and back,
-    leaving the face; one colour per figure, drawn from ``rng`` (none for :data:`_BALD_SHARE` of them)."""
-    if rng.random() < _BALD_SHARE:
-        return []
-    colour = np.array(HAIR_COLOURS[int(rng.integers(len(HAIR_COLOURS)))]) * rng.uniform(0.85, 1.15)
-    colour = tuple(float(c) for c in np.clip(colour, 0.0, 1.0))
-    out = []
-    for item in items:
-        head = item.primitive
-        if item.layer != SUBJECT or head.material != HEAD:
-            continue
-        rotation = np.asarray(head.rotation)
-        reach = rng.uniform(-0.45, -0.1)  # how far down the sides and back it comes (y / r_y)
-        hair = dataclasses.replace(
-            head, radii=tuple(r * f for r, f in zip(head.radii, (1.09, 1.07, 1.06))), y_range=(reach, 1.0), material="hair",
-            translation=np.asarray(head.translation) + rotation @ np.array([0.0, 0.006, -0.016]) * head.radii[1] / HEAD_RADII[1],
-        )
-        out.append(RenderItem(hair, SUBJECT, colour, probe=hair.sample(48, rng)[0], above=item.above))
-    return out
 
 
 def _items(scene: Scene, palette: dict, rng: np.random.Generator, textures: np.random.Generator | None = None,
@@ -451,8 +415,7 @@ def render_interaction(
     obj: SynthObject, affordance: str, rng: np.random.Generator, *, photo_like: bool = False,
     textures: np.random.Generator | None = None, bodies: np.random.Generator | None = None,
     clutters: np.random.Generator | None = None, lights: np.random.Generator | None = None,
-    whole_body: float = WHOLE_BODY_SHARE, prints: np.random.Generator | None = None,
-    hair: np.random.Generator | None = None,
+    whole_body: float = WHOLE_BODY_SHARE,
 ) -> tuple[Image.Image, BoxXYXY, BoxXYXY]:
     """Render a subject performing ``affordance`` on ``obj``.
 
@@ -481,15 +444,6 @@ def render_interaction(
             subject or the object from every view tried, they are left out.
         lights: with ``photo_like``, the scene is lit by a light drawn from
             this generator (:func:`lighting`) instead of the fixed one.
-        prints: with ``photo_like``, the figure's clothes (top, sleeves,
-            trousers) wear the grain of a patch of the bundled photographs
-            (:func:`_prints`), drawn from this generator; everything else is
-            the render without it.
-        hair: with ``photo_like``, every head in the picture gets hair
-            (:func:`_hair`, :data:`HAIR_COLOURS`), drawn from this generator,
-            except under a worn hat or earphones. The subject box grows to
-            it (the scene and the camera are those without it; the
-            renderer's samples, and so the background, differ).
         whole_body: the share (0 to 1) of the renders with a person behind
             the hands that frame the whole person (default
             :data:`WHOLE_BODY_SHARE`). It reuses the same draw of ``bodies``,
@@ -522,11 +476,7 @@ def render_interaction(
     palette = _palette(rng, scene.screen_on)
     if photo_like:
         palette.update(_dress(rng))
-        if prints is not None:
-            palette.update(_prints(palette, prints))
     items = _items(scene, palette, rng, textures if photo_like else None, body, bodies)
-    if photo_like and hair is not None and obj.class_name not in _HEAD_WORN:
-        items += _hair(items, hair)
     extra: set[int] = set()
     if photo_like and clutters is not None:
         extra_items = _clutter_items(clutter(scene, obj.class_name, clutters), palette, clutters)

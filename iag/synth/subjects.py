@@ -25,7 +25,7 @@ __all__ = ["Subject", "hand", "grip_hand", "press_hand", "push_hand", "pinch_han
 SKIN = "skin"
 # Clothing: coloured like skin unless the renderer dresses the figure (photo-like renders).
 TOP, SLEEVE, BOTTOMS, SHOES = "top", "sleeve", "bottoms", "shoes"
-HEAD = "head"  # the head's skin: coloured as skin, and where a render can add hair
+HEAD = "head"  # the head's skin: coloured as skin
 HEAD_RADII = (0.078, 0.105, 0.092)  # the head's semi-axes (across, up the spine, towards the face) at scale 1
 _FINGER_OFFSETS = (0.028, 0.0095, -0.0095, -0.027)  # along the thumb side, index first
 _FINGER_LENGTHS = ((0.044, 0.027, 0.021), (0.047, 0.03, 0.022), (0.044, 0.028, 0.021), (0.034, 0.022, 0.018))

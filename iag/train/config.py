@@ -68,11 +68,8 @@ class TrainConfig:
     photometric: float = 0.0  # strength of the photo-like augmentation (iag.augment); 0 = off
     flip: float = 0.0  # probability of mirroring a training image left to right (boxes too); 0 = off
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
-    occluder: float = 0.0  # probability of a rectangle hiding part of a training image (iag.data.occlude); 0 = off
-    shape_augment: float = 0.0  # probability a training cloud is stretched, patched and shaken (iag.augment.shape_augment); 0 = off
     mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
     head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
-    mismatch: float = 0.0  # probability an item's cloud also meets another class's image, trained to keep the mass in its class (iag.train.step)
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     object_gate: bool = False  # an object head on the cloud gates the affordances by its class (IAGConfig.object_gate)
     gate_only: bool = False  # train the object head alone (with head_only: both heads); the heatmaps unchanged
@@ -134,9 +131,6 @@ class TrainConfig:
         need(0 <= self.zoom_out <= 1, "zoom_out", "a probability in [0, 1]")
         need(0 <= self.mix_style <= 1, "mix_style", "a probability in [0, 1]")
         need(0 <= self.head_image_swap <= 1, "head_image_swap", "a probability in [0, 1]")
-        need(0 <= self.mismatch <= 1, "mismatch", "a probability in [0, 1]")
-        need(0 <= self.occluder <= 1, "occluder", "a probability in [0, 1]")
-        need(0 <= self.shape_augment <= 1, "shape_augment", "a probability in [0, 1]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
         need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")

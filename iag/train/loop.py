@@ -108,7 +108,7 @@ class _Trainer:
         common = dict(val_fraction=c.val_fraction, seed=c.seed, skip_bad=c.skip_bad)
         train_set = PiadDataset(
             c.data, c.setting, "train", pairs_per_image=c.pairs_per_image, augment=c.augment, photometric=c.photometric,
-            flip=c.flip, zoom_out=c.zoom_out, occluder=c.occluder, shape=c.shape_augment, **common
+            flip=c.flip, zoom_out=c.zoom_out, **common
         )
         if len(train_set) == 0:
             raise DatasetError(c.data, f"no training images in {c.setting}")
@@ -175,7 +175,7 @@ class _Trainer:
                 hit_max = False
                 for batch in loader:
                     lr = optimizer.param_groups[0]["lr"]
-                    terms = train_step(net, optimizer, batch, loss_weights=c.loss_weights, device=self.device, mismatch=c.mismatch)
+                    terms = train_step(net, optimizer, batch, loss_weights=c.loss_weights, device=self.device)
                     state["step"] += 1
                     state["epoch_step"] += 1
                     state["epoch_loss"] += terms["loss"]

@@ -6,15 +6,13 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 from torch import nn
 
-from iag.affordances import object_mask
 from iag.constants import OBJECT_INDEX
-from iag.losses import iag_loss, outside_class_loss
+from iag.losses import iag_loss
 
 
 def train_step(
@@ -24,7 +22,6 @@ def train_step(
     *,
     loss_weights: Sequence[float] = (1.0, 0.3, 0.5),
     device: torch.device | str = "cpu",
-    mismatch: float = 0.0,
 ) -> dict[str, float]:
     """One optimisation step on a training batch.
 
@@ -41,19 +38,13 @@ def train_step(
             ``image_aspect [B]`` (absent: square photos; see :meth:`iag.model.IAG.classify_photo`).
         loss_weights: heatmap, CE and KL weights.
         device: where the batch goes.
-        mismatch: the probability that an item's first cloud is also paired with the image of an item of
-            another class (a random partner; none when the partner is of the same class). Those pairs join
-            the same forward pass, add only :func:`~iag.losses.outside_class_loss` (the mass outside the
-            cloud's class's affordances) at the CE weight, and never the heatmap or KL terms (they do
-            share the step's batch-norm statistics where the network trains).
 
     A model with an object gate also learns the cloud's class: the cross-entropy of its object head
     against ``batch["object_class"]`` over the batch's first clouds, added at weight 1.
 
     Returns:
-        ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs, ``"outside"`` (the mismatched
-        pairs' term, 0 without any) when ``mismatch`` is above 0, and ``"object"`` (the object head's
-        cross-entropy) with an object gate.
+        ``{"loss", "heatmap", "ce", "kl"}``, each summed over the P pairs, and ``"object"`` (the object
+        head's cross-entropy) with an object gate.
     """
     b, p = batch["points"].shape[:2]
     non_blocking = torch.device(device).type == "cuda"
@@ -69,54 +60,27 @@ def train_step(
     aspect = batch.get("image_aspect")
     aspect = None if aspect is None else to(aspect).repeat_interleave(p, dim=0)
     affordance = to(batch["affordance"]).repeat_interleave(p, dim=0)
-    images, clouds = mismatched_pairs(batch["object_class"], mismatch) if mismatch > 0 else ([], [])
-    if clouds:
-        img = torch.cat([img, to(batch["img"][images])])
-        points = torch.cat([points, to(batch["points"][clouds, 0])])
-        sub_box = torch.cat([sub_box, to(batch["sub_box"][images])])
-        obj_box = torch.cat([obj_box, to(batch["obj_box"][images])])
-        aspect = None if aspect is None else torch.cat([aspect, to(batch["image_aspect"][images])])
     output = model(img, points, sub_box, obj_box, aspect)
     pairs = b * p
     terms = iag_loss(output._replace(**{k: v[:pairs] for k, v in output._asdict().items() if v is not None}),
                      labels, affordance, tuple(loss_weights))
     total = terms.total * p
-    outside = torch.zeros((), device=total.device)
     object_ce = torch.zeros((), device=total.device)
     if output.object_logits is not None:
         # Every pair of an item shares its class; the object head reads the cloud alone, so the first clouds do.
         classes = torch.tensor([OBJECT_INDEX[name] for name in batch["object_class"]], device=total.device)
         object_ce = F.cross_entropy(output.object_logits[:pairs:p], classes)
         total = total + object_ce
-    if clouds:
-        allowed = torch.from_numpy(np.stack([object_mask(batch["object_class"][i]) for i in clouds])).to(output.logits.device)
-        outside = outside_class_loss(output.logits[pairs:], allowed)
-        total = total + loss_weights[1] * outside
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     optimizer.step()
     values = torch.stack([total.detach(), terms.heatmap.detach() * p, terms.ce.detach() * p, terms.kl.detach() * p,
-                          outside.detach(), object_ce.detach()])
+                          object_ce.detach()])
     if dist.is_available() and dist.is_initialized():
         dist.all_reduce(values)  # log the mean over processes
         values /= dist.get_world_size()
-    loss, heatmap, ce, kl, outside_value, object_value = values.tolist()
+    loss, heatmap, ce, kl, object_value = values.tolist()
     logged = {"loss": loss, "heatmap": heatmap, "ce": ce, "kl": kl}
-    if mismatch > 0:
-        logged["outside"] = outside_value
     if output.object_logits is not None:
         logged["object"] = object_value
     return logged
-
-
-def mismatched_pairs(object_classes: Sequence[str], p: float) -> tuple[list[int], list[int]]:
-    """Items to pair across classes: (the item giving the image, the item giving its first cloud), each
-    cloud's item chosen with probability ``p`` and given a random partner (dropped when of its own class).
-    Draws from torch's global generator, so a seeded run repeats it."""
-    n = len(object_classes)
-    if n < 2:
-        return [], []
-    partner = torch.randperm(n).tolist()
-    chosen = (torch.rand(n) < p).tolist()
-    pairs = [(partner[i], i) for i in range(n) if chosen[i] and object_classes[partner[i]] != object_classes[i]]
-    return [a for a, _ in pairs], [c for _, c in pairs]
