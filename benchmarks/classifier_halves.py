@@ -40,7 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES, OBJECT_INDEX  # noqa: E402
-from iag.data import PiadDataset, collate  # noqa: E402
+from iag.data.piad_dataset import PiadDataset  # noqa: E402
+from iag.data.collate import collate  # noqa: E402
 
 
 def head_inputs(model, dataset: PiadDataset, batch_size: int = 8) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None,

@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import iag  # noqa: E402
 from iag.errors import IagError  # noqa: E402
 from iag.inference import Grounder  # noqa: E402
-from iag.model import IAG, IAGConfig  # noqa: E402
+from iag.network.model import IAG, IAGConfig  # noqa: E402
 
 from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads  # noqa: E402
 from explorer.catalog import DatasetCatalog  # noqa: E402

@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
 from iag.constants import AFFORDANCE_INDEX  # noqa: E402
-from iag.data import PiadDataset  # noqa: E402
+from iag.data.piad_dataset import PiadDataset  # noqa: E402
 from iag.inference import Grounder  # noqa: E402
-from iag.io import load_image, read_cloud_with_labels, read_labelme_boxes  # noqa: E402
+from iag.data.io import load_image, read_cloud_with_labels, read_labelme_boxes  # noqa: E402
 
 
 def sim(p: np.ndarray, t: np.ndarray) -> float:

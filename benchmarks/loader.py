@@ -33,8 +33,9 @@ from torch.utils.data import DataLoader
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES  # noqa: E402
-from iag.data import PiadDataset, collate  # noqa: E402
-from iag.evaluate import pick_device  # noqa: E402
+from iag.data.piad_dataset import PiadDataset  # noqa: E402
+from iag.data.collate import collate  # noqa: E402
+from iag.evaluation.evaluate import pick_device  # noqa: E402
 from iag.train import TrainConfig, build_model, train_step  # noqa: E402
 
 MODELS = {

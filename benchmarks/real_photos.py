@@ -27,10 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES  # noqa: E402
-from iag.data import parse_image_name  # noqa: E402
+from iag.data.piad_files import parse_image_name  # noqa: E402
 from iag.inference import Grounder  # noqa: E402
-from iag.io import load_image, read_cloud_with_labels, read_labelme_boxes  # noqa: E402
-from iag.metrics import per_sample_metrics, summarize  # noqa: E402
+from iag.data.io import load_image, read_cloud_with_labels, read_labelme_boxes  # noqa: E402
+from iag.evaluation.metrics import per_sample_metrics, summarize  # noqa: E402
 
 
 def measure(samples: Path, checkpoint: str | None) -> dict:

@@ -4,7 +4,7 @@ Prints one JSON object:
 
 - ``evaluate_106_s``: the bundled SynthPIAD Seen test split (106 pairs)
   evaluated with the bundled demo model, as the tab's "Evaluate" runs it
-  (:func:`iag.results.evaluate_split`, no cache; the dataset's files read
+  (:func:`iag.evaluation.results.evaluate_split`, no cache; the dataset's files read
   included); ``cache_hit_s``: the same from the disk cache in a new process
   (a fresh cache object);
 - ``load_10k_s`` / ``charts_10k_s``: a results file of 10,000 pairs written by
@@ -38,9 +38,10 @@ import torchvision
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
-from iag.evaluate import EvalResult, write_results  # noqa: E402
-from iag.metrics import METRIC_NAMES  # noqa: E402
-from iag.results import ResultsCache, evaluate_split, read_eval_results, results_key  # noqa: E402
+from iag.evaluation.eval_result import EvalResult  # noqa: E402
+from iag.evaluation.eval_files import write_results  # noqa: E402
+from iag.evaluation.metrics import METRIC_NAMES  # noqa: E402
+from iag.evaluation.results import ResultsCache, evaluate_split, read_eval_results, results_key  # noqa: E402
 
 from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
 from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, open_context  # noqa: E402

@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
 from iag.cli.allocator import allocator_environment  # noqa: E402
-from iag.model import IAG, IAGConfig  # noqa: E402
+from iag.network.model import IAG, IAGConfig  # noqa: E402
 
 from timing import paired_median_times  # noqa: E402 (benchmarks/timing.py, beside this script)
 
@@ -74,7 +74,7 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
             enc = model.encode_points(pts)
             t_model, t_ref = paired_median_times(lambda: model(img, enc, sub, obj), lambda: ref(img), 3 * repeats)
     elif task == "train16":
-        from iag.losses import iag_loss
+        from iag.train.losses import iag_loss
 
         model.train()
         ref.train()

@@ -2,7 +2,7 @@
 
 Prints one JSON object:
 
-- ``study12``: one image grounded on 12 clouds with :func:`iag.studies.one_image_many_clouds`,
+- ``study12``: one image grounded on 12 clouds with :func:`iag.evaluation.studies.one_image_many_clouds`,
   for the demo-size model and the published architecture (fresh weights:
   speed does not depend on them). ``cold_s`` starts from raw clouds (each
   cloud's point branch included); ``warm_s`` reuses prepared clouds (the
@@ -41,12 +41,12 @@ import torchvision
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import iag  # noqa: E402
-from iag.checkpoint import save_checkpoint  # noqa: E402
-from iag.data import PiadDataset  # noqa: E402
+from iag.network.checkpoint import save_checkpoint  # noqa: E402
+from iag.data.piad_dataset import PiadDataset  # noqa: E402
 from iag.inference import Grounder  # noqa: E402
-from iag.io import load_image, read_labelme_boxes, read_piad_points  # noqa: E402
-from iag.model import IAG, IAGConfig  # noqa: E402
-from iag.studies import one_image_many_clouds  # noqa: E402
+from iag.data.io import load_image, read_labelme_boxes, read_piad_points  # noqa: E402
+from iag.network.model import IAG, IAGConfig  # noqa: E402
+from iag.evaluation.studies import one_image_many_clouds  # noqa: E402
 
 from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
 

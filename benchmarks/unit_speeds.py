@@ -4,7 +4,7 @@ Prints one JSON object; each figure has the budget the test once held it to
 and whether this run kept it (``within``). The exit status is 0 either way:
 read the figures, and compare runs on the same machine.
 
-- ``piad_metrics_2000x2048_s``: :func:`iag.metrics.piad_metrics` on 2000
+- ``piad_metrics_2000x2048_s``: :func:`iag.evaluation.metrics.piad_metrics` on 2000
   heatmaps of 2048 points (vectorised; a per-pair scikit-learn loop takes tens
   of seconds). Budget 5 s.
 - ``study12_seconds`` / ``study12_ground_seconds``: a 12-cloud study of the
@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from iag.metrics import piad_metrics  # noqa: E402
+from iag.evaluation.metrics import piad_metrics  # noqa: E402
 
 from explorer.app import DEFAULT_CHECKPOINT, DEFAULT_DATA, open_context  # noqa: E402
 from explorer.state import ExplorerState  # noqa: E402

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from iag.constants import AFFORDANCES, OBJECTS, SETTINGS
-from iag.piad_files import cloud_class_in_file, cloud_name_class, find_setting_dir, parse_image_name
+from iag.data.piad_files import cloud_class_in_file, cloud_name_class, find_setting_dir, parse_image_name
 from iag.errors import DatasetError, IagError, InputError
 
 __all__ = ["ImageItem", "CloudItem", "DatasetCatalog", "LIST_SPLITS", "ALL"]

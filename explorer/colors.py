@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from iag.colours import HEATMAP_HIGH, HEATMAP_LOW, canonical_cmap, colour_bar_image, colour_map, mask_colours
+from iag.render.colours import HEATMAP_HIGH, HEATMAP_LOW, canonical_cmap, colour_bar_image, colour_map, mask_colours
 
 __all__ = ["COLORMAPS", "GREY", "RED", "heat_colors", "mask_colors", "colorbar_image"]
 

@@ -15,13 +15,7 @@ from PIL import Image
 
 from iag.errors import InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage, image_tensor
-from iag.io import (
-    BoxPair,
-    check_boxes,
-    load_image,
-    read_labelme_boxes,
-    read_piad_points,
-)
+from iag.data.io import BoxPair, check_boxes, load_image, read_labelme_boxes, read_piad_points
 
 from explorer.catalog import CloudItem, DatasetCatalog, ImageItem
 from explorer.cache import LruCache

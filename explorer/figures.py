@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from PIL import Image, ImageDraw, ImageFont
 
-from iag.colours import OBJECT_COLOUR, SUBJECT_COLOUR
+from iag.render.colours import OBJECT_COLOUR, SUBJECT_COLOUR
 from iag.inference import object_regions  # the regions phi's columns stand for: the library's door owns them
 
 __all__ = [

@@ -10,9 +10,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from iag.io import (
-    BoxPair,
-)
+from iag.data.io import BoxPair
 
 
 @dataclass(frozen=True)

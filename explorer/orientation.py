@@ -29,7 +29,7 @@ import numpy as np
 import viser.transforms as vtf
 
 from iag.errors import InputError
-from iag.orientation import check_rotation, check_up, rotate_points, to_y_up, up_to_y_rotation
+from iag.data.orientation import check_rotation, check_up, rotate_points, to_y_up, up_to_y_rotation
 
 from explorer.inputs import ORIENTED, CloudData, source_key
 from explorer.state import ExplorerState

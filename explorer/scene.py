@@ -17,7 +17,7 @@ import numpy as np
 import viser
 from PIL import Image
 
-from iag.colours import HEATMAP_LOW
+from iag.render.colours import HEATMAP_LOW
 
 from explorer.figures import OBJECT_COLOR, REGION_COLOR, SELECTED_COLOR, SUBJECT_COLOR
 

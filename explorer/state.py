@@ -32,8 +32,8 @@ from iag.affordances import object_mask
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
-from iag.io import BoxPair
-from iag.metrics import per_sample_metrics
+from iag.data.io import BoxPair
+from iag.evaluation.metrics import per_sample_metrics
 
 from explorer.colors import COLORMAPS
 from explorer.context import ExplorerContext

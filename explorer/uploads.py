@@ -13,10 +13,7 @@ from pathlib import PurePath
 
 from iag.errors import InputError
 from iag.inference import image_tensor
-from iag.io import (
-    load_image,
-    read_cloud_with_labels,
-)
+from iag.data.io import load_image, read_cloud_with_labels
 
 from explorer.inputs import CloudData, ImageData
 

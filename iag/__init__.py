@@ -14,9 +14,9 @@ from iag.constants import AFFORDANCES, OBJECTS
 from iag.errors import CheckpointError, DatasetError, FileFormatError, IagError, InputError, OutputError
 
 if TYPE_CHECKING:
-    from iag.checkpoint import load_model, save_checkpoint
+    from iag.network.checkpoint import load_model, save_checkpoint
     from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
-    from iag.model import IAG, IAGConfig, IAGOutput, PointEncoding
+    from iag.network.model import IAG, IAGConfig, IAGOutput, PointEncoding
 
 __version__ = "0.1.0"
 
@@ -29,12 +29,12 @@ __all__ = [
 
 # Public names imported on first use, and the module each comes from.
 _DEFERRED = {
-    "load_model": "iag.checkpoint",
-    "save_checkpoint": "iag.checkpoint",
-    "IAG": "iag.model",
-    "IAGConfig": "iag.model",
-    "IAGOutput": "iag.model",
-    "PointEncoding": "iag.model",
+    "load_model": "iag.network.checkpoint",
+    "save_checkpoint": "iag.network.checkpoint",
+    "IAG": "iag.network.model",
+    "IAGConfig": "iag.network.model",
+    "IAGOutput": "iag.network.model",
+    "PointEncoding": "iag.network.model",
     "Grounder": "iag.inference",
     "Grounding": "iag.inference",
     "PreparedCloud": "iag.inference",

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import iag  # noqa: E402
 from iag.atomic import atomic_directory, atomic_write_text  # noqa: E402
 from iag.constants import UNSEEN_TEST_OBJECTS  # noqa: E402
-from iag.data import parse_image_name  # noqa: E402
+from iag.data.piad_files import parse_image_name  # noqa: E402
 from iag.train.trunk_weights import load_imagenet_classifier  # noqa: E402
 
 
@@ -142,7 +142,7 @@ def _write_model(run: Path, out: Path, *, photo_object: bool = False) -> None:
     model = iag.load_model(ckpt)
     if photo_object:
         model = _with_photo_object(model)
-    saved = iag.checkpoint.read_checkpoint(ckpt)
+    saved = iag.network.checkpoint.read_checkpoint(ckpt)
     iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
                         metrics=saved.get("metrics", {}), source=str(ckpt))
     shutil.copy2(run / "train_config.json", out / "demo_model_train_config.json")

@@ -2,7 +2,7 @@
 
 Written from ``shared/spec/IAG_REFERENCE.md`` and the state-dict manifest
 alone, in the classic PointNet++ layout, so that it is an independent check
-of ``iag.ops`` and ``iag.model``:
+of ``iag.network.ops`` and ``iag.network.model``:
 
 - point ops as plain loops over numpy arrays (one centre, or one fine point,
   at a time; numpy over the cloud), with the squared distance always
@@ -140,7 +140,7 @@ def three_nn_interpolate_slow(
 
 
 # ----------------------------------------------------------------------------
-# Batched torch wrappers with the signatures of iag.ops
+# Batched torch wrappers with the signatures of iag.network.ops
 # ----------------------------------------------------------------------------
 
 

@@ -11,11 +11,11 @@ import pytest
 import torch
 from PIL import Image
 
-from iag.augment import photometric_jitter
-from iag.backbones import EfficientNetLite0, pretrained_trunk_file
-from iag.checkpoint import save_checkpoint
+from iag.data.augment import photometric_jitter
+from iag.network.backbones import EfficientNetLite0, pretrained_trunk_file
+from iag.network.checkpoint import save_checkpoint
 from iag.errors import CheckpointError, InputError
-from iag.model import IAG, IAGConfig
+from iag.network.model import IAG, IAGConfig
 from iag.train import TrainConfig, build_model, load_image_weights, set_trunk_frozen, train_step
 
 LITE = dict(image_backbone="efficientnet_lite0", dim=64, point_width=0.125, group_scale=0.25)
@@ -161,7 +161,7 @@ def test_photometric_jitter_is_seeded_keeps_size_and_changes_pixels():
 
 
 def test_hue_rotation_keeps_grey_and_luminance_sum():
-    from iag.augment import _rotate_hue
+    from iag.data.augment import _rotate_hue
 
     pixels = np.array([[[100.0, 100.0, 100.0], [200.0, 50.0, 10.0]]], dtype=np.float32)
     turned = _rotate_hue(pixels, 0.7)

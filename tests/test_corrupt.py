@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from iag.corrupt import DEFAULT_LEVELS, corrupt, corruption_rng, parse_corruption, random_rotation
+from iag.data.corrupt import DEFAULT_LEVELS, corrupt, corruption_rng, parse_corruption, random_rotation
 from iag.errors import InputError
 
 

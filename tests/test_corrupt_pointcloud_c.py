@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from iag.corrupt import CORRUPTIONS, Corrupted, corrupt, corruption_rng, labels_after, parse_corruption
-from iag.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
+from iag.data.corrupt import CORRUPTIONS, Corrupted, corrupt, corruption_rng, labels_after, parse_corruption
+from iag.data.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
 from iag.errors import FileFormatError, InputError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -268,7 +268,7 @@ def model():
 
 
 def test_dataset_drops_labels_with_points_and_adds_zeros(tiny):
-    from iag.data import PiadDataset
+    from iag.data.piad_dataset import PiadDataset
 
     clean = PiadDataset(tiny, "Seen", "test")
     for kind, level in (("add_local", 4), ("dropout_local", 2), ("add_global", 0), ("dropout_global", 4)):
@@ -291,9 +291,9 @@ def test_dataset_drops_labels_with_points_and_adds_zeros(tiny):
 
 
 def test_suite_entries_equal_single_runs_and_means_are_means(tiny, model):
-    from iag.corruption_suite import SuiteResult, drop_against_clean, evaluate_suite
-    from iag.data import PiadDataset
-    from iag.evaluate import evaluate
+    from iag.evaluation.corruption_suite import SuiteResult, drop_against_clean, evaluate_suite
+    from iag.data.piad_dataset import PiadDataset
+    from iag.evaluation.evaluate import evaluate
 
     dataset = PiadDataset(tiny, "Seen", "test")
     result = evaluate_suite(model, dataset, seed=1, batch_size=2, progress=False)
@@ -319,7 +319,7 @@ def test_suite_entries_equal_single_runs_and_means_are_means(tiny, model):
 
 
 def test_drop_against_clean_known_values():
-    from iag.corruption_suite import SuiteResult, drop_against_clean
+    from iag.evaluation.corruption_suite import SuiteResult, drop_against_clean
 
     clean = {"AUC": 90.0, "aIOU": 50.0, "SIM": 0.7, "MAE": 0.1}
     levels = {"scale": {0: {"AUC": 80.0, "aIOU": 40.0, "SIM": 0.6, "MAE": 0.2}, 1: {"AUC": 70.0, "aIOU": 30.0, "SIM": 0.5, "MAE": 0.3}}}
@@ -409,7 +409,7 @@ class _Hostile:
 
 
 def test_hostile_pickle_is_refused_without_running_its_code(tmp_path):
-    from iag.piad_c import load_restricted_pickle, read_piad_c_file
+    from iag.data.piad_c import load_restricted_pickle, read_piad_c_file
 
     marker = tmp_path / "ran"
     path = tmp_path / "scale_0.pkl"
@@ -442,7 +442,7 @@ def test_hostile_pickle_is_refused_without_running_its_code(tmp_path):
 
 
 def test_piad_c_records_of_arrays_and_plain_containers_load(tmp_path):
-    from iag.piad_c import load_restricted_pickle, read_piad_c_file
+    from iag.data.piad_c import load_restricted_pickle, read_piad_c_file
 
     rng = np.random.default_rng(0)
     records = [{"point": rng.standard_normal((2058, 3)).astype(np.float32), "mask": rng.random(2058),
@@ -465,7 +465,7 @@ def test_piad_c_records_of_arrays_and_plain_containers_load(tmp_path):
 
 def test_robustness_study_offers_a_kind_at_its_five_levels(model):
     from iag import studies
-    from iag.io import read_piad_points
+    from iag.data.io import read_piad_points
 
     seen = DATA / "Seen"
     image = seen / "Img/Test/Vase/wrapgrasp/Img_Test_Vase_wrapgrasp_1.jpg"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iag.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
+from iag.data.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
 from explorer.studies import study_state
 from test_explorer_browser import choose, open_explorer
 from test_explorer_studies_browser import app, run_and_wait  # noqa: F401  (app is a fixture)

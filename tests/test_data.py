@@ -12,19 +12,14 @@ import pytest
 import torch
 from PIL import Image, ImageDraw
 
-import iag.data
+import iag.data.collate
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
-from iag.data import (
-    ZOOM_OUT_MAX,
-    PiadDataset,
-    collate,
-    mirror_with_boxes,
-    parse_image_name,
-    random_crop_keeping_boxes,
-    zoom_out_with_boxes,
-)
+from iag.data.augment import ZOOM_OUT_MAX, mirror_with_boxes, random_crop_keeping_boxes, zoom_out_with_boxes
+from iag.data.piad_dataset import PiadDataset
+from iag.data.collate import collate
+from iag.data.piad_files import parse_image_name
 from iag.errors import DatasetError, InputError
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"real PIAD samples not found at {SAMPLES}")

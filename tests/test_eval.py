@@ -18,9 +18,10 @@ from sklearn.metrics import roc_auc_score
 import iag
 from iag.cli.eval import main as eval_main
 from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES
-from iag.data import PiadDataset
-from iag.evaluate import evaluate, output_paths
-from iag.metrics import piad_metrics
+from iag.data.piad_dataset import PiadDataset
+from iag.evaluation.evaluate import evaluate
+from iag.evaluation.eval_files import output_paths
+from iag.evaluation.metrics import piad_metrics
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 PAIRS = {"Bag": ("Img_Test_Bag_lift_1", "Point_Test_Bag_1", "lift"), "Chair": ("Img_Test_Chair_sit_1", "Point_Test_Chair_1", "sit")}

@@ -10,7 +10,7 @@ import pytest
 import iag
 from iag.errors import InputError
 from iag.inference import Grounder
-from iag.io import read_cloud_with_labels
+from iag.data.io import read_cloud_with_labels
 
 from explorer.catalog import DatasetCatalog
 from explorer.orientation import CloudOrientation, Orientation, describe, quaternion_to_matrix, source_key

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from iag.evaluate import run_evaluation
-from iag.metrics import METRIC_NAMES
+from iag.evaluation.eval_command import run_evaluation
+from iag.evaluation.metrics import METRIC_NAMES
 
 from explorer.app import open_context
 from explorer.headless import headless_session

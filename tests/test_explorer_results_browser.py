@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from iag.evaluate import run_evaluation
+from iag.evaluation.eval_command import run_evaluation
 
 from explorer.app import create_app
 from explorer.panels.results import results_panel

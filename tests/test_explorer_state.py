@@ -16,9 +16,9 @@ import iag
 from iag.affordances import a_class
 from iag.errors import DatasetError, FileFormatError, IagError, InputError
 from iag.inference import UNSURE_OBJECT, Grounder
-from iag.io import load_image, read_labelme_boxes, read_piad_points
-from iag.metrics import per_sample_metrics
-from iag.model import IAG, IAGConfig
+from iag.data.io import load_image, read_labelme_boxes, read_piad_points
+from iag.evaluation.metrics import per_sample_metrics
+from iag.network.model import IAG, IAGConfig
 
 from explorer.catalog import ALL, DatasetCatalog
 from explorer.colors import heat_colors, mask_colors
@@ -220,7 +220,7 @@ def test_grounding_matches_the_grounder_and_follows_box_changes(context, checkpo
     second = state.ground()
     assert state.prepared is prepared and second.version == state.version
     expected_box = grounder.ground(
-        grounder.prepare_image(image, iag.io.BoxPair(object=(0, 0, width / 3, height / 3), subject=state.boxes["subject"])),
+        grounder.prepare_image(image, iag.data.io.BoxPair(object=(0, 0, width / 3, height / 3), subject=state.boxes["subject"])),
         grounder.prepare_cloud(read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points),
     )
     np.testing.assert_allclose(second.grounding.heatmap, expected_box.heatmap, atol=1e-5)

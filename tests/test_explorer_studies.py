@@ -18,11 +18,11 @@ from PIL import Image
 
 import iag
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng
+from iag.data.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng
 from iag.errors import InputError
 from iag.inference import Grounder
-from iag.io import read_piad_points
-from iag.metrics import per_sample_metrics
+from iag.data.io import read_piad_points
+from iag.evaluation.metrics import per_sample_metrics
 from iag.synth.dataset import format_point_file
 
 from explorer.catalog import DatasetCatalog

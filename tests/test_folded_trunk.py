@@ -1,12 +1,12 @@
-"""The inference trunk with BatchNorms folded into convolutions (iag.folded_trunk) against the modules."""
+"""The inference trunk with BatchNorms folded into convolutions (iag.network.folded_trunk) against the modules."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from iag.folded_trunk import FoldedTrunk
-from iag.modules import ImageEncoder
+from iag.network.folded_trunk import FoldedTrunk
+from iag.network.image_encoder import ImageEncoder
 
 
 def _encoder(backbone: str, seed: int = 0) -> ImageEncoder:
@@ -73,7 +73,7 @@ def test_other_backbones_are_refused():
 
 def test_the_network_kept_folded_weights_follow_loaded_weights():
     """Folded weights are kept between inference calls; loading other weights in place must be noticed."""
-    from iag.model import IAG, IAGConfig
+    from iag.network.model import IAG, IAGConfig
 
     config = IAGConfig(image_backbone="efficientnet_lite0", dim=64, point_width=0.25, group_scale=0.25)
     g = torch.Generator().manual_seed(3)
@@ -94,7 +94,7 @@ def test_the_network_kept_folded_weights_follow_loaded_weights():
 
 @pytest.mark.parametrize("rows, cin, cout", [(300, 96, 128), (2048, 512, 64), (257, 3, 5)])
 def test_pointwise_conv_rows_is_the_matrix_product(rows, cin, cout):
-    from iag.modules import pointwise_conv_rows
+    from iag.network.layers import pointwise_conv_rows
 
     g = torch.Generator().manual_seed(rows)
     x, w, b = torch.randn(rows, cin, generator=g), torch.randn(cout, cin, generator=g), torch.randn(cout, generator=g)

@@ -45,13 +45,13 @@ from hypothesis.extra import numpy as hnp
 from PIL import Image, ImageFile
 
 import iag
-import iag.io as iag_io
-import iag.io.piad_points as piad_points_io
-from iag.checkpoint import read_checkpoint
+import iag.data.io as iag_io
+import iag.data.io.piad_points as piad_points_io
+from iag.network.checkpoint import read_checkpoint
 from iag.constants import AFFORDANCES, OBJECTS
-from iag.data import PiadDataset
+from iag.data.piad_dataset import PiadDataset
 from iag.errors import DatasetError, FileFormatError, IagError, InputError
-from iag.io import (
+from iag.data.io import (
     BoxPair,
     check_box,
     check_boxes,
@@ -62,7 +62,7 @@ from iag.io import (
     read_labelme_boxes,
     read_piad_points,
 )
-from iag.model import IAG, IAGConfig
+from iag.network.model import IAG, IAGConfig
 
 from explorer.catalog import DatasetCatalog
 from explorer.state import read_cloud_upload, read_image_upload

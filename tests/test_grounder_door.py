@@ -14,7 +14,7 @@ from PIL import Image
 import iag
 from iag.errors import InputError
 from iag.inference import Grounder, PreparedImage, image_tensor, object_regions
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 
 @pytest.fixture(scope="module")

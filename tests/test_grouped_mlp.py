@@ -1,4 +1,4 @@
-"""The training-mode grouped MLP (iag.grouped_mlp) against plain autograd of the same layers."""
+"""The training-mode grouped MLP (iag.network.grouped_mlp) against plain autograd of the same layers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from iag import grouped_mlp
-from iag.grouped_mlp import grouped_mlp_max
+from iag.network.grouped_mlp import grouped_mlp_max
 
 
 def _layers(first: int, widths: tuple[int, ...], dtype: torch.dtype, seed: int = 0):

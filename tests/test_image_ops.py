@@ -1,4 +1,4 @@
-"""iag.image_ops.roi_align against torchvision.ops.roi_align (the published network's op), values and gradients."""
+"""iag.network.image_ops.roi_align against torchvision.ops.roi_align (the published network's op), values and gradients."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 import torchvision
 
-from iag.image_ops import adaptive_grid, roi_align, roi_align_maps
+from iag.network.image_ops import adaptive_grid, roi_align, roi_align_maps
 
 
 def _regions(generator: torch.Generator, count: int, batch: int, dtype=torch.float64) -> torch.Tensor:
@@ -53,7 +53,7 @@ def test_float32_the_networks_call_and_no_regions():
 
 
 def test_the_network_module_does_not_import_torchvision():
-    code = "import sys, iag.model; assert 'torchvision' not in sys.modules, sorted(m for m in sys.modules if 'vision' in m)"
+    code = "import sys, iag.network.model; assert 'torchvision' not in sys.modules, sorted(m for m in sys.modules if 'vision' in m)"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
 

@@ -16,7 +16,7 @@ from iag.cli.infer import heatmap_colours, main
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
 from iag.errors import InputError
 from iag.inference import Grounder
-from iag.io import load_image, read_labelme_boxes, read_piad_points
+from iag.data.io import load_image, read_labelme_boxes, read_piad_points
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 pytestmark = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
@@ -41,7 +41,7 @@ def bag(grounder):
 
 
 def direct_inputs(points: np.ndarray):
-    """The network inputs built by hand from the spec, independently of iag.io."""
+    """The network inputs built by hand from the spec, independently of iag.data.io."""
     from PIL import Image
 
     pil = Image.open(BAG_IMAGE).convert("RGB").resize((224, 224), Image.BICUBIC)

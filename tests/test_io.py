@@ -1,4 +1,4 @@
-"""Readers and preprocessing of iag.io, against the real PIAD samples and independent computations."""
+"""Readers and preprocessing of iag.data.io, against the real PIAD samples and independent computations."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from torchvision import transforms
 
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
 from iag.errors import FileFormatError, InputError
-from iag.io import (
+from iag.data.io import (
     BoxPair,
     boxes_to_network,
     check_box,

@@ -17,23 +17,23 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Layers of iag, lowest first (a module may import from its layer and those before it).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iag.errors", "iag.constants", "iag.affordances", "iag.atomic", "iag.colours", "iag.corrupt", "iag.corrupt_pointcloud_c", "iag.metrics",
-     "iag.piad_files", "iag.augment", "iag.orientation", "iag.imagenet_classes"),
-    ("iag.ops", "iag.image_ops", "iag.grouped_mlp"),
-    ("iag.backbones", "iag.folded_trunk", "iag.mixstyle", "iag.modules", "iag.model", "iag.losses"),
-    ("iag.checkpoint",),
-    ("iag.io", "iag.data", "iag.piad_c", "iag.synth", "iag.render"),
+    ("iag.errors", "iag.constants", "iag.affordances", "iag.atomic", "iag.render.colours", "iag.data.corrupt", "iag.data.corrupt_pointcloud_c", "iag.evaluation.metrics",
+     "iag.data.piad_files", "iag.data.augment", "iag.data.orientation", "iag.network.imagenet_classes"),
+    ("iag.network.ops", "iag.network.image_ops", "iag.network.grouped_mlp"),
+    ("iag.network.backbones", "iag.network.folded_trunk", "iag.train.mixstyle", "iag.modules", "iag.network.model", "iag.train.losses"),
+    ("iag.network.checkpoint",),
+    ("iag.data.io", "iag.data", "iag.data.piad_c", "iag.synth", "iag.render"),
     ("iag.inference",),
-    ("iag.studies", "iag.evaluate", "iag.corruption_suite", "iag.train", "iag.share_page", "iag.results",
-     "iag.result_charts"),
+    ("iag.evaluation.studies", "iag.evaluate", "iag.evaluation.corruption_suite", "iag.train", "iag.render.share_page", "iag.evaluation.results",
+     "iag.evaluation.result_charts"),
     ("iag.cli",),
 )
 LAYER_OF = {module: level for level, modules in enumerate(LAYERS) for module in modules}
 # What the explorer may import: the door (Grounder and its types) and the public readers, renders and studies.
 EXPLORER_MAY_USE = frozenset({
-    "iag", "iag.constants", "iag.affordances", "iag.errors", "iag.inference", "iag.io", "iag.colours", "iag.render", "iag.studies",
-    "iag.corrupt", "iag.metrics", "iag.piad_files", "iag.orientation", "iag.share_page", "iag.results",
-    "iag.result_charts",
+    "iag", "iag.constants", "iag.affordances", "iag.errors", "iag.inference", "iag.data.io", "iag.render.colours", "iag.render", "iag.evaluation.studies",
+    "iag.data.corrupt", "iag.evaluation.metrics", "iag.data.piad_files", "iag.data.orientation", "iag.render.share_page", "iag.evaluation.results",
+    "iag.evaluation.result_charts",
 })
 
 

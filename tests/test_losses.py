@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from iag.errors import InputError
-from iag.losses import LossTerms, dice_loss, focal_loss, heatmap_loss, iag_loss, kl_loss
+from iag.train.losses import LossTerms, dice_loss, focal_loss, heatmap_loss, iag_loss, kl_loss
 
 
 def loop_heatmap_loss(p, t):

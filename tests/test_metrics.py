@@ -9,13 +9,7 @@ import pytest
 from sklearn.metrics import roc_auc_score
 
 from iag.errors import InputError
-from iag.metrics import (
-    format_table,
-    grouped_metrics,
-    per_sample_metrics,
-    piad_metrics,
-    roc_auc,
-)
+from iag.evaluation.metrics import format_table, grouped_metrics, per_sample_metrics, piad_metrics, roc_auc
 
 
 def direct_pair(p: np.ndarray, t: np.ndarray) -> dict[str, float]:

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from iag.errors import InputError
-from iag.mixstyle import MIX_ALPHA, MixStyle
-from iag.modules import MIX_STYLE_AFTER, ImageEncoder
+from iag.network.image_encoder import ImageEncoder
+from iag.train.mixstyle import MIX_ALPHA, MIX_STYLE_AFTER, MixStyle, attach_mix_style
 from iag.train import TrainConfig
 
 
@@ -54,7 +54,7 @@ def test_the_encoder_mixes_after_its_first_three_stages_in_training_only(backbon
     encoder.eval()
     with torch.no_grad():
         plain = encoder(img)
-    encoder.set_mix_style(1.0)
+    handles = attach_mix_style(encoder, MixStyle(1.0))
     assert set(encoder.state_dict()) == keys  # no weight, no key
     with torch.no_grad():
         assert torch.equal(encoder(img), plain)  # evaluation never mixes
@@ -77,14 +77,17 @@ def test_the_encoder_mixes_after_its_first_three_stages_in_training_only(backbon
             return super().forward(t)
 
     with torch.no_grad():
-        encoder.mix_style = None
+        for handle in handles:
+            handle.remove()
         unmixed = encoder._trunk(img)
-        encoder.mix_style = Recording(1.0)
+        handles = attach_mix_style(encoder, Recording(1.0))
         mixed = encoder._trunk(img)
     assert calls == widths
     assert (mixed - unmixed).abs().max() > 1e-2 * unmixed.abs().max()
-    encoder.set_mix_style(0.0)
-    assert encoder.mix_style is None
+    for handle in handles:
+        handle.remove()
+    with torch.no_grad():
+        assert torch.equal(encoder._trunk(img), unmixed)  # taken off, the trunk is as before
 
 
 def test_mixing_off_in_training_equals_the_trunk_as_before():
@@ -98,8 +101,9 @@ def test_mixing_off_in_training_equals_the_trunk_as_before():
     reference.square().sum().backward()
     grads = {n: p.grad.clone() for n, p in encoder.named_parameters() if p.grad is not None}
     encoder.zero_grad(set_to_none=True)
-    encoder.mix_style = MixStyle(1.0)
-    encoder.mix_style.p = 0.0  # the mixing path, never mixing
+    never = MixStyle(1.0)
+    never.p = 0.0  # the mixing path, never mixing
+    attach_mix_style(encoder, never)
     out = encoder(img)
     out.square().sum().backward()
     assert torch.allclose(out, reference, atol=1e-5)

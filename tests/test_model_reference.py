@@ -156,7 +156,7 @@ def test_every_parameter_gets_the_reference_gradient_in_a_training_step(models, 
     In float64, so that the comparison is of the arithmetic and not of rounding: in float32 the
     batch-statistics BatchNorms amplify rounding to about 1% in some point-branch gradients.
     """
-    from iag.losses import iag_loss
+    from iag.train.losses import iag_loss
 
     reference, _ = models
     path = tmp_path / "same.pt"

@@ -11,10 +11,10 @@ import torch
 
 import iag
 from iag.affordances import object_mask, top1_in_object
-from iag.checkpoint import load_model, save_checkpoint
+from iag.network.checkpoint import load_model, save_checkpoint
 from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES, OBJECT_INDEX, OBJECTS
 from iag.errors import InputError
-from iag.model import IAG, IAGConfig
+from iag.network.model import IAG, IAGConfig
 
 LIGHT = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
 
@@ -217,7 +217,7 @@ def test_iag_infer_asks_for_the_class_where_the_gate_is_unsure(gated, tmp_path, 
     it ranks the class's affordances instead."""
     from iag.cli.infer import main
     from iag.inference import UNSURE_OBJECT
-    from iag.io import read_piad_points
+    from iag.data.io import read_piad_points
 
     arguments = bundled_bag_arguments(gated, tmp_path)
     at = arguments.index("--points") + 1
@@ -240,8 +240,8 @@ def test_iag_infer_asks_for_the_class_where_the_gate_is_unsure(gated, tmp_path, 
 
 def test_evaluation_reports_the_object_heads_share(gated):
     """iag-eval's per-sample records name the class the object head reads; top1["object"] counts them right."""
-    from iag.data import PiadDataset
-    from iag.evaluate import evaluate
+    from iag.data.piad_dataset import PiadDataset
+    from iag.evaluation.evaluate import evaluate
 
     dataset = PiadDataset(Path(__file__).resolve().parents[1] / "assets" / "synthpiad", "Seen", "test", augment=False)
     kept = []

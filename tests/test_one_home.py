@@ -21,7 +21,7 @@ from PIL import Image
 import iag
 from iag import colours, ops, render
 from iag.errors import CheckpointError, DatasetError, InputError
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
@@ -84,14 +84,14 @@ def test_the_explorer_and_the_pages_draw_one_colour_bar(tmp_path):
     np.testing.assert_array_equal(written, colours.colour_bar_image("viridis", ticks=(0.0, 0.5, 1.0), width=320, height=44))
     sources = [p for p in [*REPO.joinpath("iag").rglob("*.py"), *REPO.joinpath("explorer").rglob("*.py")]
                if "ImageDraw" in p.read_text() and "linspace(0.0, 1.0" in p.read_text()]
-    assert [p.relative_to(REPO).as_posix() for p in sources] == ["iag/colours.py"]
+    assert [p.relative_to(REPO).as_posix() for p in sources] == ["iag/render/colours.py"]
 
 
 def test_no_second_colour_map_in_the_code():
-    """Only iag/colours.py spells the grey and red of the heatmap as numbers."""
+    """Only iag/render/colours.py spells the grey and red of the heatmap as numbers."""
     offenders = []
     for path in sorted([*REPO.joinpath("iag").rglob("*.py"), *REPO.joinpath("explorer").rglob("*.py")]):
-        if path.name == "colours.py" and path.parent.name == "iag":
+        if path.name == "colours.py" and path.parent.name == "render":
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, (ast.Tuple, ast.List)) and len(node.elts) == 3:
@@ -152,7 +152,7 @@ def test_infer_and_export_write_the_same_ply_layout():
 )
 def test_one_cloud_check_for_normalising_grounding_and_rendering(points, words):
     from iag.inference import Grounder
-    from iag.io import normalize_cloud
+    from iag.data.io import normalize_cloud
 
     grounder = Grounder(iag.IAG(iag.IAGConfig(**SMALL)), "cpu")
     messages = []
@@ -214,7 +214,7 @@ def test_k_nearest_equals_brute_force_whatever_the_chunk():
 
 
 def test_every_neighbour_search_is_k_nearest():
-    from iag.io import spread_weights
+    from iag.data.io import spread_weights
 
     rng = np.random.default_rng(6)
     sampled = rng.normal(size=(200, 3)).astype(np.float32)
@@ -232,11 +232,11 @@ def test_every_neighbour_search_is_k_nearest():
 
 
 def test_no_matmul_distances_in_the_library():
-    """The rule at the top of iag/ops.py: distances from differences, never |a|^2 + |b|^2 - 2ab."""
+    """The rule at the top of iag/network/ops.py: distances from differences, never |a|^2 + |b|^2 - 2ab."""
     for path in sorted(REPO.joinpath("iag").rglob("*.py")):
         text = path.read_text()
         assert "cdist(" not in text, f"{path.relative_to(REPO)} uses cdist"
-        if path.name != "modules.py":  # there addmm is a linear layer, not a distance
+        if path.name not in ("layers.py", "point_branch.py"):  # there addmm is a linear layer, not a distance
             assert "addmm(" not in text, f"{path.relative_to(REPO)} uses addmm"
 
 
@@ -244,7 +244,7 @@ def test_no_matmul_distances_in_the_library():
 
 
 def test_trunk_weights_go_through_the_checkpoint_readers_checks(tmp_path):
-    from iag.checkpoint import read_checkpoint
+    from iag.network.checkpoint import read_checkpoint
     from iag.train import load_image_weights
 
     model = iag.IAG(iag.IAGConfig(**SMALL))
@@ -265,7 +265,7 @@ def test_trunk_weights_go_through_the_checkpoint_readers_checks(tmp_path):
 
 
 def test_one_mismatch_report_for_the_network_and_the_trunk(tmp_path):
-    from iag.checkpoint import load_weights
+    from iag.network.checkpoint import load_weights
     from iag.train import load_image_weights
 
     model = iag.IAG(iag.IAGConfig(**SMALL))

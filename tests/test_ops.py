@@ -1,4 +1,4 @@
-"""The fast point ops of iag.ops against slow loop versions (tests/reference_iag.py)."""
+"""The fast point ops of iag.network.ops against slow loop versions (tests/reference_iag.py)."""
 
 from __future__ import annotations
 
@@ -215,7 +215,7 @@ def test_ball_query_float64_and_free_centres():
 
 
 def test_ball_query_empty_ball_gets_index_zero_as_documented():
-    # Not covered by the spec (network centres are always cloud points); iag.ops documents index 0.
+    # Not covered by the spec (network centres are always cloud points); iag.network.ops documents index 0.
     pts = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]])
     centres = torch.tensor([[[5.0, 5.0, 5.0], [1.0, 0.0, 0.0]]])
     assert ops.ball_query(pts, centres, 0.5, 3).tolist() == [[[0, 0, 0], [1, 1, 1]]]
@@ -346,7 +346,7 @@ def test_bad_input_raises_value_error_naming_the_argument(call, name):
 
 
 def test_fps_numpy_and_torch_loops_agree_including_ties():
-    from iag.ops import _farthest_point_sample_numpy, _farthest_point_sample_torch
+    from iag.network.ops import _farthest_point_sample_numpy, _farthest_point_sample_torch
 
     rng = np.random.default_rng(3)
     grid = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
@@ -359,7 +359,7 @@ def test_fps_numpy_and_torch_loops_agree_including_ties():
 
 
 def test_weighted_rows_equals_the_explicit_weighted_sum_and_its_gradient():
-    from iag.ops import weighted_rows
+    from iag.network.ops import weighted_rows
 
     g = torch.Generator().manual_seed(5)
     values = torch.randn(3, 7, 5, generator=g, dtype=torch.float64, requires_grad=True)

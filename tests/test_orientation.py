@@ -16,9 +16,9 @@ from PIL import Image
 import iag
 from iag.errors import InputError
 from iag.inference import Grounder
-from iag.io import BoxPair, read_cloud, read_cloud_with_labels
-from iag.model import IAG, IAGConfig
-from iag.orientation import check_rotation, check_up, from_y_up, rotate_points, to_y_up, up_to_y_rotation
+from iag.data.io import BoxPair, read_cloud, read_cloud_with_labels
+from iag.network.model import IAG, IAGConfig
+from iag.data.orientation import check_rotation, check_up, from_y_up, rotate_points, to_y_up, up_to_y_rotation
 
 SMALL_CONFIG = IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125)
 

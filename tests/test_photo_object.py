@@ -10,12 +10,12 @@ import torch.nn.functional as F
 from PIL import Image
 
 import iag
-from iag.backbones import pretrained_trunk_file
-from iag.checkpoint import load_model, save_checkpoint
+from iag.network.backbones import pretrained_trunk_file
+from iag.network.checkpoint import load_model, save_checkpoint
 from iag.constants import OBJECTS
 from iag.errors import CheckpointError, InputError
-from iag.imagenet_classes import IMAGENET_CLASSES, photo_class_matrix
-from iag.model import IAG, IAGConfig
+from iag.network.imagenet_classes import IMAGENET_CLASSES, photo_class_matrix
+from iag.network.model import IAG, IAGConfig
 from iag.train.trunk_weights import load_image_weights, load_imagenet_classifier
 from test_backbones import HAVE_WEIGHTS, needs_weights
 
@@ -222,7 +222,7 @@ def test_the_imagenet_classifier_loads_from_the_package_onto_its_own_trunk(tmp_p
 @pytest.mark.parametrize("backbone", ["resnet18", "mobilenet_v3_small", "efficientnet_lite0"])
 def test_the_trunks_imagenet_logits_are_its_own_classifiers(backbone):
     """ImageEncoder.imagenet_logits (the folded trunk, pooled, the classifier) equals the trunk module's own forward."""
-    from iag.modules import ImageEncoder
+    from iag.network.image_encoder import ImageEncoder
 
     torch.manual_seed(5)
     encoder = ImageEncoder(backbone, 64).eval()
@@ -300,8 +300,9 @@ def test_the_dataset_and_the_grounder_read_the_photo_alike():
     not square."""
     from pathlib import Path
 
-    from iag.data import PiadDataset, collate
-    from iag.io import load_image, read_labelme_boxes
+    from iag.data.piad_dataset import PiadDataset
+    from iag.data.collate import collate
+    from iag.data.io import load_image, read_labelme_boxes
 
     root = Path(__file__).resolve().parents[1] / "assets"
     model = load_model(root / "demo_model.pt")
@@ -354,7 +355,7 @@ def test_the_crop_the_photo_reading_sees_as_pixels():
     its own proportions, 100 / 110 of the crop's side, ringed by the grey photo; tensor_to_pixels undoes
     image_to_tensor."""
     from iag.inference import photo_crop_pixels
-    from iag.io import image_to_tensor, tensor_to_pixels
+    from iag.data.io import image_to_tensor, tensor_to_pixels
 
     photo = np.full((200, 400, 3), 128, dtype=np.uint8)
     photo[50:150, 150:250] = (0, 200, 0)

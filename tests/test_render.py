@@ -14,7 +14,7 @@ from PIL import Image
 
 from iag import render
 from iag.errors import InputError, OutputError
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
@@ -324,8 +324,8 @@ def test_grid_and_save_check_their_inputs(tmp_path):
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
-    from iag.checkpoint import save_checkpoint
-    from iag.model import IAG, IAGConfig
+    from iag.network.checkpoint import save_checkpoint
+    from iag.network.model import IAG, IAGConfig
 
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("ckpt") / "demo.pt"

@@ -1,4 +1,4 @@
-"""iag.results: a split's figures equal iag-eval's JSON; ranking, filters, confusion, two models; files and cache."""
+"""iag.evaluation.results: a split's figures equal iag-eval's JSON; ranking, filters, confusion, two models; files and cache."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ import torch
 
 import iag
 from iag.constants import AFFORDANCES
-from iag.data import PiadDataset
+from iag.data.piad_dataset import PiadDataset
 from iag.errors import CheckpointError, FileFormatError, InputError
-from iag.evaluate import run_evaluation
-from iag.metrics import METRIC_NAMES
-from iag.results import (
+from iag.evaluation.eval_command import run_evaluation
+from iag.evaluation.metrics import METRIC_NAMES
+from iag.evaluation.results import (
     ALL,
     CheckpointFile,
     ResultsCache,

@@ -49,16 +49,16 @@ import trimesh
 from PIL import Image, ImageFile
 
 import iag
-import iag.io as iag_io
-import iag.io.clouds as clouds_io
+import iag.data.io as iag_io
+import iag.data.io.clouds as clouds_io
 import iag.train
 import iag.train.loop
 import iag.train.run_files
-from iag.checkpoint import read_checkpoint
+from iag.network.checkpoint import read_checkpoint
 from iag.errors import CheckpointError, FileFormatError, InputError
 from iag.inference import Grounder
-from iag.io import read_cloud
-from iag.model import IAG
+from iag.data.io import read_cloud
+from iag.network.model import IAG
 
 from explorer.panels.uploads import build_uploads_panel
 from explorer.state import ExplorerContext, ExplorerState, read_cloud_upload, read_image_upload
@@ -649,7 +649,7 @@ def test_every_load_in_the_code_is_safe():
                 value = keywords.get("allow_pickle")
                 assert isinstance(value, ast.Constant) and value.value is False, f"{where}: np.load without allow_pickle=False"
             assert name not in ("pickle.load", "pickle.loads", "eval", "exec", "marshal.loads", "yaml.load", "dill.load"), where
-    assert torch_loads >= 1  # the one reader, iag.checkpoint._load_file (checkpoints and trunk weights alike)
+    assert torch_loads >= 1  # the one reader, iag.network.checkpoint._load_file (checkpoints and trunk weights alike)
 
 
 def test_torch_load_is_called_weights_only(checkpoint, monkeypatch, tmp_path):
@@ -779,7 +779,7 @@ def test_the_http_server_returns_only_its_own_static_files(served):
     status, index = http_get(served.port, "/")
     assert status == 200 and hashlib.sha256(index).hexdigest() in own and b"<html" in index.lower()  # the probe is real
     secrets = [Path("/etc/passwd").read_bytes()[:64]] if Path("/etc/passwd").is_file() else []
-    secrets += [(REPO / "iag" / "io" / "__init__.py").read_bytes()[:64], (REPO / "pyproject.toml").read_bytes()[:64]]
+    secrets += [(REPO / "iag" / "data" / "io" / "__init__.py").read_bytes()[:64], (REPO / "pyproject.toml").read_bytes()[:64]]
     for path in TRAVERSALS:
         status, body = http_get(served.port, path)
         if status == 200:
@@ -933,7 +933,7 @@ def test_an_unwritable_run_folder_is_refused_before_any_work(how, tiny_piad, tmp
             out = tmp_path / "blocker" / "run"
         no_work = mock.Mock(side_effect=AssertionError("work started before the output was checked"))
         monkeypatch.setattr(iag.train.loop, "PiadDataset", no_work)
-        monkeypatch.setattr("iag.evaluate.PiadDataset", no_work)
+        monkeypatch.setattr("iag.evaluation.eval_command.PiadDataset", no_work)
         started = time.perf_counter()
         assert train_main(small_run(tiny_piad, out)) == 2
         err = capsys.readouterr().err

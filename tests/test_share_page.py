@@ -1,4 +1,4 @@
-"""Interactive pages (iag.share_page, iag-render page): the recording, the folder, bad outputs, the page in Chromium.
+"""Interactive pages (iag.render.share_page, iag-render page): the recording, the folder, bad outputs, the page in Chromium.
 
 The recording is read back here with a decoder of viser's ``.viser`` format
 written for the test (zstd, msgpack, aligned binary buffers), so the colours
@@ -26,10 +26,10 @@ import zstandard
 from PIL import Image
 
 from iag import share_page
-from iag.colours import COLOUR_BAR_MARGIN, colour_map
+from iag.render.colours import COLOUR_BAR_MARGIN, colour_map
 from iag.errors import InputError, OutputError
-from iag.io import BoxPair
-from iag.share_page import STEP_SECONDS, PageCamera, PageCloud, PageImage, SharePage
+from iag.data.io import BoxPair
+from iag.render.share_page import STEP_SECONDS, PageCamera, PageCloud, PageImage, SharePage
 
 ROOT = Path(__file__).resolve().parents[1]
 ASSETS = ROOT / "assets" / "synthpiad"
@@ -302,8 +302,8 @@ needs_assets = pytest.mark.skipif(not (ASSETS.is_dir() and DEMO_MODEL.is_file())
 @needs_assets
 @pytest.mark.slow
 def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
-    from iag.cli.render import _spread
-    from iag.data import PiadDataset
+    from iag.cli.inputs import spread_indices
+    from iag.data.piad_dataset import PiadDataset
 
     one = tmp_path / "one"
     code, stdout, stderr = run_cli(["page", "--data", ASSETS, "--setting", "Seen", "--checkpoint", DEMO_MODEL,
@@ -322,7 +322,7 @@ def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
     grid_size = sum(p.stat().st_size for p in grid.iterdir())
     record = json.loads((grid / "page.json").read_text())
     total = len(PiadDataset(ASSETS, "Seen", "test"))
-    assert record["source"]["test_indices"] == _spread(24, total)  # as iag-render pairs --count 24 chooses them
+    assert record["source"]["test_indices"] == spread_indices(24, total)  # as iag-render pairs --count 24 chooses them
     assert len(record["clouds"]) == 24 and len(record["images"]) == 24
     assert len({c["centre"][1] for c in record["clouds"]}) == 4  # a 4x6 grid
     print(f"page sizes: one pair {one_size / MB:.2f} MB, 24 pairs {grid_size / MB:.2f} MB")
@@ -342,7 +342,7 @@ def test_cli_a_pair_of_your_own_with_and_without_ground_truth(tmp_path, capsys):
     assert [s["name"] for s in record["steps"]] == list(share_page.STEPS)
     assert record["title"] == "Img_Test_Bag_grasp_141 on Point_Test_Bag_57 · model demo_model"
     # The same points without labels (.npy): no truth, so the prediction alone.
-    from iag.io import read_piad_points
+    from iag.data.io import read_piad_points
 
     np.save(tmp_path / "bag.npy", read_piad_points(cloud).points)
     code, _, stderr = run_cli(["page", "--checkpoint", DEMO_MODEL, "--image", image, "--boxes", boxes,

@@ -1,4 +1,4 @@
-"""iag.studies: batched studies against one-pair-at-a-time forwards, branch counts, robustness, selection."""
+"""iag.evaluation.studies: batched studies against one-pair-at-a-time forwards, branch counts, robustness, selection."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from PIL import Image
 
 from iag import studies
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
-from iag.corrupt import corrupt, corruption_rng
+from iag.data.corrupt import corrupt, corruption_rng
 from iag.errors import FileFormatError, InputError
 from iag.inference import Grounder
-from iag.io import BoxPair, boxes_to_network, image_to_tensor, normalize_cloud, read_piad_points
-from iag.model import IAG, IAGConfig
+from iag.data.io import BoxPair, boxes_to_network, image_to_tensor, normalize_cloud, read_piad_points
+from iag.network.model import IAG, IAGConfig
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
@@ -374,7 +374,7 @@ def test_same_and_other_class_selection(cloud_files):
 
 @needs_samples
 def test_selection_from_a_piad_dataset(tmp_path):
-    from iag.data import PiadDataset
+    from iag.data.piad_dataset import PiadDataset
 
     root = tmp_path / "PIAD" / "Seen"
     root.mkdir(parents=True)

@@ -22,7 +22,7 @@ from PIL import Image
 from iag.cli.synth import main as synth_main
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECT_AFFORDANCES, OBJECTS, UNSEEN_TEST_OBJECTS
 from iag.errors import InputError, OutputError
-from iag.io import read_labelme_boxes, read_piad_points
+from iag.data.io import read_labelme_boxes, read_piad_points
 from iag.synth import affordance_labels, generate_dataset, make_object, plan_lists, render_interaction
 from iag.synth import dataset as synth_dataset
 from iag.synth.dataset import format_point_file, labelme_json

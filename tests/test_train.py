@@ -23,9 +23,10 @@ import iag.train
 import iag.train.loop
 from iag.cli.train import main as train_main
 from iag.constants import AFFORDANCES
-from iag.data import PiadDataset, collate
+from iag.data.piad_dataset import PiadDataset
+from iag.data.collate import collate
 from iag.errors import CheckpointError, InputError
-from iag.losses import iag_loss
+from iag.train.losses import iag_loss
 from iag.train import TrainConfig, build_config, build_model, load_image_weights, read_config_file, train, train_step
 
 REPO = Path(__file__).resolve().parents[1]
@@ -285,7 +286,7 @@ def test_gate_only_needs_an_object_gate(tiny, tmp_path):
 
 
 def test_swap_rows_takes_other_rows_without_their_gradient():
-    from iag.modules import swap_rows
+    from iag.train.heads import swap_rows
 
     torch.manual_seed(0)
     x = torch.arange(4000, dtype=torch.float32).reshape(1000, 4).requires_grad_(True)
@@ -300,19 +301,21 @@ def test_swap_rows_takes_other_rows_without_their_gradient():
 
 
 def test_the_head_swaps_only_while_it_trains():
+    from iag.train.heads import attach_head_image_swap
+
     model = build_model(TrainConfig(data="d", out="o", **SMALL)).eval()
     torch.manual_seed(0)
     img, points = torch.randn(4, 3, 224, 224), torch.randn(4, 3, 1024)
     boxes = torch.tensor([[10.0, 10.0, 120.0, 150.0]]).repeat(4, 1)
     with torch.no_grad():
         plain = model(img, points, boxes, boxes).logits
-        model.decoder.image_swap = 1.0
+        swap = attach_head_image_swap(model, 1.0)
         assert torch.equal(model(img, points, boxes, boxes).logits, plain)  # at inference, never
         model.decoder.cls_head.train()
         for norm in (model.decoder.cls_head[1], model.decoder.cls_head[4]):
             norm.momentum = 0.0  # batch statistics, the running ones left as they are
         swapped = model(img, points, boxes, boxes).logits
-        model.decoder.image_swap = 0.0
+        swap.remove()
         unswapped = model(img, points, boxes, boxes).logits
     assert not torch.allclose(swapped, unswapped)
 
@@ -501,7 +504,7 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
     assert process.returncode == -signal.SIGKILL
     leftovers = list(run_dir.glob(".last.pt.*.tmp"))
     assert leftovers  # the write was cut short ...
-    checkpoint = iag.checkpoint.read_checkpoint(run_dir / "last.pt")  # ... and last.pt is still whole
+    checkpoint = iag.network.checkpoint.read_checkpoint(run_dir / "last.pt")  # ... and last.pt is still whole
     iag.load_model(run_dir / "last.pt")
     killed_step = checkpoint["step"]
     assert killed_step >= 1
@@ -521,7 +524,7 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
             resumed.kill()
     assert resumed.returncode == 130, err
     assert "interrupted" in err and "last.pt" in err and "Traceback" not in err
-    after = iag.checkpoint.read_checkpoint(run_dir / "last.pt")
+    after = iag.network.checkpoint.read_checkpoint(run_dir / "last.pt")
     assert after["step"] >= killed_step
     steps = [r["step"] for r in read_log(run_dir) if r["kind"] == "step"]
     assert steps == list(range(1, len(steps) + 1))  # the log holds each step once, in order
@@ -547,7 +550,7 @@ def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write(tmp_path):
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after the write
     finally:
         signal.signal(signal.SIGINT, outer)
-    assert set(iag.checkpoint.read_checkpoint(path)["model"]) == set(model.state_dict())
+    assert set(iag.network.checkpoint.read_checkpoint(path)["model"]) == set(model.state_dict())
     assert not list(tmp_path.glob(".*.tmp"))
 
 

@@ -39,10 +39,10 @@ import viser
 
 from iag.constants import AFFORDANCES
 from iag.errors import IagError, InputError
-from iag.io import BoxPair
-from iag.io import point_ply_bytes
+from iag.data.io import BoxPair
+from iag.data.io import point_ply_bytes
 from iag.render import CloudPanel, ImagePanel, TextMeasure, figure_bytes, render_columns, wrap_text
-from iag.studies import StudyCell
+from iag.evaluation.studies import StudyCell
 
 from explorer.colors import heat_colors
 from explorer.panels.compare import compare_values

@@ -14,7 +14,7 @@ from __future__ import annotations
 import viser
 
 from iag.errors import IagError
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 from explorer.panels import escape_markdown
 from explorer.studies import IMAGE_SETS, MAX_CELLS, HandPicked, ManyImages, choose_images, follow_study_table, format_seconds, study_state

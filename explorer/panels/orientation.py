@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import viser
 
 from iag.errors import IagError
-from iag.orientation import UP_AXES
+from iag.data.orientation import UP_AXES
 
 from explorer.orientation import CloudOrientation, describe
 from explorer.panels import user_event

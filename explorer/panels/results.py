@@ -43,12 +43,12 @@ import numpy as np
 import viser
 
 from iag.constants import AFFORDANCES, OBJECTS
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS
+from iag.data.corrupt import CORRUPTIONS, DEFAULT_LEVELS
 from iag.errors import IagError, InputError
-from iag.metrics import METRIC_NAMES, format_metric
+from iag.evaluation.metrics import METRIC_NAMES, format_metric
 from iag.render import figure_to_image
-from iag.result_charts import confusion_chart, group_bars, pair_scatter, value_histogram
-from iag.results import (
+from iag.evaluation.result_charts import confusion_chart, group_bars, pair_scatter, value_histogram
+from iag.evaluation.results import (
     ALL,
     CheckpointFile,
     PairDifferences,

@@ -20,7 +20,7 @@ import math
 
 import viser
 
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, OWN_CORRUPTIONS, POINTCLOUD_C, POINTCLOUD_C_LEVELS
+from iag.data.corrupt import CORRUPTIONS, DEFAULT_LEVELS, OWN_CORRUPTIONS, POINTCLOUD_C, POINTCLOUD_C_LEVELS
 
 from explorer.panels import user_event
 from explorer.studies import Corruptions, follow_study_table, format_seconds, study_state

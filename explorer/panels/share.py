@@ -32,17 +32,9 @@ from explorer.studies.controller import study_state
 from explorer.studies.layout import grid_layout
 from explorer.studies.requests import Study
 from explorer.studies.titles import format_seconds
-from iag.colours import canonical_cmap
+from iag.render.colours import canonical_cmap
 from iag.errors import IagError
-from iag.share_page import (
-    PageCamera,
-    PageCloud,
-    PageImage,
-    SharePage,
-    metrics_line,
-    page_zip,
-    pair_layout,
-)
+from iag.render.share_page import PageCamera, PageCloud, PageImage, SharePage, metrics_line, page_zip, pair_layout
 
 __all__ = ["browser_camera", "build_share_panel", "page_of_view"]
 

@@ -12,7 +12,7 @@ import logging
 import viser
 
 from iag.errors import IagError
-from iag.io import CLOUD_SUFFIXES
+from iag.data.io import CLOUD_SUFFIXES
 
 from explorer.session import ClientSession
 from explorer.state import (

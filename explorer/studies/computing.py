@@ -8,11 +8,11 @@ import time
 import numpy as np
 
 from iag.constants import AFFORDANCE_INDEX
-from iag.corrupt import CORRUPTIONS
+from iag.data.corrupt import CORRUPTIONS
 from iag.errors import InputError
 from iag.inference import Grounder, PreparedImage
-from iag.io import BoxPair
-from iag.studies import StudyCell, model_name, one_cloud_many_images, one_image_many_clouds, robustness
+from iag.data.io import BoxPair
+from iag.evaluation.studies import StudyCell, model_name, one_cloud_many_images, one_image_many_clouds, robustness
 
 from explorer.catalog import CloudItem
 from explorer.colors import heat_colors, mask_colors

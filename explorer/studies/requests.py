@@ -8,8 +8,8 @@ from typing import Union
 
 import numpy as np
 
-from iag.io import BoxPair
-from iag.studies import StudyCell
+from iag.data.io import BoxPair
+from iag.evaluation.studies import StudyCell
 
 from explorer.catalog import CloudItem
 from explorer.state import CloudData, ImageData

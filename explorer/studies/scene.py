@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 from explorer.drawing import BoxDrawing, plane_pixel_mapping
 from explorer.figures import preview_image

@@ -61,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.corrupt_suite is not None:
             yield from run_suite()
             return
-        from iag.evaluate import run_evaluation
+        from iag.evaluation.eval_command import run_evaluation
 
         run = run_evaluation(
             args.data, args.setting, args.checkpoint, args.out, save_predictions=args.save_predictions,
@@ -82,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from iag.errors import InputError
 
             raise InputError("--save-predictions: not available with --corrupt-suite (it keeps figures, not heatmaps)")
-        from iag.corruption_suite import run_suite_evaluation
+        from iag.evaluation.corruption_suite import run_suite_evaluation
 
         run = run_suite_evaluation(
             args.data, args.setting, args.checkpoint, args.out, args.corrupt_suite, batch_size=args.batch_size,

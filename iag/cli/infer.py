@@ -35,14 +35,14 @@ OUT_SUFFIXES = (".npz", ".ply")
 
 def heatmap_colours(heatmap: np.ndarray) -> np.ndarray:
     """``[N, 3]`` uint8 colours: ``round((1 - h) * grey + h * red)`` for ``h`` clipped to [0, 1] (the paper's map)."""
-    from iag.colours import colour_map
+    from iag.render.colours import colour_map
 
     return colour_map(heatmap, "paper")
 
 
 def ply_bytes(points: np.ndarray, heatmap: np.ndarray) -> bytes:
     """A binary little-endian PLY of coloured points with a ``heatmap`` vertex property."""
-    from iag.io.ply import point_ply_bytes
+    from iag.data.io.ply import point_ply_bytes
 
     comment = "IAG affordance heatmap: grey (190,190,190) = 0, red (255,0,0) = 1"
     properties = {"heatmap": (np.asarray(heatmap, dtype=np.float32), "float")}
@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def read_boxes(text: str):
     """A LabelMe JSON when ``text`` names a .json or an existing file, else a box string."""
-    from iag.io import parse_box_string, read_labelme_boxes
+    from iag.data.io import parse_box_string, read_labelme_boxes
 
     path = Path(text)
     if path.suffix.lower() == ".json" or path.is_file():
@@ -103,11 +103,11 @@ def run(args: argparse.Namespace) -> list[str]:
     import iag
     from iag.atomic import atomic_path, atomic_write_bytes
     from iag.errors import InputError
-    from iag.evaluate import check_writable_folder
+    from iag.evaluation.eval_files import check_writable_folder
     from iag.affordances import a_class, object_mask
     from iag.constants import OBJECT_AFFORDANCES
     from iag.inference import Grounder
-    from iag.io import load_image, read_cloud_with_labels
+    from iag.data.io import load_image, read_cloud_with_labels
 
     for out in args.out:
         if out.suffix.lower() not in OUT_SUFFIXES:

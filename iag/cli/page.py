@@ -1,4 +1,4 @@
-"""``iag-render page``: an interactive 3D page (static files, see :mod:`iag.share_page`) without a browser.
+"""``iag-render page``: an interactive 3D page (static files, see :mod:`iag.render.share_page`) without a browser.
 
     iag-render page --data PIAD --setting Seen --checkpoint IAG_Seen.pt --pairs 24 --out page/
     iag-render page --data PIAD --checkpoint CKPT --indices 0,5,9 --out page/
@@ -52,10 +52,10 @@ def add_page_parser(modes) -> argparse.ArgumentParser:
 
 def _check(args: argparse.Namespace) -> dict[str, Any]:
     """Everything that can be checked before any work (the output folder first)."""
-    from iag.cli.render import _check_device
+    from iag.cli.inputs import check_device
     from iag.errors import InputError
     from iag.render import parse_view
-    from iag.share_page import check_page_folder
+    from iag.render.share_page import check_page_folder
 
     check_page_folder(args.out)
     own = args.image is not None or args.points is not None
@@ -79,7 +79,7 @@ def _check(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError(f"--point-size: expected 0 < size <= 1, got {args.point_size}")
     if not args.checkpoint.is_file():
         raise InputError(f"--checkpoint {args.checkpoint}: no such file")
-    device = _check_device(args.device)
+    device = check_device(args.device)
     return {"device": device, "view": None if args.view is None else parse_view(args.view), "own": own}
 
 
@@ -95,20 +95,21 @@ def _test_pairs(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[
     import numpy as np
 
     import iag
-    from iag.cli.render import _pair_predictions, _parse_indices, _spread
+    from iag.cli.inputs import pair_predictions, parse_indices, spread_indices
     from iag.constants import AFFORDANCES
-    from iag.data import PiadDataset, collate
-    from iag.io import check_boxes, load_image, read_labelme_boxes
-    from iag.metrics import per_sample_metrics
+    from iag.data.piad_dataset import PiadDataset
+    from iag.data.collate import collate
+    from iag.data.io import check_boxes, load_image, read_labelme_boxes
+    from iag.evaluation.metrics import per_sample_metrics
 
     dataset = PiadDataset(args.data, args.setting, "test")
     if args.indices is not None:
-        indices = _parse_indices(args.indices, len(dataset))
+        indices = parse_indices(args.indices, len(dataset))
     else:
-        indices = _spread(1 if args.pairs is None else args.pairs, len(dataset))
+        indices = spread_indices(1 if args.pairs is None else args.pairs, len(dataset))
     items = [dataset[i] for i in indices]
     model = iag.load_model(args.checkpoint, device=checked["device"])
-    [(heatmaps, probabilities)] = _pair_predictions(collate(items), [model], checked["device"])
+    [(heatmaps, probabilities)] = pair_predictions(collate(items), [model], checked["device"])
     pairs = []
     for j, item in enumerate(items):
         image = load_image(item["image_path"])
@@ -134,13 +135,13 @@ def _test_pairs(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[
 def _own_pair(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[str, Any]]:
     """The pair of ``--image``/``--points``, grounded on every point of the cloud."""
     import iag
-    from iag.cli.render import _default_boxes, _read_boxes
+    from iag.cli.inputs import default_boxes, read_boxes
     from iag.inference import Grounder
-    from iag.io import load_image, read_cloud_with_labels
-    from iag.piad_files import image_affordance
-    from iag.studies import one_image_many_clouds, parse_affordance
+    from iag.data.io import load_image, read_cloud_with_labels
+    from iag.data.piad_files import image_affordance
+    from iag.evaluation.studies import one_image_many_clouds, parse_affordance
 
-    boxes = _read_boxes(args.boxes) if args.boxes else _read_boxes(_default_boxes(args.image, "--boxes"))
+    boxes = read_boxes(args.boxes) if args.boxes else read_boxes(default_boxes(args.image, "--boxes"))
     image = load_image(args.image)
     affordance = parse_affordance(args.affordance, "--affordance") or image_affordance(args.image)
     loaded = read_cloud_with_labels(args.points, up=args.up)
@@ -166,8 +167,8 @@ def _own_pair(args: argparse.Namespace, checked: dict[str, Any]) -> list[dict[st
 
 
 def build_page(args: argparse.Namespace, checked: dict[str, Any]):
-    """The :class:`~iag.share_page.SharePage` of the chosen pairs."""
-    from iag.share_page import (
+    """The :class:`~iag.render.share_page.SharePage` of the chosen pairs."""
+    from iag.render.share_page import (
         GRID_VIEW,
         METRICS,
         PAIR_VIEW,
@@ -220,7 +221,7 @@ def _nanmean(values) -> float:
 
 def run_page(args: argparse.Namespace) -> list[str]:
     """Check, ground, write; the lines to print. Raises IagError on bad input."""
-    from iag.share_page import write_page
+    from iag.render.share_page import write_page
 
     checked = _check(args)
     page = build_page(args, checked)

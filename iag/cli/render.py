@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from iag.cli import run_command
+from iag.cli.inputs import check_device, default_boxes, pair_predictions, parse_indices, read_boxes, spread_indices
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,61 +101,6 @@ def build_parser() -> argparse.ArgumentParser:
 # --------------------------------------------------------------------- helpers
 
 
-def _default_boxes(image: Path, flag: str) -> Path:
-    """The LabelMe JSON of an image: beside it, or in a PIAD tree's ``Box/`` folder (``Img/`` -> ``Box/``)."""
-    from iag.errors import InputError
-
-    candidates = [image.with_suffix(".json")]
-    parts = list(image.with_suffix(".json").parts)
-    for i in range(len(parts) - 2, -1, -1):
-        if parts[i] == "Img":
-            candidates.append(Path(*parts[:i], "Box", *parts[i + 1 :]))
-            break
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    shown = " or ".join(str(c) for c in candidates)
-    raise InputError(f"{flag}: not given and {shown} does not exist (pass a LabelMe JSON or 'x1,y1,x2,y2[;...]')")
-
-
-def _read_boxes(text: str | Path):
-    from iag.io import parse_box_string, read_labelme_boxes
-
-    path = Path(text)
-    if path.suffix.lower() == ".json" or path.is_file():
-        return read_labelme_boxes(path)
-    return parse_box_string(str(text))
-
-
-def _parse_indices(text: str, count: int) -> list[int]:
-    from iag.errors import InputError
-
-    indices = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            value = int(part)
-        except ValueError:
-            raise InputError(f"--indices: {part!r} is not an integer (expected e.g. 0,5,9)") from None
-        if not 0 <= value < count:
-            raise InputError(f"--indices: {value} is out of range; the test set has {count} pairs (0..{count - 1})")
-        indices.append(value)
-    if not indices:
-        raise InputError("--indices: expected at least one index, e.g. 0,5,9")
-    return indices
-
-
-def _spread(count: int, total: int) -> list[int]:
-    """``count`` indices spread evenly over ``0..total-1`` (all when count >= total)."""
-    import numpy as np
-
-    if count >= total:
-        return list(range(total))
-    return sorted({int(i) for i in np.linspace(0, total - 1, count).round()})
-
-
 def _models(paths: Sequence[Path], device):
     """``[(row title, model)]``; titles are the checkpoint names, numbered when they repeat."""
     import iag
@@ -189,26 +135,11 @@ def _check_common(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError(f"--panel-size: expected 16..4096 pixels, got {args.panel_size}")
     if not 10 <= args.dpi <= 1200:
         raise InputError(f"--dpi: expected 10..1200, got {args.dpi}")
-    device = _check_device(args.device)
+    device = check_device(args.device)
     for path in args.checkpoint:
         if not path.is_file():
             raise InputError(f"--checkpoint {path}: no such file")
     return {"device": device, "view": parse_view(args.view)}
-
-
-def _check_device(name: str):
-    """``--device`` as a torch device. Raises InputError: not a device, or CUDA asked for where there is none."""
-    import torch
-
-    from iag.errors import InputError
-
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise InputError(f"--device: {name!r} is not a device (expected cpu, cuda or cuda:K)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"--device {name}: no CUDA device is available here (use --device cpu)")
-    return device
 
 
 def _layout(args: argparse.Namespace, checked: dict[str, Any]) -> dict[str, Any]:
@@ -221,42 +152,28 @@ def _layout(args: argparse.Namespace, checked: dict[str, Any]) -> dict[str, Any]
 # --------------------------------------------------------------------- modes
 
 
-def _pair_predictions(batch, models, device) -> list[tuple[Any, Any]]:
-    """``[(heatmaps [B, N], probabilities [B, 17])]`` numpy, one per model, for a collated batch of test pairs."""
-    import torch
-
-    predictions = []
-    for model in models:
-        with torch.inference_mode():
-            out = model(
-                batch["img"].to(device), batch["points"][:, 0].to(device),
-                batch["sub_box"].to(device), batch["obj_box"].to(device), batch["image_aspect"].to(device),
-            )
-        predictions.append((out.heatmap.float().cpu().numpy(), torch.softmax(out.logits.float(), 1).cpu().numpy()))
-    return predictions
-
-
 def _pairs(args: argparse.Namespace, checked: dict[str, Any]):
     import numpy as np
 
-    from iag.data import PiadDataset, collate
+    from iag.data.piad_dataset import PiadDataset
+    from iag.data.collate import collate
     from iag.errors import InputError
-    from iag.io import check_boxes, load_image, read_labelme_boxes
-    from iag.metrics import per_sample_metrics
+    from iag.data.io import check_boxes, load_image, read_labelme_boxes
+    from iag.evaluation.metrics import per_sample_metrics
     from iag.render import CloudPanel, ImagePanel, render_columns
 
     dataset = PiadDataset(args.data, args.setting, "test")
     if args.indices is not None:
-        indices = _parse_indices(args.indices, len(dataset))
+        indices = parse_indices(args.indices, len(dataset))
     else:
         count = 6 if args.count is None else args.count
         if count < 1:
             raise InputError(f"--count: expected a positive number, got {count}")
-        indices = _spread(count, len(dataset))
+        indices = spread_indices(count, len(dataset))
     items = [dataset[i] for i in indices]
     device = checked["device"]
     models = _models(args.checkpoint, device)
-    predictions = _pair_predictions(collate(items), [model for _, model in models], device)
+    predictions = pair_predictions(collate(items), [model for _, model in models], device)
 
     from iag.constants import AFFORDANCES
 
@@ -279,13 +196,13 @@ def _pairs(args: argparse.Namespace, checked: dict[str, Any]):
 
 
 def _image_clouds(args: argparse.Namespace, checked: dict[str, Any]):
-    from iag.io import load_image, read_cloud_with_labels
+    from iag.data.io import load_image, read_cloud_with_labels
     from iag.render import CloudPanel, ImagePanel, render_columns
-    from iag.studies import one_image_many_clouds
+    from iag.evaluation.studies import one_image_many_clouds
 
-    boxes = _read_boxes(args.boxes) if args.boxes else _read_boxes(_default_boxes(args.image, "--boxes"))
+    boxes = read_boxes(args.boxes) if args.boxes else read_boxes(default_boxes(args.image, "--boxes"))
     image = load_image(args.image)
-    from iag.studies import image_affordance, parse_affordance
+    from iag.evaluation.studies import image_affordance, parse_affordance
 
     affordance = parse_affordance(args.affordance, "--affordance") or image_affordance(args.image)
     models = _models(args.checkpoint, checked["device"])
@@ -312,15 +229,15 @@ def _image_clouds(args: argparse.Namespace, checked: dict[str, Any]):
 
 def _cloud_images(args: argparse.Namespace, checked: dict[str, Any]):
     from iag.errors import InputError
-    from iag.io import load_image, read_cloud_with_labels
+    from iag.data.io import load_image, read_cloud_with_labels
     from iag.render import CloudPanel, ImagePanel, render_columns
-    from iag.studies import image_affordance, one_cloud_many_images
+    from iag.evaluation.studies import image_affordance, one_cloud_many_images
 
     if args.boxes is not None and len(args.boxes) != len(args.images):
         raise InputError(f"--boxes: {len(args.boxes)} given for {len(args.images)} images (one per image, in order)")
     pairs = []
     for i, path in enumerate(args.images):
-        boxes = _read_boxes(args.boxes[i]) if args.boxes else _read_boxes(_default_boxes(path, f"--boxes for {path}"))
+        boxes = read_boxes(args.boxes[i]) if args.boxes else read_boxes(default_boxes(path, f"--boxes for {path}"))
         pairs.append((load_image(path), boxes))
     affordances = [image_affordance(p) for p in args.images]
     models = _models(args.checkpoint, checked["device"])

@@ -22,7 +22,7 @@ red ``(255, 0, 0)`` at 1 (``cmap="paper"``), or matplotlib's viridis.
   measured as matplotlib draws it (what the grid's titles go through).
 
 A package whose modules are its sections (every name above is importable
-from ``iag.render`` as before): colours come from :mod:`iag.colours`;
+from ``iag.render`` as before): colours come from :mod:`iag.render.colours`;
 :mod:`iag.render.clouds` (the splat rasteriser), :mod:`iag.render.images`,
 :mod:`iag.render.grids` (panels in a matplotlib figure), :mod:`iag.render.layout`
 (where a grid figure's text goes: the one layout engine of every paper-style
@@ -33,7 +33,7 @@ stand on ``y``): azimuth 0 looks along ``-z`` (the camera on ``+z``),
 positive elevation looks down from above.
 """
 
-from iag.colours import CMAPS, HEATMAP_HIGH, HEATMAP_LOW, OBJECT_COLOUR, SUBJECT_COLOUR, colour_map
+from iag.render.colours import CMAPS, HEATMAP_HIGH, HEATMAP_LOW, OBJECT_COLOUR, SUBJECT_COLOUR, colour_map
 from iag.render.clouds import DEFAULT_VIEW, estimate_normals, parse_view, render_cloud
 from iag.render.grids import CloudPanel, ImagePanel, render_columns, render_grid
 from iag.render.images import image_with_boxes

@@ -14,11 +14,11 @@ from typing import NamedTuple, Union
 import numpy as np
 import torch
 
-from iag.colours import colour_map
+from iag.render.colours import colour_map
 from iag.errors import InputError
-from iag.io import check_cloud
-from iag.ops import k_nearest
-from iag.orientation import from_y_up
+from iag.data.io import check_cloud
+from iag.network.ops import k_nearest
+from iag.data.orientation import from_y_up
 
 
 DEFAULT_VIEW = (20.0, -45.0)  # a three-quarter view from slightly above, as in the paper's figures
@@ -58,7 +58,7 @@ _MARGIN = 0.05  # empty border of a cloud panel, as a fraction of its side
 Colour = Union[str, Sequence[float]]
 
 
-def _rgb(colour: Colour, name: str = "background") -> np.ndarray:
+def colour_rgb(colour: Colour, name: str = "background") -> np.ndarray:
     """A colour name, ``#rrggbb`` or an RGB triple (0..1 floats or 0..255 ints) as floats 0..255."""
     from matplotlib.colors import to_rgb
 
@@ -142,7 +142,7 @@ def _check_cloud(points) -> np.ndarray:
     return check_cloud(points, min_points=1)
 
 
-def _size(size) -> tuple[int, int]:
+def check_size(size) -> tuple[int, int]:
     if isinstance(size, (int, np.integer)) and not isinstance(size, bool):
         width = height = int(size)
     else:
@@ -155,7 +155,7 @@ def _size(size) -> tuple[int, int]:
     return width, height
 
 
-class _Geometry(NamedTuple):
+class CloudGeometry(NamedTuple):
     """What a cloud's rendering needs besides its colours; reusable across views and colourings."""
 
     xyz: np.ndarray  # [n, 3] float64, the points drawn
@@ -164,7 +164,7 @@ class _Geometry(NamedTuple):
     spacing: np.ndarray  # [n] distance of each point to its 4th nearest neighbour (zeros for one point)
 
 
-def _geometry(points, max_points: int) -> _Geometry:
+def cloud_geometry(points, max_points: int) -> CloudGeometry:
     xyz = _check_cloud(points)
     keep = None
     if len(xyz) > max_points:
@@ -173,10 +173,10 @@ def _geometry(points, max_points: int) -> _Geometry:
     n = len(xyz)
     k = min(_NEIGHBOURS, n - 1)
     if k < 1:
-        return _Geometry(xyz, keep, np.tile([0.0, 0.0, 1.0], (n, 1)), np.zeros(n))
+        return CloudGeometry(xyz, keep, np.tile([0.0, 0.0, 1.0], (n, 1)), np.zeros(n))
     index, dist = _neighbours(xyz, k)
     normals = _normals_from(xyz, index) if k >= 3 else np.tile([0.0, 0.0, 1.0], (n, 1))
-    return _Geometry(xyz, keep, normals, dist[:, min(3, k - 1)])
+    return CloudGeometry(xyz, keep, normals, dist[:, min(3, k - 1)])
 
 
 def render_cloud(
@@ -222,7 +222,7 @@ def render_cloud(
     radius with a per-pixel depth ``z + r * sqrt(1 - rho^2)``; the nearest
     covering sphere colours each pixel, so nearer points hide farther ones.
     """
-    return _render(points, values, None, view=view, size=size, cmap=cmap, background=background, colours=colours,
+    return render_with_geometry(points, values, None, view=view, size=size, cmap=cmap, background=background, colours=colours,
                    vmin=vmin, vmax=vmax, point_radius=point_radius, shading=shading, up=up,
                    supersample=supersample, max_points=max_points)
 
@@ -242,22 +242,22 @@ def _base_colours(values, colours, n: int, cmap: str, vmin: float, vmax: float) 
     return colour_map(v, cmap, vmin=vmin, vmax=vmax).astype(np.float64)
 
 
-def _render(points, values, geometry: _Geometry | None, *, view, size, cmap, background, colours=None, vmin=0.0,
+def render_with_geometry(points, values, geometry: CloudGeometry | None, *, view, size, cmap, background, colours=None, vmin=0.0,
             vmax=1.0, point_radius=None, shading=True, up="y", supersample=2, max_points=50_000) -> np.ndarray:
     """:func:`render_cloud`, optionally with the cloud's geometry already computed."""
     given = _check_cloud(points)
     base = _base_colours(values, colours, len(given), cmap, vmin, vmax)
-    width, height = _size(size)
+    width, height = check_size(size)
     if not (isinstance(supersample, int) and 1 <= supersample <= 4):
         raise InputError(f"supersample: expected 1..4, got {supersample!r}")
     if point_radius is not None and not (math.isfinite(point_radius) and point_radius > 0):
         raise InputError(f"point_radius: expected a positive number, got {point_radius!r}")
     if not (isinstance(max_points, int) and max_points >= 1):
         raise InputError(f"max_points: expected a positive int, got {max_points!r}")
-    back = _rgb(background)
+    back = colour_rgb(background)
     basis = _camera_basis(view, up)
     if geometry is None:
-        geometry = _geometry(given, max_points)
+        geometry = cloud_geometry(given, max_points)
     xyz = geometry.xyz
     if geometry.keep is not None:
         base = base[geometry.keep]

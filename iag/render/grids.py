@@ -12,10 +12,10 @@ from typing import Union
 import numpy as np
 from PIL import Image
 
-from iag.colours import matplotlib_cmap as _matplotlib_cmap
+from iag.render.colours import matplotlib_cmap as _matplotlib_cmap
 from iag.errors import InputError
-from iag.io import BoxPair
-from iag.render.clouds import DEFAULT_VIEW, _geometry, _render, _rgb, Colour
+from iag.data.io import BoxPair
+from iag.render.clouds import DEFAULT_VIEW, cloud_geometry, render_with_geometry, colour_rgb, Colour
 from iag.render.images import image_with_boxes
 from iag.render.layout import GridText, draw_colorbar, draw_texts, layout_grid, new_figure, panel_axes
 
@@ -65,8 +65,8 @@ def _panel_pixels(panel: Panel, width: int, height: int, options: dict, where: s
         cache = options["geometries"]
         key = id(panel.points)
         if key not in cache:
-            cache[key] = (panel.points, _geometry(panel.points, options["max_points"]))
-        return _render(
+            cache[key] = (panel.points, cloud_geometry(panel.points, options["max_points"]))
+        return render_with_geometry(
             panel.points,
             panel.values,
             cache[key][1],
@@ -164,7 +164,7 @@ def render_grid(
     if gap < 0:
         raise InputError(f"gap: expected >= 0 pixels, got {gap}")
     _matplotlib_cmap(cmap)  # checks the name
-    back = _rgb(background)
+    back = colour_rgb(background)
     options = {
         "view": tuple(view), "cmap": cmap, "background": background, "up": up, "supersample": supersample,
         "back": back, "max_points": 50_000, "geometries": {},

@@ -8,10 +8,10 @@ from collections.abc import Sequence
 import numpy as np
 from PIL import Image, ImageDraw
 
-from iag.colours import OBJECT_COLOUR, SUBJECT_COLOUR
+from iag.render.colours import OBJECT_COLOUR, SUBJECT_COLOUR
 from iag.errors import InputError
-from iag.io import BoxPair
-from iag.render.clouds import _size
+from iag.data.io import BoxPair
+from iag.render.clouds import check_size
 
 
 def _as_pil(image, name: str = "image") -> Image.Image:
@@ -34,7 +34,7 @@ def image_with_boxes(
 
     Args:
         image: a PIL image or an RGB array ``[H, W, 3]`` uint8.
-        boxes: a :class:`~iag.io.BoxPair` in the image's own pixels (None: no boxes).
+        boxes: a :class:`~iag.data.io.BoxPair` in the image's own pixels (None: no boxes).
         size: fit the result within this many pixels (an int: the longer
             side; or ``(width, height)``), keeping the aspect ratio; boxes
             scale with it.
@@ -47,7 +47,7 @@ def image_with_boxes(
         if isinstance(size, (int, np.integer)) and not isinstance(size, bool):
             box_w = box_h = int(size)
         else:
-            box_w, box_h = _size(size)
+            box_w, box_h = check_size(size)
         if box_w < 1 or box_h < 1:
             raise InputError(f"size: expected positive pixels, got {size!r}")
         factor = min(box_w / pil.width, box_h / pil.height)
@@ -55,7 +55,7 @@ def image_with_boxes(
         pil = pil.resize(new, Image.BILINEAR)
     if boxes is not None:
         if not isinstance(boxes, BoxPair):
-            raise InputError(f"boxes: expected an iag.io.BoxPair, got {type(boxes).__name__}")
+            raise InputError(f"boxes: expected an iag.data.io.BoxPair, got {type(boxes).__name__}")
         width = line_width or max(2, round(max(pil.size) / 100))
         draw = ImageDraw.Draw(pil)
         # Object last, so it stays visible where the boxes overlap.

@@ -15,7 +15,7 @@ over 80 epochs stepped once per epoch, batch 16, each image paired online
 with 2 clouds of its class and the losses of the pairs summed before the
 backward pass. Unlike the authors' script, the model is selected on a
 validation part held out of the training images (``split="val"`` of
-:class:`~iag.data.PiadDataset`), never on the test set.
+:class:`~iag.data.piad_dataset.PiadDataset`), never on the test set.
 
 A run folder holds::
 

@@ -14,8 +14,8 @@ from typing import Any
 
 from iag.constants import SETTINGS
 from iag.errors import InputError
-from iag.metrics import METRIC_NAMES
-from iag.model import IAGConfig
+from iag.evaluation.metrics import METRIC_NAMES
+from iag.network.model import IAGConfig
 
 
 IMAGE_WEIGHT_CHOICES = ("none", "imagenet")
@@ -65,11 +65,11 @@ class TrainConfig:
     val_fraction: float = 0.1  # share of the training images held out for model selection
     select_metric: str = "aIOU"  # validation figure that picks best.pt (MAE: lowest)
     augment: bool = True
-    photometric: float = 0.0  # strength of the photo-like augmentation (iag.augment); 0 = off
+    photometric: float = 0.0  # strength of the photo-like augmentation (iag.data.augment); 0 = off
     flip: float = 0.0  # probability of mirroring a training image left to right (boxes too); 0 = off
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
-    mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
-    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
+    mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.train.mixstyle); 0 = off
+    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.network.decoder.swap_rows); 0 = off
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     object_gate: bool = False  # an object head on the cloud gates the affordances by its class (IAGConfig.object_gate)
     gate_only: bool = False  # train the object head alone (with head_only: both heads); the heatmaps unchanged

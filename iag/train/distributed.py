@@ -11,7 +11,7 @@ from iag.errors import InputError
 
 
 @dataclass
-class _Distributed:
+class Distributed:
     rank: int = 0
     world_size: int = 1
     local_rank: int | None = None
@@ -25,14 +25,14 @@ class _Distributed:
         return self.rank == 0
 
 
-def _distributed_from_env() -> _Distributed:
+def distributed_from_env() -> Distributed:
     """The torchrun launch this process belongs to, if any (RANK, WORLD_SIZE, LOCAL_RANK)."""
     names = ("RANK", "WORLD_SIZE", "LOCAL_RANK")
     if not all(name in os.environ for name in names):
-        return _Distributed()
+        return Distributed()
     try:
         rank, world, local = (int(os.environ[name]) for name in names)
     except ValueError:
         raise InputError(f"torchrun environment: RANK, WORLD_SIZE and LOCAL_RANK must be integers, got "
                          f"{[os.environ[n] for n in names]}") from None
-    return _Distributed(rank, world, local)
+    return Distributed(rank, world, local)

@@ -17,23 +17,23 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from iag.checkpoint import (
-    checkpoint_config,
-    load_weights,
-    read_checkpoint,
-    save_checkpoint,
-)
-from iag.data import PiadDataset, collate
+from iag.network.checkpoint import checkpoint_config, load_weights, read_checkpoint, save_checkpoint
+from iag.data.piad_dataset import PiadDataset
+from iag.data.collate import collate
 from iag.errors import CheckpointError, DatasetError, InputError, OutputError
-from iag.evaluate import EvalResult, check_writable_folder, evaluate, pick_device
-from iag.grouped_mlp import release_buffers
-from iag.model import IAG
+from iag.evaluation.eval_result import EvalResult
+from iag.evaluation.eval_files import check_writable_folder
+from iag.evaluation.evaluate import evaluate, pick_device
+from iag.network.grouped_mlp import release_buffers
+from iag.network.model import IAG
 from iag.train.config import SELECT_METRICS, TrainConfig
-from iag.train.distributed import _Distributed, _distributed_from_env
-from iag.train.rng_state import _rng_state, _seed_everything, _set_rng_state, _SkipFirst
-from iag.train.run_files import _finite_or_none, _RunFiles
+from iag.train.distributed import Distributed, distributed_from_env
+from iag.train.rng_state import capture_rng_state, seed_everything, restore_rng_state, SkipFirst
+from iag.train.run_files import finite_or_none, RunFiles
 from iag.train.step import train_step
-from iag.train.trunk_weights import build_model, optimizer_groups, set_head_only, set_trunk_frozen
+from iag.train.heads import attach_head_image_swap, run_at_inference_except, set_head_only
+from iag.train.mixstyle import MixStyle, attach_mix_style
+from iag.train.trunk_weights import build_model, optimizer_groups, set_trunk_frozen
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +79,7 @@ def train(config: TrainConfig, *, resume: bool = False, progress: bool = True) -
         raise OutputError(f"{run_dir}: holds a run already (last.pt); pass --resume to continue it or choose another folder")
     if resume and not (run_dir / "last.pt").is_file():
         raise CheckpointError(run_dir / "last.pt", "no checkpoint to resume from")
-    world = _distributed_from_env()
+    world = distributed_from_env()
     device = pick_device(config.device)
     if device.type == "cuda" and world.local_rank is not None:
         device = torch.device("cuda", world.local_rank)
@@ -94,12 +94,12 @@ def train(config: TrainConfig, *, resume: bool = False, progress: bool = True) -
 
 
 class _Trainer:
-    def __init__(self, config: TrainConfig, run_dir: Path, device: torch.device, world: _Distributed, progress: bool):
+    def __init__(self, config: TrainConfig, run_dir: Path, device: torch.device, world: Distributed, progress: bool):
         self.config = config
         self.device = device
         self.world = world
         self.progress = progress and world.is_main
-        self.files = _RunFiles(run_dir, enabled=world.is_main)
+        self.files = RunFiles(run_dir, enabled=world.is_main)
 
     # -- setup --------------------------------------------------------------
 
@@ -119,11 +119,13 @@ class _Trainer:
 
     def run(self, resume: bool) -> RunResult:
         c = self.config
-        _seed_everything(c.seed)
+        seed_everything(c.seed)
         train_set, val_set = self._datasets()
         model = build_model(c).to(self.device)
-        model.img_encoder.set_mix_style(c.mix_style)
-        model.decoder.image_swap = c.head_image_swap
+        if c.mix_style > 0:
+            attach_mix_style(model.img_encoder, MixStyle(c.mix_style))
+        if c.head_image_swap > 0:
+            attach_head_image_swap(model, c.head_image_swap)
         optimizer = torch.optim.Adam(optimizer_groups(model, c.lr, c.trunk_lr_scale), lr=c.lr, betas=c.betas, eps=c.eps, weight_decay=c.weight_decay)
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=c.epochs, eta_min=c.lr_min)
         state = {"step": 0, "completed": 0, "epoch_step": 0, "epoch_loss": 0.0, "best": None, "val": None}
@@ -163,13 +165,15 @@ class _Trainer:
                 train_set.set_epoch(epoch)
                 skip = state["epoch_step"] * c.batch_size
                 loader = DataLoader(
-                    train_set, batch_size=c.batch_size, sampler=_SkipFirst(sampler, skip), num_workers=c.num_workers,
+                    train_set, batch_size=c.batch_size, sampler=SkipFirst(sampler, skip), num_workers=c.num_workers,
                     collate_fn=collate, drop_last=drop_last, pin_memory=self.device.type == "cuda",
                     # Its own generator: creating the iterator must not draw from the global RNG.
                     generator=torch.Generator().manual_seed(c.seed * 100_003 + epoch),
                 )
                 self._freeze(model, epoch)
                 net.train()
+                if self._heads():
+                    run_at_inference_except(model, self._heads())
                 bar = tqdm(total=batches, initial=state["epoch_step"], desc=f"epoch {epoch + 1}/{c.epochs}",
                            unit="step", disable=not self.progress, dynamic_ncols=True)
                 hit_max = False
@@ -220,9 +224,13 @@ class _Trainer:
         """What trains in ``epoch``: the trunk by freeze_trunk_epochs and trunk_stages, or the head alone."""
         c = self.config
         set_trunk_frozen(model, epoch < c.freeze_trunk_epochs, c.trunk_stages)
-        heads = (("decoder.cls_head",) if c.head_only else ()) + (("object_head",) if c.gate_only else ())
-        if heads:
-            set_head_only(model, heads)
+        if self._heads():
+            set_head_only(model, self._heads())
+
+    def _heads(self) -> tuple[str, ...]:
+        """The heads that train alone (head_only, gate_only); none: the whole network trains."""
+        c = self.config
+        return (("decoder.cls_head",) if c.head_only else ()) + (("object_head",) if c.gate_only else ())
 
     def _end_epoch(self, epoch, model, optimizer, scheduler, state, val_set, batches) -> None:
         c = self.config
@@ -244,7 +252,7 @@ class _Trainer:
         if improved and self.world.is_main:
             self._save(model, optimizer, scheduler, state, path=self.files.best)
         record = {"kind": "epoch", "epoch": epoch + 1, "step": state["step"], "train_loss": train_loss,
-                  "val": None if metrics is None else {k: _finite_or_none(v) for k, v in metrics.items()},
+                  "val": None if metrics is None else {k: finite_or_none(v) for k, v in metrics.items()},
                   "best": improved, "next_lr": optimizer.param_groups[0]["lr"],
                   "val_seconds": round(time.perf_counter() - started, 3)}
         self.files.write(record)
@@ -277,7 +285,7 @@ class _Trainer:
             path or self.files.last, model, optimizer=optimizer, epoch=state["completed"],
             scheduler=scheduler.state_dict(), step=state["step"], epoch_step=state["epoch_step"],
             epoch_loss=state["epoch_loss"], best={"metric": self.config.select_metric, "value": state["best"]},
-            metrics=state["val"], rng=_rng_state(), train_config=self.config.to_dict(),
+            metrics=state["val"], rng=capture_rng_state(), train_config=self.config.to_dict(),
             world_size=self.world.world_size,
         )
 
@@ -303,7 +311,7 @@ class _Trainer:
                 path, f"stopped inside an epoch with {saved_world} process(es); resume it with the same number, "
                 f"not {self.world.world_size}"
             )
-        _set_rng_state(checkpoint["rng"])
+        restore_rng_state(checkpoint["rng"])
         best = checkpoint.get("best") or {}
         log.info("resuming %s at step %d (epoch %d, %d steps into it)", path, checkpoint["step"],
                  int(checkpoint["Epoch"]) + 1, checkpoint["epoch_step"])

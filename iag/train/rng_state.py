@@ -16,7 +16,7 @@ from torch.utils.data import Sampler
 log = logging.getLogger(__name__)
 
 
-def _rng_state() -> dict[str, Any]:
+def capture_rng_state() -> dict[str, Any]:
     """The RNG states as tensors and plain values (readable with ``weights_only=True``)."""
     _, keys, pos, has_gauss, cached = np.random.get_state()
     version, internal, gauss_next = random.getstate()
@@ -35,7 +35,7 @@ def _rng_state() -> dict[str, Any]:
     return state
 
 
-def _set_rng_state(state: Mapping[str, Any]) -> None:
+def restore_rng_state(state: Mapping[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     np.random.set_state(
         ("MT19937", state["numpy_keys"].numpy().astype(np.uint32), state["numpy_pos"], state["numpy_has_gauss"], state["numpy_cached_gaussian"])
@@ -48,13 +48,13 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
             log.warning("resume: the CUDA RNG states of %d devices do not fit this machine; not restored", len(state["cuda"]))
 
 
-def _seed_everything(seed: int) -> None:
+def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
 
 
-class _SkipFirst(Sampler):
+class SkipFirst(Sampler):
     """The indices of ``sampler`` after the first ``skip``: resumes inside an epoch."""
 
     def __init__(self, sampler: Sampler, skip: int):

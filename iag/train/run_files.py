@@ -65,7 +65,7 @@ def plot_curves(path: str | Path, records: Sequence[Mapping[str, Any]]) -> None:
         figure.savefig(tmp, format="png")
 
 
-class _RunFiles:
+class RunFiles:
     """Rank 0's writes to the run folder; on other ranks every method does nothing."""
 
     def __init__(self, run_dir: Path, enabled: bool):
@@ -122,7 +122,7 @@ class _RunFiles:
                 log.debug("closing %s failed", self.log_path, exc_info=True)
 
 
-def _finite_or_none(value: float | int) -> float | int | None:
+def finite_or_none(value: float | int) -> float | int | None:
     if isinstance(value, int):
         return value
     return float(value) if value is not None and math.isfinite(value) else None

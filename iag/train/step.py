@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from iag.constants import OBJECT_INDEX
-from iag.losses import iag_loss
+from iag.train.losses import iag_loss
 
 
 def train_step(
@@ -35,7 +35,7 @@ def train_step(
         optimizer: its optimizer.
         batch: collated items: ``img [B, 3, 224, 224]``, ``points [B, P, 3, N]``,
             ``labels [B, P, N]``, ``sub_box`` / ``obj_box [B, 4]``, ``affordance [B]``; optionally
-            ``image_aspect [B]`` (absent: square photos; see :meth:`iag.model.IAG.classify_photo`).
+            ``image_aspect [B]`` (absent: square photos; see :meth:`iag.network.model.IAG.classify_photo`).
         loss_weights: heatmap, CE and KL weights.
         device: where the batch goes.
 

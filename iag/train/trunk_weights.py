@@ -9,7 +9,7 @@ from pathlib import Path
 
 import torchvision
 
-from iag.checkpoint import (
+from iag.network.checkpoint import (
     checkpoint_config,
     load_weights,
     read_checkpoint,
@@ -17,10 +17,10 @@ from iag.checkpoint import (
     strip_ddp_prefix,
     weight_mismatches,
 )
-from iag.backbones import PRETRAINED_PACKAGES, pretrained_trunk_file
+from iag.network.backbones import PRETRAINED_PACKAGES, pretrained_trunk_file
 from iag.errors import CheckpointError, InputError
-from iag.model import IAG
-from iag.modules import TRUNK_CLASSIFIERS
+from iag.network.model import IAG
+from iag.network.image_encoder import TRUNK_CLASSIFIERS
 from iag.train.config import TrainConfig
 
 log = logging.getLogger(__name__)
@@ -38,7 +38,7 @@ def load_image_weights(model: IAG, spec: str) -> None:
             mobilenet_v3_small) receives them.
         spec: ``"none"`` (keep the initialisation), ``"imagenet"`` (for
             ``efficientnet_lite0`` the weights its registry package ships, see
-            :mod:`iag.backbones`; for torchvision's trunks their ImageNet weights,
+            :mod:`iag.network.backbones`; for torchvision's trunks their ImageNet weights,
             downloaded or read from torch's cache) or the path of a state-dict
             file for that trunk. The classifier keys (``fc.*`` / ``classifier.*``
             / ``_fc.*``) are ignored.
@@ -84,12 +84,12 @@ def load_image_weights(model: IAG, spec: str) -> None:
 
 def load_imagenet_classifier(model: IAG, spec: str = "imagenet") -> None:
     """Load the image trunk's ImageNet classifier (``_fc.*`` / ``fc.*`` / ``classifier.*``), which
-    :meth:`~iag.model.IAG.classify_photo` reads on the object box (``IAGConfig.photo_object``).
+    :meth:`~iag.network.model.IAG.classify_photo` reads on the object box (``IAGConfig.photo_object``).
 
     Args:
         model: the IAG whose trunk receives it; the trunk itself is checked against the file too, for
             the classifier only makes sense on the features it was trained with.
-        spec: ``"imagenet"`` (the weights an installed registry package ships, :mod:`iag.backbones`) or
+        spec: ``"imagenet"`` (the weights an installed registry package ships, :mod:`iag.network.backbones`) or
             the path of a state-dict file for that trunk.
 
     Raises:
@@ -169,7 +169,7 @@ def set_trunk_frozen(model: IAG, frozen: bool, trainable_stages: int = 0) -> Non
     """Freeze or release the image trunk for training; its unused classifier stays frozen.
 
     Released with ``trainable_stages=N > 0``, only the trunk's last N stages
-    (:meth:`~iag.modules.ImageEncoder.trunk_stages`) fine-tune.
+    (:meth:`~iag.network.image_encoder.ImageEncoder.trunk_stages`) fine-tune.
     """
     encoder = model.img_encoder
     before = encoder.frozen_stages
@@ -181,21 +181,6 @@ def set_trunk_frozen(model: IAG, frozen: bool, trainable_stages: int = 0) -> Non
             log.info("image trunk frozen")
         else:
             log.info("image trunk released for fine-tuning: its last %d of %d stages train", total - encoder.frozen_stages, total)
-
-
-def set_head_only(model: IAG, heads: tuple[str, ...] = ("decoder.cls_head",)) -> None:
-    """Train ``heads`` alone (the affordance head, ``decoder.cls_head``, and/or the object head,
-    ``object_head``): every other weight frozen and, in training mode, every other module run as at
-    inference (batch-norm statistics kept, no MixStyle), so the heatmaps cannot change."""
-    for head in heads:
-        try:
-            model.get_submodule(head)
-        except AttributeError:
-            raise InputError(f"head_only: the model has no {head} (an object head needs object_gate)") from None
-    for name, parameter in model.named_parameters():
-        parameter.requires_grad_(name.startswith(tuple(f"{head}." for head in heads)))
-    model.head_only = tuple(heads)
-    model.train(model.training)
 
 
 def optimizer_groups(model: IAG, lr: float, trunk_lr_scale: float) -> list[dict]:
