@@ -43,7 +43,7 @@ _DEFERRED = {
 
 
 def __getattr__(name: str) -> Any:
-    """A deferred public name, or a submodule (``iag.train``) imported on first use as before."""
+    """A deferred public name, or a subpackage (``iag.train``) imported on first use."""
     if name in _DEFERRED:
         return getattr(importlib.import_module(_DEFERRED[name]), name)
     if name.startswith("__"):

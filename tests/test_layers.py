@@ -1,8 +1,11 @@
-"""The layer rule of docs/architecture.md, checked on the import statements of every module.
+"""The layout of docs/architecture.md, checked on the import statements of every module.
 
-- ``iag`` never imports ``explorer``; inside ``iag`` a module imports only
-  from its own layer or the layers below it (point ops -> network -> weights
-  -> inputs and data -> the door -> applications -> command lines).
+- ``iag`` never imports ``explorer``; inside ``iag`` a package imports only from the layers below it
+  (the core modules -> network -> data -> the door -> evaluation, rendering, synthesis -> training ->
+  command lines), never from one beside it in its own layer.
+- No two modules import each other, directly or round a longer circle (imports inside functions count:
+  they are circles all the same, only later).
+- No module imports another module's private name (a leading underscore); tests aside.
 - ``explorer`` uses only the library's public door modules, never a private
   name and never the network's internals (the model, its modules, the point
   ops, encodings).
@@ -14,31 +17,31 @@ import ast
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+# Where modules live that these rules cover (tests aside).
+TREES = ("iag", "explorer", "benchmarks", "scripts")
 
-# Layers of iag, lowest first (a module may import from its layer and those before it).
+# Layers of iag, lowest first. A package imports only from layers before its own; the core modules of layer 0
+# (small, used by every layer) may import each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iag.errors", "iag.constants", "iag.affordances", "iag.atomic", "iag.render.colours", "iag.data.corrupt", "iag.data.corrupt_pointcloud_c", "iag.evaluation.metrics",
-     "iag.data.piad_files", "iag.data.augment", "iag.data.orientation", "iag.network.imagenet_classes"),
-    ("iag.network.ops", "iag.network.image_ops", "iag.network.grouped_mlp"),
-    ("iag.network.backbones", "iag.network.folded_trunk", "iag.train.mixstyle", "iag.modules", "iag.network.model", "iag.train.losses"),
-    ("iag.network.checkpoint",),
-    ("iag.data.io", "iag.data", "iag.data.piad_c", "iag.synth", "iag.render"),
+    ("iag.errors", "iag.constants", "iag.affordances", "iag.atomic"),
+    ("iag.network",),
+    ("iag.data",),
     ("iag.inference",),
-    ("iag.evaluation.studies", "iag.evaluate", "iag.evaluation.corruption_suite", "iag.train", "iag.render.share_page", "iag.evaluation.results",
-     "iag.evaluation.result_charts"),
+    ("iag.evaluation", "iag.render", "iag.synth"),
+    ("iag.train",),
     ("iag.cli",),
 )
-LAYER_OF = {module: level for level, modules in enumerate(LAYERS) for module in modules}
+LAYER_OF = {package: level for level, packages in enumerate(LAYERS) for package in packages}
 # What the explorer may import: the door (Grounder and its types) and the public readers, renders and studies.
 EXPLORER_MAY_USE = frozenset({
-    "iag", "iag.constants", "iag.affordances", "iag.errors", "iag.inference", "iag.data.io", "iag.render.colours", "iag.render", "iag.evaluation.studies",
-    "iag.data.corrupt", "iag.evaluation.metrics", "iag.data.piad_files", "iag.data.orientation", "iag.render.share_page", "iag.evaluation.results",
-    "iag.evaluation.result_charts",
+    "iag", "iag.constants", "iag.affordances", "iag.errors", "iag.inference", "iag.data.io", "iag.render",
+    "iag.render.colours", "iag.render.share_page", "iag.evaluation.studies", "iag.data.corrupt", "iag.evaluation.metrics",
+    "iag.data.piad_files", "iag.data.orientation", "iag.evaluation.results", "iag.evaluation.result_charts",
 })
 
 
 def _imports(path: Path):
-    """(imported module, names, line) of every import statement in ``path``."""
+    """(imported module, names, line) of every import statement in ``path``, inside functions too."""
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             yield node.module, [a.name for a in node.names], node.lineno
@@ -52,32 +55,121 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _top(module: str) -> str:
+def _package(module: str) -> str:
+    """The layered unit a module belongs to: ``iag.network.model`` -> ``iag.network``; a core module is its own."""
     return ".".join(module.split(".")[:2])
 
 
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for tree in TREES for p in sorted(REPO.joinpath(tree).rglob("*.py"))}
+
+
 def test_every_library_module_has_a_layer():
-    tops = {_top(_module_name(p)) for p in REPO.joinpath("iag").rglob("*.py")} - {"iag"}
-    assert tops <= set(LAYER_OF), f"add to LAYERS (and docs/architecture.md): {sorted(tops - set(LAYER_OF))}"
+    packages = {_package(_module_name(p)) for p in REPO.joinpath("iag").rglob("*.py")} - {"iag"}
+    assert packages <= set(LAYER_OF), f"add to LAYERS (and docs/architecture.md): {sorted(packages - set(LAYER_OF))}"
 
 
 def test_the_library_imports_downwards_only_and_never_the_explorer():
     problems = []
     for path in sorted(REPO.joinpath("iag").rglob("*.py")):
-        here = _top(_module_name(path))
+        here = _package(_module_name(path))
         for module, _, line in _imports(path):
             where = f"{path.relative_to(REPO)}:{line}"
             if module.split(".")[0] == "explorer":
                 problems.append(f"{where} imports {module}")
             if module.split(".")[0] != "iag" or here == "iag":
                 continue  # the package's own __init__ is the facade over every layer
-            target = _top(module)
+            target = _package(module)
             if target == "iag":
                 if here != "iag.cli":
                     problems.append(f"{where} imports the facade iag (only the command lines may)")
                 continue
-            if target != here and LAYER_OF[target] > LAYER_OF[here]:
+            if target == here or LAYER_OF[target] == LAYER_OF[here] == 0:
+                continue
+            if LAYER_OF[target] >= LAYER_OF[here]:
                 problems.append(f"{where}: {here} (layer {LAYER_OF[here]}) imports {target} (layer {LAYER_OF[target]})")
+    assert not problems, "\n".join(problems)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the modules it imports (``from a.b import c`` names a.b, and a.b.c when c is a module)."""
+    modules = _modules()
+    graph = {name: set() for name in modules}
+    for name, path in modules.items():
+        for module, names, _ in _imports(path):
+            for target in (module, *(f"{module}.{n}" for n in names)):
+                if target in modules and target != name:
+                    graph[name].add(target)
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected parts of ``graph`` with more than one module (Tarjan's algorithm, iteratively)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found = []
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                part = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    part.append(member)
+                    if member == node:
+                        break
+                if len(part) > 1:
+                    found.append(sorted(part))
+    return found
+
+
+def test_the_circle_finder_finds_a_circle():
+    """The finder on a made-up graph: a -> b -> c -> a is one circle, d -> a hangs off it, e imports itself only."""
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert _circles(graph) == [["a", "b", "c"]]
+    assert _circles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_module_imports_another_that_imports_it_back():
+    circles = _circles(_import_graph())
+    assert not circles, "import circles:\n" + "\n".join(" <-> ".join(c) for c in circles)
+
+
+def test_no_private_name_is_imported_across_modules():
+    """A shared helper gets a public name in its one home (tests, which may reach in, are not checked; nor are
+    other packages' private parts, which explorer/viser_private.py alone reaches, as tests/test_viser_private.py
+    checks)."""
+    problems = []
+    for path in _modules().values():
+        for module, names, line in _imports(path):
+            if module.split(".")[0] not in TREES:
+                continue
+            private = [n for n in names if n.startswith("_") and not n.startswith("__")]
+            private += [part for part in module.split(".") if part.startswith("_") and not part.startswith("__")]
+            problems += [f"{path.relative_to(REPO)}:{line} imports {module}.{n}" if n in names else
+                         f"{path.relative_to(REPO)}:{line} imports the private module {module}" for n in private]
     assert not problems, "\n".join(problems)
 
 

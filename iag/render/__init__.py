@@ -22,11 +22,12 @@ red ``(255, 0, 0)`` at 1 (``cmap="paper"``), or matplotlib's viridis.
   measured as matplotlib draws it (what the grid's titles go through).
 
 A package whose modules are its sections (every name above is importable
-from ``iag.render`` as before): colours come from :mod:`iag.render.colours`;
+from ``iag.render``): :mod:`iag.render.colours` (the one home of colours),
 :mod:`iag.render.clouds` (the splat rasteriser), :mod:`iag.render.images`,
 :mod:`iag.render.grids` (panels in a matplotlib figure), :mod:`iag.render.layout`
 (where a grid figure's text goes: the one layout engine of every paper-style
-figure) and :mod:`iag.render.output`.
+figure), :mod:`iag.render.output` and :mod:`iag.render.share_page` (an interactive 3D page: viser's client and a
+recorded scene; imported from its module).
 
 Views are ``(elevation, azimuth)`` in degrees with ``y`` up (PIAD's clouds
 stand on ``y``): azimuth 0 looks along ``-z`` (the camera on ``+z``),

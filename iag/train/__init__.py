@@ -1,11 +1,12 @@
 """Training IAG on PIAD: one process, or DistributedDataParallel under torchrun.
 
 A package whose modules are its sections (every name below is importable
-from ``iag.train`` as before): :mod:`~iag.train.config` (the settings),
+from ``iag.train``): :mod:`~iag.train.config` (the settings),
 :mod:`~iag.train.trunk_weights` (the model and its pretrained image trunk),
 :mod:`~iag.train.step` (one optimisation step), :mod:`~iag.train.rng_state`
 (exact resuming), :mod:`~iag.train.distributed` (torchrun),
-:mod:`~iag.train.run_files` (the log and the curves) and
+:mod:`~iag.train.run_files` (the log and the curves), :mod:`~iag.train.losses`,
+:mod:`~iag.train.mixstyle` and :mod:`~iag.train.heads` (what trains when only the heads do) and
 :mod:`~iag.train.loop` (the run). The command line is :mod:`iag.cli.train`
 (``iag-train``, or ``python -m iag.cli.train`` under torchrun).
 
@@ -43,9 +44,8 @@ DistributedDataParallel (gloo on CPU, nccl on CUDA), validation is sharded and
 gathered, and only rank 0 writes files. The batch size is per process.
 """
 
-from iag.train.config import IMAGE_WEIGHT_CHOICES, RESUMABLE_FIELDS, SELECT_METRICS, TrainConfig, build_config, read_config_file
+from iag.train.config import RESUMABLE_FIELDS, TrainConfig, build_config, read_config_file
 from iag.train.loop import RunResult, train
-from iag.train.run_files import plot_curves
 from iag.train.step import train_step
 from iag.train.trunk_weights import build_model, load_image_weights, set_trunk_frozen
 
@@ -59,9 +59,5 @@ __all__ = [
     "set_trunk_frozen",
     "build_config",
     "RESUMABLE_FIELDS",
-    # also importable from here as before
-    "IMAGE_WEIGHT_CHOICES",
-    "SELECT_METRICS",
     "read_config_file",
-    "plot_curves",
 ]

@@ -1,7 +1,7 @@
 """Readers for everything a user hands the network, and the preprocessing the spec fixes.
 
 A package whose modules are its sections (every name below is importable
-from ``iag.data.io`` as before):
+from ``iag.data.io``; limits and formats are read from their own modules):
 
 - :mod:`iag.data.io.sources`: a path or an upload ``(bytes, filename)``, byte caps.
 - :mod:`iag.data.io.piad_points`: PIAD point files.
@@ -45,9 +45,6 @@ Preprocessing (as in the published network's test pipeline):
 """
 
 from iag.data.io.boxes import (
-    BOX_TOLERANCE_FRACTION,
-    BOX_TOLERANCE_PX,
-    MAX_IMAGE_SIDE,
     Box,
     BoxPair,
     check_box,
@@ -57,15 +54,14 @@ from iag.data.io.boxes import (
 )
 from iag.data.io.clouds import (
     CLOUD_SUFFIXES,
-    MAX_MESH_ELEMENTS,
     MESH_SUFFIXES,
     LoadedCloud,
     read_cloud,
     read_cloud_with_labels,
 )
-from iag.data.io.images import IMAGE_FORMATS, load_image
+from iag.data.io.images import load_image
 from iag.data.io.ply import point_ply_bytes
-from iag.data.io.piad_points import DEFAULT_CLOUD_BYTES, PIAD_TOKENS, PiadCloud, read_piad_points
+from iag.data.io.piad_points import PiadCloud, read_piad_points
 from iag.data.io.preprocessing import (
     boxes_to_network,
     check_cloud,
@@ -74,8 +70,7 @@ from iag.data.io.preprocessing import (
     resample_cloud,
     tensor_to_pixels,
 )
-from iag.data.io.sources import Source
-from iag.data.io.spreading import SPREAD_CHUNK, SpreadWeights, spread_to_points, spread_weights
+from iag.data.io.spreading import SpreadWeights, spread_to_points, spread_weights
 
 __all__ = [
     "Box",
@@ -102,14 +97,4 @@ __all__ = [
     "spread_weights",
     "spread_to_points",
     "point_ply_bytes",
-    # Limits and formats, importable from here as before; each is read (and patched, in tests) in its own module.
-    "BOX_TOLERANCE_FRACTION",
-    "BOX_TOLERANCE_PX",
-    "MAX_IMAGE_SIDE",
-    "MAX_MESH_ELEMENTS",
-    "IMAGE_FORMATS",
-    "DEFAULT_CLOUD_BYTES",
-    "PIAD_TOKENS",
-    "SPREAD_CHUNK",
-    "Source",
 ]
