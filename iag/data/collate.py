@@ -1,5 +1,4 @@
-"""Batches of PIAD items: tensors stacked, metadata kept as lists.
-"""
+"""Batches of PIAD items: tensors stacked, metadata kept as lists."""
 
 from __future__ import annotations
 

@@ -76,14 +76,8 @@ log = logging.getLogger(__name__)
 
 
 SPLITS = ("train", "val", "test")
-
-
 LIST_KINDS = ("Img", "Box", "Point")
-
-
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
-
-
 # Seed streams derived from ``seed`` (kept apart so they never coincide).
 _STREAM_VAL_SPLIT, _STREAM_VAL_PAIRING, _STREAM_TRAIN = 1, 2, 3
 

@@ -1,5 +1,4 @@
-"""Writing an evaluation: ``RESULTS.json`` with CSVs beside it, every file atomically.
-"""
+"""Writing an evaluation: ``RESULTS.json`` with CSVs beside it, every file atomically."""
 
 from __future__ import annotations
 

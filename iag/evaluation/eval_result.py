@@ -1,5 +1,4 @@
-"""What an evaluation gives: the metrics of every pair, the dataset's figures and the tables per affordance and per object.
-"""
+"""What an evaluation gives: the metrics of every pair, the dataset's figures and the tables per affordance and per object."""
 
 from __future__ import annotations
 
@@ -20,8 +19,6 @@ __all__ = ["EvalResult"]
 # Per-sample fields besides the metrics, in CSV column order.
 SAMPLE_FIELDS = ("index", "pair", "object", "affordance", "predicted_affordance", "predicted_in_object", "predicted_object",
                  "image", "box", "cloud")
-
-
 GROUP_FIELDS = ("pairs", "defined_pairs", *METRIC_NAMES)
 
 

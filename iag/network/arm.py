@@ -1,5 +1,4 @@
-"""The Affordance Revealed Module (ARM): cross-attention of F_j with the subject and scene features.
-"""
+"""The Affordance Revealed Module (ARM): cross-attention of F_j with the subject and scene features."""
 
 from __future__ import annotations
 

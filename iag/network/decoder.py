@@ -1,5 +1,4 @@
-"""The decoder: feature propagation back to the raw points, the heatmap head and the affordance head.
-"""
+"""The decoder: feature propagation back to the raw points, the heatmap head and the affordance head."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""The image branch: a trunk giving F_I, and the subject, object and scene region features read from it.
-"""
+"""The image branch: a trunk giving F_I, and the subject, object and scene region features read from it."""
 
 from __future__ import annotations
 

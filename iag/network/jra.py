@@ -1,5 +1,4 @@
-"""Joint Region Alignment (JRA): self-attention over the point and image region tokens together.
-"""
+"""Joint Region Alignment (JRA): self-attention over the point and image region tokens together."""
 
 from __future__ import annotations
 
