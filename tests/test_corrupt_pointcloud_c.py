@@ -464,7 +464,7 @@ def test_piad_c_records_of_arrays_and_plain_containers_load(tmp_path):
 
 
 def test_robustness_study_offers_a_kind_at_its_five_levels(model):
-    from iag import studies
+    from iag.evaluation import studies
     from iag.data.io import read_piad_points
 
     seen = DATA / "Seen"

@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image, ImageDraw
 
-import iag.data.collate
+import iag.data.piad_dataset
 from iag.constants import AFFORDANCES, IMAGENET_MEAN, IMAGENET_STD
 from iag.data.augment import ZOOM_OUT_MAX, mirror_with_boxes, random_crop_keeping_boxes, zoom_out_with_boxes
 from iag.data.piad_dataset import PiadDataset
@@ -299,13 +299,13 @@ def test_validation_split_is_held_out_and_fixed(tmp_path):
 def test_point_files_are_parsed_once_per_instance(tree, monkeypatch):
     root, _ = tree
     calls = []
-    original = iag.data.read_piad_points
+    original = iag.data.piad_dataset.read_piad_points
 
     def counting(path, **kwargs):
         calls.append(Path(path))
         return original(path, **kwargs)
 
-    monkeypatch.setattr(iag.data, "read_piad_points", counting)
+    monkeypatch.setattr(iag.data.piad_dataset, "read_piad_points", counting)
     data = PiadDataset(root, "Seen", "train", val_fraction=0.0)
     for epoch in range(3):
         data.set_epoch(epoch)

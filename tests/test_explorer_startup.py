@@ -57,7 +57,8 @@ def test_import_iag_is_light_and_its_names_are_the_modules_own():
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
                          capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
-    from iag import checkpoint, inference, model
+    from iag import inference
+    from iag.network import checkpoint, model
 
     homes = {"load_model": checkpoint, "save_checkpoint": checkpoint, "Grounder": inference, "Grounding": inference,
              "PreparedCloud": inference, "PreparedImage": inference, "IAG": model, "IAGConfig": model,

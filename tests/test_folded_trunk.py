@@ -117,7 +117,7 @@ def one_thread():
 
 def test_winograd_convolutions_on_one_thread_equal_the_modules(one_thread):
     """One image on one thread: layer1/layer2's 3x3 convolutions run as NNPACK Winograd, to float32 rounding."""
-    from iag import folded_trunk
+    from iag.network import folded_trunk
 
     if not folded_trunk._winograd_available():
         pytest.skip("this PyTorch build has no NNPACK; the direct convolutions are tested above")
@@ -136,7 +136,7 @@ def test_winograd_convolutions_on_one_thread_equal_the_modules(one_thread):
 
 
 def test_winograd_failure_falls_back_to_the_direct_convolution(one_thread, monkeypatch):
-    from iag import folded_trunk
+    from iag.network import folded_trunk
 
     def refuse(*args, **kwargs):
         raise RuntimeError("NNPACK SpatialConvolution_updateOutput failed")

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from iag import grouped_mlp
+from iag.network import grouped_mlp
 from iag.network.grouped_mlp import grouped_mlp_max
 
 

@@ -19,7 +19,9 @@ import torchvision
 from PIL import Image
 
 import iag
-from iag import colours, ops, render
+from iag import render
+from iag.network import ops
+from iag.render import colours
 from iag.errors import CheckpointError, DatasetError, InputError
 from iag.data.io import BoxPair
 
@@ -65,7 +67,7 @@ def test_boxes_have_one_yellow_and_one_red_in_the_browser_and_the_exports():
 
 def test_the_explorer_and_the_pages_draw_one_colour_bar(tmp_path):
     from explorer.colors import colorbar_image
-    from iag import share_page
+    from iag.render import share_page
 
     margin = colours.COLOUR_BAR_MARGIN
     for name, explorer_name in (("paper", "grey-red"), ("viridis", "viridis")):
@@ -168,9 +170,10 @@ def test_one_cloud_check_for_normalising_grounding_and_rendering(points, words):
 
 def test_piad_names_are_read_in_one_place(tmp_path):
     from explorer.catalog import DatasetCatalog
-    from iag import data, piad_files, studies
+    from iag.data import piad_dataset, piad_files
+    from iag.evaluation import studies
 
-    assert data.parse_image_name is piad_files.parse_image_name
+    assert piad_dataset.parse_image_name is piad_files.parse_image_name
     assert studies.image_affordance("Img_Test_Bag_lift_1.jpg") == "lift" == piad_files.parse_image_name("x/Img_Test_Bag_lift_1.json")[1]
     assert studies.image_affordance("Img_Test_Bag_fly_1.jpg") is None
     assert piad_files.cloud_name_class("Point_Train_Chair_12.txt") == "Chair"
@@ -184,7 +187,7 @@ def test_piad_names_are_read_in_one_place(tmp_path):
         piad_files.find_setting_dir(tmp_path / "Unseen", "Seen")
     # Both the dataset and the explorer's index look folders up through it: the same refusal, word for word.
     with pytest.raises(DatasetError) as from_dataset:
-        data.PiadDataset(tmp_path / "missing", setting="Seen", split="train")
+        piad_dataset.PiadDataset(tmp_path / "missing", setting="Seen", split="train")
     with pytest.raises(DatasetError) as from_catalog:
         DatasetCatalog.scan(tmp_path / "missing", "Seen")
     assert str(from_dataset.value) == str(from_catalog.value)

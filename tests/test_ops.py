@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from iag import ops
+from iag.network import ops
 
 import reference_iag as ref
 

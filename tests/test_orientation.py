@@ -294,7 +294,7 @@ def test_up_x_is_a_usage_error(command, capsys, tmp_path):
 @pytest.mark.slow
 def test_iag_render_reads_clouds_with_up(mug_files, checkpoint, photo, tmp_path, capsys, monkeypatch):
     from iag.cli import render as render_cli
-    from iag import studies
+    from iag.evaluation import studies
 
     seen = []
     original = studies.one_image_many_clouds

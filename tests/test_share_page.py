@@ -25,7 +25,7 @@ import pytest
 import zstandard
 from PIL import Image
 
-from iag import share_page
+from iag.render import share_page
 from iag.render.colours import COLOUR_BAR_MARGIN, colour_map
 from iag.errors import InputError, OutputError
 from iag.data.io import BoxPair

@@ -31,7 +31,7 @@ from test_share_page import (
 
 from explorer.app import create_app
 from explorer.studies.controller import study_state
-from iag import share_page
+from iag.render import share_page
 
 pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(240)]
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 from PIL import Image
 
-from iag import studies
+from iag.evaluation import studies
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
 from iag.data.corrupt import corrupt, corruption_rng
 from iag.errors import FileFormatError, InputError
