@@ -679,7 +679,7 @@ def test_tiny_test_pairs_match_by_class_but_never_by_instance(tiny):
 
 @pytest.mark.slow
 def test_tiny_loads_with_the_project_dataset_reader(tiny):
-    data = pytest.importorskip("iag.data")
+    data = pytest.importorskip("iag.data.piad_dataset")
     for setting in ("Seen", "Unseen"):
         test = data.PiadDataset(tiny, setting=setting, split="test")
         assert len(test) == len(_lists(tiny, setting)["Img_Test"])

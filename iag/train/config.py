@@ -69,7 +69,7 @@ class TrainConfig:
     flip: float = 0.0  # probability of mirroring a training image left to right (boxes too); 0 = off
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
     mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.train.mixstyle); 0 = off
-    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.network.decoder.swap_rows); 0 = off
+    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.train.heads); 0 = off
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     object_gate: bool = False  # an object head on the cloud gates the affordances by its class (IAGConfig.object_gate)
     gate_only: bool = False  # train the object head alone (with head_only: both heads); the heatmaps unchanged
