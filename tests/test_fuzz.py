@@ -46,6 +46,7 @@ from PIL import Image, ImageFile
 
 import iag
 import iag.data.io as iag_io
+import iag.data.io.boxes as boxes_io
 import iag.data.io.piad_points as piad_points_io
 from iag.network.checkpoint import read_checkpoint
 from iag.constants import AFFORDANCES, OBJECTS
@@ -374,7 +375,7 @@ def labelme_oracle(doc):
     width, height = doc.get("imageWidth"), doc.get("imageHeight")
     size = None
     if width is not None or height is not None:
-        if not all(finite_number(v) and 1 <= v <= iag_io.MAX_IMAGE_SIDE for v in (width, height)):
+        if not all(finite_number(v) and 1 <= v <= boxes_io.MAX_IMAGE_SIDE for v in (width, height)):
             return None
         size = (int(width), int(height))
     return BoxPair(object=found["object"], subject=found.get("subject"), image_size=size)
@@ -961,7 +962,7 @@ def test_compressed_arrays_claiming_many_points(count, dtype, member):
     unpacked = count * 3 * np.dtype(dtype).itemsize
     with attempt("cloud"):
         refused(lambda: read_cloud_upload(blob, name, ("upload", 0, name)), name, "more than the 20,000,000")
-        if unpacked > iag_io.DEFAULT_CLOUD_BYTES:
+        if unpacked > piad_points_io.DEFAULT_CLOUD_BYTES:
             refused(lambda: read_cloud((blob, name)), name, f"{unpacked:,} bytes")
         else:
             refused(lambda: read_cloud((blob, name)), name)
