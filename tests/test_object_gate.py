@@ -148,6 +148,30 @@ def test_a_gated_checkpoint_round_trips(gated, tmp_path):
     torch.testing.assert_close(a.object_logits, b.object_logits, rtol=0, atol=0)
 
 
+def test_a_checkpoint_with_a_field_of_an_experiment_not_kept(gated, tmp_path):
+    """A checkpoint saved while photo_views / object_temperature existed: at their "off" values it loads and grounds
+    as one without them; at any other value it is refused, the field and the tag named."""
+    from iag.errors import CheckpointError
+
+    path = tmp_path / "gated.pt"
+    save_checkpoint(path, gated)
+    saved = torch.load(path, weights_only=True)
+    img, points, box = inputs(seed=4)
+    with torch.no_grad():
+        expected = gated(img, points, box, box)
+    saved["config"] = {**saved["config"], "photo_views": 1, "object_temperature": 1.0}
+    torch.save(saved, tmp_path / "older.pt")
+    older = load_model(tmp_path / "older.pt")
+    assert older.config == gated.config
+    with torch.no_grad():
+        torch.testing.assert_close(older(img, points, box, box).logits, expected.logits, rtol=0, atol=0)
+    for field, value in (("object_temperature", 0.683), ("photo_views", 4)):
+        saved["config"] = {**gated.config.to_dict(), field: value}
+        torch.save(saved, tmp_path / "other.pt")
+        with pytest.raises(CheckpointError, match=f"{field} = {value}.*not kept.*experiments-archive"):
+            load_model(tmp_path / "other.pt")
+
+
 def test_the_grounder_reports_the_classes_the_object_head_reads(gated):
     grounder = iag.Grounder(gated, top_k=3)
     rng = np.random.default_rng(0)

@@ -320,6 +320,19 @@ def test_the_head_swaps_only_while_it_trains():
     assert not torch.allclose(swapped, unswapped)
 
 
+def test_a_saved_training_config_with_a_field_of_an_experiment_not_kept():
+    """train_config.json of a run made while --occluder, --shape-augment and --mismatch existed: their 0 reads as
+    absent; another value is refused, naming the field and the tag."""
+    base = TrainConfig(data="d", out="o", **SMALL).to_dict()
+    older = TrainConfig.from_dict({**base, "occluder": 0.0, "shape_augment": 0.0, "mismatch": 0.0}, "old.json")
+    assert older == TrainConfig.from_dict(base)
+    for field in ("occluder", "shape_augment", "mismatch"):
+        with pytest.raises(InputError, match=f"old.json: {field} = 0.5 belongs to an experiment that was not kept"):
+            TrainConfig.from_dict({**base, field: 0.5}, "old.json")
+    with pytest.raises(InputError, match="unknown field"):
+        TrainConfig.from_dict({**base, "occluders": 0.0}, "old.json")
+
+
 def test_head_image_swap_bad_values():
     for value in (-0.1, 1.5):
         with pytest.raises(InputError, match="head_image_swap"):

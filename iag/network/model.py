@@ -8,7 +8,7 @@ knows nothing about files; :mod:`iag.network.checkpoint` loads and saves weights
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -32,6 +32,21 @@ __all__ = ["IAG", "IAGConfig", "IAGOutput", "ImageEncoding", "PointEncoding", "P
 
 # The photo's object crop (photo_crop, read by IAG.classify_photo): a square of this many times the object box's longer side.
 PHOTO_CROP_MARGIN = 1.1
+
+
+# Fields of experiments that were not kept (git tag experiments-archive), with the value that meant "off".
+# A saved config holding one at that value reads as if it did not; any other value is refused.
+REMOVED_FIELDS = {"photo_views": 1, "object_temperature": 1.0}
+
+
+def without_removed_fields(data: Mapping[str, Any], removed: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """``data`` less the ``removed`` fields it holds at their "off" value; one at another value raises
+    :class:`InputError` naming it (``where``: the config, or its file)."""
+    for name, off in removed.items():
+        if name in data and (data[name] != off or isinstance(data[name], bool)):
+            raise InputError(f"{where}: {name} = {data[name]!r} belongs to an experiment that was not kept (git tag "
+                             f"experiments-archive); this version reads only {off!r} there")
+    return {k: v for k, v in data.items() if k not in removed}
 
 
 @dataclass(frozen=True)
@@ -97,6 +112,7 @@ class IAGConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> IAGConfig:
+        data = without_removed_fields(data, REMOVED_FIELDS, "model config")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

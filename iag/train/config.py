@@ -15,7 +15,7 @@ from typing import Any
 from iag.constants import SETTINGS
 from iag.errors import InputError
 from iag.evaluation.metrics import METRIC_NAMES
-from iag.network.model import IAGConfig
+from iag.network.model import IAGConfig, without_removed_fields
 
 
 IMAGE_WEIGHT_CHOICES = ("none", "imagenet")
@@ -24,6 +24,8 @@ IMAGE_WEIGHT_CHOICES = ("none", "imagenet")
 SELECT_METRICS = (*METRIC_NAMES, "top1")  # MAE is minimised, the others maximised; top1: the share of right top-1 affordances
 
 
+# Fields of experiments that were not kept (git tag experiments-archive), with the value that meant "off".
+REMOVED_FIELDS = {"occluder": 0.0, "shape_augment": 0.0, "mismatch": 0.0}
 # Fields a resumed run may change; any other change would break "continues exactly".
 RESUMABLE_FIELDS = ("data", "out", "max_steps", "save_every", "num_workers", "device")
 
@@ -95,6 +97,7 @@ class TrainConfig:
 
     def replace(self, changes: Mapping[str, Any], source: str = "config") -> TrainConfig:
         """A copy with ``changes`` applied, each checked against the field's type."""
+        changes = without_removed_fields(changes, REMOVED_FIELDS, source)
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
         unknown = sorted(set(changes) - set(defaults))
         if unknown:
