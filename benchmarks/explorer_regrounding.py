@@ -31,11 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import iag  # noqa: E402
 from iag.errors import IagError  # noqa: E402
 from iag.inference import Grounder  # noqa: E402
-from iag.model import IAG, IAGConfig  # noqa: E402
+from iag.network.model import IAG, IAGConfig  # noqa: E402
 
 from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads  # noqa: E402
 from explorer.catalog import DatasetCatalog  # noqa: E402
-from explorer.state import ExplorerContext, ExplorerState  # noqa: E402
+from explorer.context import ExplorerContext  # noqa: E402
+from explorer.state import ExplorerState  # noqa: E402
 
 from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this script)
 

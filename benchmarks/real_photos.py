@@ -10,7 +10,7 @@ For any folder of photos named as PIAD names them (``Img_<Split>_<Object>_<affor
 
 Each pair grounds the photo's boxes on the cloud through :class:`iag.inference.Grounder` (the door
 ``iag-infer`` uses) and is scored on the cloud's column of the photo's affordance with
-:func:`iag.metrics.per_sample_metrics`, the metrics ``iag-eval`` reports; a pair's top-1 is right when the
+:func:`iag.evaluation.metrics.per_sample_metrics`, the metrics ``iag-eval`` reports; a pair's top-1 is right when the
 network's most probable affordance of all 17 is the photo's, as ``iag-eval``'s top-1.
 
 Per photo: its mean AUC over its clouds, and its majority top-1: 1 when the top-1 is right on more than
@@ -49,9 +49,9 @@ from iag.atomic import atomic_write_text  # noqa: E402
 from iag.constants import AFFORDANCE_INDEX, SETTINGS  # noqa: E402
 from iag.errors import DatasetError, FileFormatError, OutputError  # noqa: E402
 from iag.inference import Grounder, PreparedCloud  # noqa: E402
-from iag.io import load_image, read_cloud_with_labels, read_labelme_boxes  # noqa: E402
-from iag.metrics import per_sample_metrics  # noqa: E402
-from iag.piad_files import cloud_name_class, parse_image_name  # noqa: E402
+from iag.data.io import load_image, read_cloud_with_labels, read_labelme_boxes  # noqa: E402
+from iag.evaluation.metrics import per_sample_metrics  # noqa: E402
+from iag.data.piad_files import cloud_name_class, parse_image_name  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BUNDLED_SYNTHPIAD = REPO / "assets" / "synthpiad"

@@ -75,7 +75,9 @@ from explorer.panels.studies import build_studies_panel
 from explorer.panels.uploads import build_uploads_panel
 from explorer.server import open_server, server_url
 from explorer.session import ClientSession
-from explorer.state import MAX_UPLOAD_BYTES, CloudData, ExplorerContext, ImageData, safe_name
+from explorer.context import ExplorerContext
+from explorer.inputs import CloudData, ImageData
+from explorer.uploads import MAX_UPLOAD_BYTES, safe_name
 from explorer.upload_guard import UploadGuard
 
 __all__ = ["ExplorerApp", "TABS", "open_context", "create_app", "encode_first_sample", "first_sample", "build_client_gui"]

@@ -21,7 +21,8 @@ import viser
 
 from explorer.changes import INPUT_CHANGES, Change, check_changes
 from explorer.scene import SceneView
-from explorer.state import ExplorerContext, ExplorerState
+from explorer.context import ExplorerContext
+from explorer.state import ExplorerState
 
 __all__ = ["ClientSession", "Change", "INPUT_CHANGES", "Redraw"]
 

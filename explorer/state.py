@@ -1,6 +1,6 @@
 """What the explorer knows, without any GUI: shared resources and per-client state.
 
-Split by what each part is (every name is still importable from here):
+Split by what each part is:
 :mod:`explorer.inputs` (an image and a cloud as read), :mod:`explorer.uploads`
 (checking and reading uploaded files), :mod:`explorer.cache` (the LRU cache),
 :mod:`explorer.context` (:class:`ExplorerContext`); this module keeps one
@@ -33,43 +33,24 @@ from iag.affordances import object_mask
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES
 from iag.errors import IagError, InputError
 from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage
-from iag.io import BoxPair
-from iag.metrics import per_sample_metrics
+from iag.data.io import BoxPair
+from iag.evaluation.metrics import per_sample_metrics
 
 from explorer.colors import COLORMAPS
 from explorer.context import ExplorerContext
 from explorer.inputs import CloudData, ImageData, source_key
-from explorer.uploads import (
-    MAX_UPLOAD_BYTES,
-    MAX_UPLOAD_PIXELS,
-    MAX_UPLOAD_POINTS,
-    MESH_SAMPLES,  # noqa: F401 (importable from here as before)
-    UPLOAD_IMAGE_SUFFIXES,  # noqa: F401
-    read_cloud_upload,
-    read_image_upload,
-    safe_name,
-)
 
 __all__ = [
     "Box",
-    "ImageData",
-    "CloudData",
     "GroundingResult",
-    "ExplorerContext",
     "ExplorerState",
     "clamp_box",
-    "safe_name",
-    "read_image_upload",
-    "read_cloud_upload",
     "BOX_NAMES",
     "DRAW_MODES",
     "COMPARE_VIEWS",
     "IMAGE_AFFORDANCE",
     "UNKNOWN_AFFORDANCE",
     "whole_image_box",
-    "MAX_UPLOAD_BYTES",
-    "MAX_UPLOAD_PIXELS",
-    "MAX_UPLOAD_POINTS",
 ]
 
 

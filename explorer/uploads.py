@@ -13,8 +13,8 @@ from pathlib import PurePath
 
 from iag.errors import InputError
 from iag.inference import image_tensor
-from iag.io import BoxPair, check_boxes, load_image, read_cloud_with_labels, read_labelme_boxes
-from iag.piad_files import image_affordance, parse_image_name
+from iag.data.io import BoxPair, check_boxes, load_image, read_cloud_with_labels, read_labelme_boxes
+from iag.data.piad_files import image_affordance, parse_image_name
 
 from explorer.inputs import CloudData, ImageData
 

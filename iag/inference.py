@@ -39,7 +39,7 @@ from torch import Tensor
 from iag.affordances import rank_in_object
 from iag.constants import AFFORDANCES, IMAGE_SIZE, NUM_POINTS, OBJECTS
 from iag.errors import InputError
-from iag.io import (
+from iag.data.io import (
     BoxPair,
     SpreadWeights,
     boxes_to_network,
@@ -53,8 +53,8 @@ from iag.io import (
     spread_weights,
     tensor_to_pixels,
 )
-from iag.model import IAG, ImageEncoding, PointEncoding, photo_crop
-from iag.modules import OBJECT_ROI_PAD_CELLS
+from iag.network.model import IAG, ImageEncoding, PointEncoding, photo_crop
+from iag.network.image_encoder import OBJECT_ROI_PAD_CELLS
 
 __all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "photo_crop_pixels",
            "FEATURE_GRID", "UNSURE_OBJECT", "GREY"]

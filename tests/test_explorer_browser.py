@@ -22,7 +22,7 @@ from explorer.colors import heat_colors, mask_colors
 from explorer.figures import object_regions
 from explorer.scene import PREDICTION_CENTRE
 from explorer.session import ClientSession
-from explorer.state import MAX_UPLOAD_BYTES
+from explorer.uploads import MAX_UPLOAD_BYTES
 
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 

@@ -16,7 +16,7 @@ from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
 from iag.errors import FileFormatError, InputError
-from iag.metrics import per_sample_metrics
+from iag.evaluation.metrics import per_sample_metrics
 
 from explorer.changes import Change
 from explorer.glossary import TERMS, term
@@ -31,16 +31,9 @@ from explorer.panels.results.sources import ResultsSources
 from explorer.panels.uploads import image_loaded_text
 from explorer.saved_input import restore_input, save_input
 from explorer.session import ClientSession
-from explorer.state import (
-    IMAGE_AFFORDANCE,
-    MAX_UPLOAD_BYTES,
-    UNKNOWN_AFFORDANCE,
-    ExplorerState,
-    read_cloud_upload,
-    read_image_upload,
-)
+from explorer.state import IMAGE_AFFORDANCE, UNKNOWN_AFFORDANCE, ExplorerState
 from explorer.studies.choosing import shortfall_note
-from explorer.uploads import read_boxes_upload
+from explorer.uploads import MAX_UPLOAD_BYTES, read_boxes_upload, read_cloud_upload, read_image_upload
 
 from test_explorer_state import SAMPLES, _state_on, checkpoint, context, tree  # noqa: F401 (fixtures)
 
@@ -207,7 +200,7 @@ def test_the_photo_hidden_line_grounds_a_grey_picture_with_the_same_boxes(contex
     # Independently: the same boxes on a flat grey picture of the photo's size, grounded on the same encoding.
     grounder = context.grounder(state.model)
     grey = Image.new("RGB", state.image.size, (128, 128, 128))
-    from iag.io import BoxPair
+    from iag.data.io import BoxPair
 
     by_hand = grounder.ground(
         grounder.prepare_image(grey, BoxPair(object=state.boxes["object"], subject=state.boxes["subject"])), state.prepared
@@ -275,7 +268,7 @@ def test_a_study_with_fewer_clouds_than_asked_says_how_many_and_why():
 
 
 def test_bar_charts_scale_their_axis_to_the_data():
-    from iag.result_charts import group_bars
+    from iag.evaluation.result_charts import group_bars
 
     groups = {"sit": {"AUC": 83.0, "pairs": 3}, "lay": {"AUC": 99.5, "pairs": 2}}
     figure = group_bars(groups, "AUC", title="AUC per affordance", overall=90.0)

@@ -14,8 +14,8 @@ import pytest
 from PIL import Image
 
 from iag.constants import AFFORDANCE_INDEX
-from iag.io import BoxPair
-from iag.metrics import per_sample_metrics
+from iag.data.io import BoxPair
+from iag.evaluation.metrics import per_sample_metrics
 
 from explorer.app import create_app
 from explorer.panels.orientation import cloud_orientation

@@ -16,24 +16,17 @@ import iag
 from iag.affordances import a_class
 from iag.errors import DatasetError, FileFormatError, IagError, InputError
 from iag.inference import UNSURE_OBJECT, Grounder
-from iag.io import load_image, read_labelme_boxes, read_piad_points
-from iag.metrics import per_sample_metrics
-from iag.model import IAG, IAGConfig
+from iag.data.io import load_image, read_labelme_boxes, read_piad_points
+from iag.evaluation.metrics import per_sample_metrics
+from iag.network.model import IAG, IAGConfig
 
 from explorer.catalog import ALL, DatasetCatalog
 from explorer.colors import heat_colors, mask_colors
 from explorer.figures import object_regions, region_of_pixel
 from explorer.panels.grounding import affordance_table, photo_crop_view, summary_text
-from explorer.state import (
-    IMAGE_AFFORDANCE,
-    MAX_UPLOAD_BYTES,
-    ExplorerContext,
-    ExplorerState,
-    clamp_box,
-    read_cloud_upload,
-    read_image_upload,
-    safe_name,
-)
+from explorer.context import ExplorerContext
+from explorer.state import IMAGE_AFFORDANCE, ExplorerState, clamp_box
+from explorer.uploads import MAX_UPLOAD_BYTES, read_cloud_upload, read_image_upload, safe_name
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
 SMALL_CONFIG = IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125)
@@ -220,7 +213,7 @@ def test_grounding_matches_the_grounder_and_follows_box_changes(context, checkpo
     second = state.ground()
     assert state.prepared is prepared and second.version == state.version
     expected_box = grounder.ground(
-        grounder.prepare_image(image, iag.io.BoxPair(object=(0, 0, width / 3, height / 3), subject=state.boxes["subject"])),
+        grounder.prepare_image(image, iag.data.io.BoxPair(object=(0, 0, width / 3, height / 3), subject=state.boxes["subject"])),
         grounder.prepare_cloud(read_piad_points(SAMPLES / "Point_Test_Chair_1.txt").points),
     )
     np.testing.assert_allclose(second.grounding.heatmap, expected_box.heatmap, atol=1e-5)

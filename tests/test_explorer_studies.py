@@ -18,11 +18,11 @@ from PIL import Image
 
 import iag
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng
+from iag.data.corrupt import CORRUPTIONS, DEFAULT_LEVELS, corrupt, corruption_rng
 from iag.errors import InputError
 from iag.inference import Grounder
-from iag.io import read_piad_points
-from iag.metrics import per_sample_metrics
+from iag.data.io import read_piad_points
+from iag.evaluation.metrics import per_sample_metrics
 from iag.synth.dataset import format_point_file
 
 from explorer.catalog import DatasetCatalog
@@ -55,7 +55,9 @@ from explorer.studies import (
     run_study,
     short_title,
 )
-from explorer.state import ExplorerContext, ExplorerState, ImageData
+from explorer.context import ExplorerContext
+from explorer.inputs import ImageData
+from explorer.state import ExplorerState
 
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 

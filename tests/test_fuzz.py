@@ -45,13 +45,14 @@ from hypothesis.extra import numpy as hnp
 from PIL import Image, ImageFile
 
 import iag
-import iag.io as iag_io
-import iag.io.piad_points as piad_points_io
-from iag.checkpoint import read_checkpoint
+import iag.data.io as iag_io
+import iag.data.io.boxes as boxes_io
+import iag.data.io.piad_points as piad_points_io
+from iag.network.checkpoint import read_checkpoint
 from iag.constants import AFFORDANCES, OBJECTS
-from iag.data import PiadDataset
+from iag.data.piad_dataset import PiadDataset
 from iag.errors import DatasetError, FileFormatError, IagError, InputError
-from iag.io import (
+from iag.data.io import (
     BoxPair,
     check_box,
     check_boxes,
@@ -62,10 +63,10 @@ from iag.io import (
     read_labelme_boxes,
     read_piad_points,
 )
-from iag.model import IAG, IAGConfig
+from iag.network.model import IAG, IAGConfig
 
 from explorer.catalog import DatasetCatalog
-from explorer.state import read_cloud_upload, read_image_upload
+from explorer.uploads import read_cloud_upload, read_image_upload
 
 # PIL and torch warn about what they skip in a damaged file; the tests check what comes out.
 pytestmark = [pytest.mark.filterwarnings("ignore::UserWarning:PIL"), pytest.mark.filterwarnings("ignore::UserWarning:torch")]
@@ -374,7 +375,7 @@ def labelme_oracle(doc):
     width, height = doc.get("imageWidth"), doc.get("imageHeight")
     size = None
     if width is not None or height is not None:
-        if not all(finite_number(v) and 1 <= v <= iag_io.MAX_IMAGE_SIDE for v in (width, height)):
+        if not all(finite_number(v) and 1 <= v <= boxes_io.MAX_IMAGE_SIDE for v in (width, height)):
             return None
         size = (int(width), int(height))
     return BoxPair(object=found["object"], subject=found.get("subject"), image_size=size)
@@ -961,7 +962,7 @@ def test_compressed_arrays_claiming_many_points(count, dtype, member):
     unpacked = count * 3 * np.dtype(dtype).itemsize
     with attempt("cloud"):
         refused(lambda: read_cloud_upload(blob, name, ("upload", 0, name)), name, "more than the 20,000,000")
-        if unpacked > iag_io.DEFAULT_CLOUD_BYTES:
+        if unpacked > piad_points_io.DEFAULT_CLOUD_BYTES:
             refused(lambda: read_cloud((blob, name)), name, f"{unpacked:,} bytes")
         else:
             refused(lambda: read_cloud((blob, name)), name)

@@ -11,10 +11,10 @@ import torch
 
 import iag
 from iag.affordances import object_mask, top1_in_object
-from iag.checkpoint import load_model, save_checkpoint
+from iag.network.checkpoint import load_model, save_checkpoint
 from iag.constants import AFFORDANCES, OBJECT_AFFORDANCES, OBJECT_INDEX, OBJECTS
 from iag.errors import InputError
-from iag.model import IAG, IAGConfig
+from iag.network.model import IAG, IAGConfig
 
 LIGHT = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
 
@@ -148,6 +148,30 @@ def test_a_gated_checkpoint_round_trips(gated, tmp_path):
     torch.testing.assert_close(a.object_logits, b.object_logits, rtol=0, atol=0)
 
 
+def test_a_checkpoint_with_a_field_of_an_experiment_not_kept(gated, tmp_path):
+    """A checkpoint saved while photo_views / object_temperature existed: at their "off" values it loads and grounds
+    as one without them; at any other value it is refused, the field and the tag named."""
+    from iag.errors import CheckpointError
+
+    path = tmp_path / "gated.pt"
+    save_checkpoint(path, gated)
+    saved = torch.load(path, weights_only=True)
+    img, points, box = inputs(seed=4)
+    with torch.no_grad():
+        expected = gated(img, points, box, box)
+    saved["config"] = {**saved["config"], "photo_views": 1, "object_temperature": 1.0}
+    torch.save(saved, tmp_path / "older.pt")
+    older = load_model(tmp_path / "older.pt")
+    assert older.config == gated.config
+    with torch.no_grad():
+        torch.testing.assert_close(older(img, points, box, box).logits, expected.logits, rtol=0, atol=0)
+    for field, value in (("object_temperature", 0.683), ("photo_views", 4)):
+        saved["config"] = {**gated.config.to_dict(), field: value}
+        torch.save(saved, tmp_path / "other.pt")
+        with pytest.raises(CheckpointError, match=f"{field} = {value}.*not kept.*experiments-archive"):
+            load_model(tmp_path / "other.pt")
+
+
 def test_the_grounder_reports_the_classes_the_object_head_reads(gated):
     grounder = iag.Grounder(gated, top_k=3)
     rng = np.random.default_rng(0)
@@ -217,7 +241,7 @@ def test_iag_infer_asks_for_the_class_where_the_gate_is_unsure(gated, tmp_path, 
     it ranks the class's affordances instead."""
     from iag.cli.infer import main
     from iag.inference import UNSURE_OBJECT
-    from iag.io import read_piad_points
+    from iag.data.io import read_piad_points
 
     arguments = bundled_bag_arguments(gated, tmp_path)
     at = arguments.index("--points") + 1
@@ -240,8 +264,8 @@ def test_iag_infer_asks_for_the_class_where_the_gate_is_unsure(gated, tmp_path, 
 
 def test_evaluation_reports_the_object_heads_share(gated):
     """iag-eval's per-sample records name the class the object head reads; top1["object"] counts them right."""
-    from iag.data import PiadDataset
-    from iag.evaluate import evaluate
+    from iag.data.piad_dataset import PiadDataset
+    from iag.evaluation.evaluate import evaluate
 
     dataset = PiadDataset(Path(__file__).resolve().parents[1] / "assets" / "synthpiad", "Seen", "test", augment=False)
     kept = []
@@ -275,45 +299,3 @@ def test_one_image_on_many_clouds_gates_each_by_its_own_cloud(gated):
         together[0].probabilities, together[1].probabilities)
 
 
-def test_an_object_temperature_divides_the_object_heads_logits(gated, tmp_path):
-    """The same weights at T = 2: the object logits are half, and the gate reads them so (against the gate by
-    hand); the heatmap is untouched; the temperature survives a checkpoint; bad values are refused."""
-    warm = IAG(IAGConfig(object_gate=True, object_temperature=2.0, **LIGHT))
-    warm.load_state_dict(gated.state_dict())
-    warm.eval()
-    img, points, box = inputs(seed=3)
-    with torch.no_grad():
-        cold_out, warm_out = gated(img, points, box, box), warm(img, points, box, box)
-    torch.testing.assert_close(warm_out.object_logits, cold_out.object_logits / 2)
-    torch.testing.assert_close(warm_out.heatmap, cold_out.heatmap)
-    for row in range(2):
-        expected = gate_by_hand(warm_out.head_logits[row].double().numpy(), cold_out.object_logits[row].double().numpy() / 2)
-        np.testing.assert_allclose(warm_out.logits[row].exp().double().numpy(), expected, rtol=1e-4, atol=1e-6)
-    assert float((warm_out.logits - cold_out.logits).abs().max()) > 1e-4  # the temperature changes the answer
-    save_checkpoint(tmp_path / "warm.pt", warm)
-    assert load_model(tmp_path / "warm.pt").config.object_temperature == 2.0
-    for bad in (0.0, -1.0, float("nan"), "2", True):
-        with pytest.raises(InputError, match="object_temperature: expected"):
-            IAGConfig(object_gate=True, object_temperature=bad, **LIGHT)
-    with pytest.raises(InputError, match="object_temperature: needs object_gate"):
-        IAGConfig(object_temperature=2.0, **LIGHT)
-
-
-def test_the_fitted_temperature_is_the_least_nll_on_its_grid():
-    """benchmarks/object_head.py's fit, on logits whose right temperature is known: classes drawn from
-    softmax(z) and logits 3 z, so T = 3 gives back the classes' own distribution; with a second condition whose
-    logits are 1.5 z, the pooled fit lies between, at the grid's least pooled NLL."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from object_head import TEMPERATURES, fit_temperature, pooled_nll
-
-    g = torch.Generator().manual_seed(0)
-    z = 2 * torch.randn(3000, 23, generator=g, dtype=torch.float64)
-    classes = torch.multinomial(torch.softmax(z, dim=1), 1, generator=g)[:, 0]
-    alone = fit_temperature({"clean": 3 * z}, classes)
-    assert abs(alone["fitted"] - 3.0) / 3.0 < 0.1 and alone["nll_fitted"] < alone["nll_at_1"]
-    both = {"clean": 3 * z, "scale": 1.5 * z}
-    pooled = fit_temperature(both, classes)
-    assert 1.5 < pooled["fitted"] < 3.0
-    assert pooled["nll_fitted"] == min(pooled_nll(both, classes, float(t)) for t in TEMPERATURES)

@@ -16,9 +16,9 @@ from PIL import Image
 import iag
 from iag.errors import InputError
 from iag.inference import Grounder
-from iag.io import BoxPair, read_cloud, read_cloud_with_labels
-from iag.model import IAG, IAGConfig
-from iag.orientation import check_rotation, check_up, from_y_up, rotate_points, to_y_up, up_to_y_rotation
+from iag.data.io import BoxPair, read_cloud, read_cloud_with_labels
+from iag.network.model import IAG, IAGConfig
+from iag.data.orientation import check_rotation, check_up, from_y_up, rotate_points, to_y_up, up_to_y_rotation
 
 SMALL_CONFIG = IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125)
 
@@ -294,7 +294,7 @@ def test_up_x_is_a_usage_error(command, capsys, tmp_path):
 @pytest.mark.slow
 def test_iag_render_reads_clouds_with_up(mug_files, checkpoint, photo, tmp_path, capsys, monkeypatch):
     from iag.cli import render as render_cli
-    from iag import studies
+    from iag.evaluation import studies
 
     seen = []
     original = studies.one_image_many_clouds

@@ -10,12 +10,12 @@ import torch.nn.functional as F
 from PIL import Image
 
 import iag
-from iag.backbones import pretrained_trunk_file
-from iag.checkpoint import load_model, save_checkpoint
+from iag.network.backbones import pretrained_trunk_file
+from iag.network.checkpoint import load_model, save_checkpoint
 from iag.constants import OBJECTS
 from iag.errors import CheckpointError, InputError
-from iag.imagenet_classes import IMAGENET_CLASSES, photo_class_matrix
-from iag.model import IAG, IAGConfig
+from iag.network.imagenet_classes import IMAGENET_CLASSES, photo_class_matrix
+from iag.network.model import IAG, IAGConfig
 from iag.train.trunk_weights import load_image_weights, load_imagenet_classifier
 from test_backbones import HAVE_WEIGHTS, needs_weights
 
@@ -83,35 +83,6 @@ def test_the_crop_is_square_in_the_photos_own_pixels(photo_model):
     for bad in (torch.tensor([0.0]), torch.tensor([float("nan")]), torch.tensor([1.0, 2.0])):
         with pytest.raises(InputError, match="image_aspect"):
             photo_model.classify_photo(img, box, bad)
-
-
-def test_four_views_average_two_framings_and_their_mirrors(photo_model):
-    """``photo_views = 4``: the classifier's ImageNet probabilities averaged over the box's 1.1x and 1.5x squares
-    and their mirrors, each square made as the centre 112 pixels of the image upsampled twice."""
-    four = IAG(IAGConfig(photo_object=True, photo_views=4, **LITE))
-    four.load_state_dict(photo_model.state_dict())
-    four.eval()
-    g = torch.Generator().manual_seed(5)
-    img = torch.randn(2, 3, 224, 224, generator=g)
-    centre = F.interpolate(img[:, :, 55:169, 55:169], size=(228, 228), mode="bilinear", align_corners=False)[:, :, 2:226, 2:226]
-    # Row 0's box has the centre as its 1.1x square, row 1's as its 1.5x square (its longer side is x).
-    half = torch.tensor([56 / 1.1, 56 / 1.5])[:, None]
-    boxes = torch.cat([112 - half, 112 - half * 0.7, 112 + half, 112 + half * 0.7], dim=1)
-    reading = four.classify_photo(img, boxes)
-    with torch.no_grad():
-        for row, centred in ((0, 0), (1, 1)):
-            views = [iag.model.photo_crop(img[row:row + 1], boxes[row:row + 1], None, m) for m in (1.1, 1.5)]
-            torch.testing.assert_close(views[centred], centre[row:row + 1], atol=2e-4, rtol=1e-3)
-            crops = torch.cat([*views, *(v.flip(-1) for v in views)])
-            q = torch.softmax(four.img_encoder.model(crops), dim=1).mean(0, keepdim=True)
-            _assert_reads_probabilities(reading[row:row + 1], q)
-    one = photo_model.classify_photo(img, boxes)
-    assert float((one - reading).abs().max()) > 1e-3  # one view reads otherwise: the test can fail
-    with pytest.raises(InputError, match="photo_views: expected one of"):
-        IAGConfig(photo_object=True, photo_views=2, **LITE)
-    with pytest.raises(InputError, match="photo_views: needs photo_object"):
-        IAGConfig(photo_views=4, **LITE)
-    assert IAGConfig.from_dict({k: v for k, v in IAGConfig(**LITE).to_dict().items() if k != "photo_views"}).photo_views == 1
 
 
 def _assert_reads_the_crop(model: IAG, got: torch.Tensor, crop: torch.Tensor) -> None:
@@ -251,7 +222,7 @@ def test_the_imagenet_classifier_loads_from_the_package_onto_its_own_trunk(tmp_p
 @pytest.mark.parametrize("backbone", ["resnet18", "mobilenet_v3_small", "efficientnet_lite0"])
 def test_the_trunks_imagenet_logits_are_its_own_classifiers(backbone):
     """ImageEncoder.imagenet_logits (the folded trunk, pooled, the classifier) equals the trunk module's own forward."""
-    from iag.modules import ImageEncoder
+    from iag.network.image_encoder import ImageEncoder
 
     torch.manual_seed(5)
     encoder = ImageEncoder(backbone, 64).eval()
@@ -329,8 +300,9 @@ def test_the_dataset_and_the_grounder_read_the_photo_alike():
     not square."""
     from pathlib import Path
 
-    from iag.data import PiadDataset, collate
-    from iag.io import load_image, read_labelme_boxes
+    from iag.data.piad_dataset import PiadDataset
+    from iag.data.collate import collate
+    from iag.data.io import load_image, read_labelme_boxes
 
     root = Path(__file__).resolve().parents[1] / "assets"
     model = load_model(root / "demo_model.pt")
@@ -383,7 +355,7 @@ def test_the_crop_the_photo_reading_sees_as_pixels():
     its own proportions, 100 / 110 of the crop's side, ringed by the grey photo; tensor_to_pixels undoes
     image_to_tensor."""
     from iag.inference import photo_crop_pixels
-    from iag.io import image_to_tensor, tensor_to_pixels
+    from iag.data.io import image_to_tensor, tensor_to_pixels
 
     photo = np.full((200, 400, 3), 128, dtype=np.uint8)
     photo[50:150, 150:250] = (0, 200, 0)
@@ -402,29 +374,3 @@ def test_the_crop_the_photo_reading_sees_as_pixels():
         photo_crop_pixels(square)
 
 
-def test_make_assets_sets_the_photo_views_or_the_temperature_and_keeps_every_weight(photo_model, tmp_path):
-    import importlib.util
-    import json
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("make_assets", Path(__file__).resolve().parents[1] / "scripts" / "make_assets.py")
-    make_assets = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_assets)
-    run = tmp_path / "run"
-    run.mkdir()
-    save_checkpoint(run / "best.pt", photo_model, epoch=3)
-    (run / "train_config.json").write_text(json.dumps({"epochs": 3}))
-    make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out"), "--photo-views", "4"])
-    written = load_model(tmp_path / "out" / "demo_model.pt")
-    assert written.config.photo_views == 4 and photo_model.config.photo_views == 1
-    for name, tensor in photo_model.state_dict().items():
-        assert torch.equal(written.state_dict()[name], tensor), name
-    make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out3"), "--object-temperature", "0.5"])
-    cooled = load_model(tmp_path / "out3" / "demo_model.pt")
-    assert cooled.config.object_temperature == 0.5 and cooled.config.photo_views == 1
-    plain = IAG(IAGConfig(**{**LITE, "object_gate": False}))
-    save_checkpoint(run / "best.pt", plain)
-    with pytest.raises(SystemExit, match="does not read the class from the photo"):
-        make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out2"), "--photo-views", "4"])
-    with pytest.raises(SystemExit, match="object_temperature: needs object_gate"):
-        make_assets.main(["--model-only", "--run", str(run), "--out", str(tmp_path / "out2"), "--object-temperature", "2"])

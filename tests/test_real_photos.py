@@ -17,8 +17,8 @@ import iag
 from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
 from iag.errors import DatasetError, FileFormatError
 from iag.inference import Grounder
-from iag.io import image_to_tensor, load_image, read_cloud_with_labels, read_labelme_boxes
-from iag.metrics import per_sample_metrics
+from iag.data.io import image_to_tensor, load_image, read_cloud_with_labels, read_labelme_boxes
+from iag.evaluation.metrics import per_sample_metrics
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))

@@ -329,7 +329,9 @@ def test_memory_is_bounded_by_the_caches(tmp_path):
     import iag
     from iag.inference import Grounder
 
-    from explorer.state import ExplorerContext, ExplorerState, read_cloud_upload, read_image_upload
+    from explorer.context import ExplorerContext
+    from explorer.state import ExplorerState
+    from explorer.uploads import read_cloud_upload, read_image_upload
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -23,9 +23,10 @@ import iag.train
 import iag.train.loop
 from iag.cli.train import main as train_main
 from iag.constants import AFFORDANCES
-from iag.data import PiadDataset, collate
+from iag.data.piad_dataset import PiadDataset
+from iag.data.collate import collate
 from iag.errors import CheckpointError, InputError
-from iag.losses import iag_loss
+from iag.train.losses import iag_loss
 from iag.train import TrainConfig, build_config, build_model, load_image_weights, read_config_file, train, train_step
 
 REPO = Path(__file__).resolve().parents[1]
@@ -183,48 +184,6 @@ def test_two_steps_lower_the_loss_on_a_fixed_batch(tiny, tmp_path):
     assert torch.allclose(joint * 2, pair_sum, rtol=1e-5)
 
 
-def test_mismatched_pairs_cross_classes_only():
-    from iag.train.step import mismatched_pairs
-
-    classes = ["Bag", "Bag", "Chair", "Chair", "Mug"]
-    for seed in range(20):
-        torch.manual_seed(seed)
-        images, clouds = mismatched_pairs(classes, 1.0)
-        assert all(classes[i] != classes[c] for i, c in zip(images, clouds, strict=True))
-        assert len(set(clouds)) == len(clouds)
-        torch.manual_seed(seed)
-        assert mismatched_pairs(classes, 1.0) == (images, clouds)  # the global generator decides
-    assert mismatched_pairs(classes, 0.0) == ([], []) and mismatched_pairs(["Bag"], 1.0) == ([], [])
-
-
-def test_a_step_with_mismatched_pairs_adds_the_outside_term(tiny, tmp_path):
-    """--mismatch: the mismatched pairs add 0.3 x outside_class_loss to the logged loss, and head-only steps on a
-    fixed batch push the mass of (other class's image, cloud) pairs into the cloud's class."""
-    from iag.train.trunk_weights import set_head_only
-
-    config = small_config(tiny, tmp_path / "unused")
-    torch.manual_seed(0)
-    model = build_model(config).train()
-    set_head_only(model)
-    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
-    dataset = PiadDataset(tiny, "Seen", "train", val_fraction=0.34)
-    bag = next(i for i in range(len(dataset)) if dataset[i]["object_class"] == "Bag")
-    chair = next(i for i in range(len(dataset)) if dataset[i]["object_class"] == "Chair")
-    batch = collate([dataset[bag], dataset[chair]])
-    plain = train_step(model, optimizer, batch, loss_weights=config.loss_weights)
-    assert "outside" not in plain
-    logged = []
-    for seed in range(40):
-        torch.manual_seed(seed)
-        if torch.randperm(2).tolist() == [1, 0]:  # the partner train_step will draw: across the classes
-            torch.manual_seed(seed)
-            logged.append(train_step(model, optimizer, batch, loss_weights=config.loss_weights, mismatch=1.0))
-    assert len(logged) >= 5
-    for terms in logged:
-        assert terms["loss"] == pytest.approx(terms["heatmap"] + 0.3 * terms["ce"] + 0.5 * terms["kl"] + 0.3 * terms["outside"], rel=1e-5)
-    assert logged[0]["outside"] > 0 and logged[-1]["outside"] < logged[0]["outside"]
-
-
 def test_unused_classifier_is_frozen_and_the_rest_trains(tiny, tmp_path):
     model = build_model(small_config(tiny, tmp_path / "unused"))
     frozen = {n for n, p in model.named_parameters() if not p.requires_grad}
@@ -327,7 +286,7 @@ def test_gate_only_needs_an_object_gate(tiny, tmp_path):
 
 
 def test_swap_rows_takes_other_rows_without_their_gradient():
-    from iag.modules import swap_rows
+    from iag.train.heads import swap_rows
 
     torch.manual_seed(0)
     x = torch.arange(4000, dtype=torch.float32).reshape(1000, 4).requires_grad_(True)
@@ -342,21 +301,36 @@ def test_swap_rows_takes_other_rows_without_their_gradient():
 
 
 def test_the_head_swaps_only_while_it_trains():
+    from iag.train.heads import attach_head_image_swap
+
     model = build_model(TrainConfig(data="d", out="o", **SMALL)).eval()
     torch.manual_seed(0)
     img, points = torch.randn(4, 3, 224, 224), torch.randn(4, 3, 1024)
     boxes = torch.tensor([[10.0, 10.0, 120.0, 150.0]]).repeat(4, 1)
     with torch.no_grad():
         plain = model(img, points, boxes, boxes).logits
-        model.decoder.image_swap = 1.0
+        swap = attach_head_image_swap(model, 1.0)
         assert torch.equal(model(img, points, boxes, boxes).logits, plain)  # at inference, never
         model.decoder.cls_head.train()
         for norm in (model.decoder.cls_head[1], model.decoder.cls_head[4]):
             norm.momentum = 0.0  # batch statistics, the running ones left as they are
         swapped = model(img, points, boxes, boxes).logits
-        model.decoder.image_swap = 0.0
+        swap.remove()
         unswapped = model(img, points, boxes, boxes).logits
     assert not torch.allclose(swapped, unswapped)
+
+
+def test_a_saved_training_config_with_a_field_of_an_experiment_not_kept():
+    """train_config.json of a run made while --occluder, --shape-augment and --mismatch existed: their 0 reads as
+    absent; another value is refused, naming the field and the tag."""
+    base = TrainConfig(data="d", out="o", **SMALL).to_dict()
+    older = TrainConfig.from_dict({**base, "occluder": 0.0, "shape_augment": 0.0, "mismatch": 0.0}, "old.json")
+    assert older == TrainConfig.from_dict(base)
+    for field in ("occluder", "shape_augment", "mismatch"):
+        with pytest.raises(InputError, match=f"old.json: {field} = 0.5 belongs to an experiment that was not kept"):
+            TrainConfig.from_dict({**base, field: 0.5}, "old.json")
+    with pytest.raises(InputError, match="unknown field"):
+        TrainConfig.from_dict({**base, "occluders": 0.0}, "old.json")
 
 
 def test_head_image_swap_bad_values():
@@ -543,7 +517,7 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
     assert process.returncode == -signal.SIGKILL
     leftovers = list(run_dir.glob(".last.pt.*.tmp"))
     assert leftovers  # the write was cut short ...
-    checkpoint = iag.checkpoint.read_checkpoint(run_dir / "last.pt")  # ... and last.pt is still whole
+    checkpoint = iag.network.checkpoint.read_checkpoint(run_dir / "last.pt")  # ... and last.pt is still whole
     iag.load_model(run_dir / "last.pt")
     killed_step = checkpoint["step"]
     assert killed_step >= 1
@@ -563,7 +537,7 @@ def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(ti
             resumed.kill()
     assert resumed.returncode == 130, err
     assert "interrupted" in err and "last.pt" in err and "Traceback" not in err
-    after = iag.checkpoint.read_checkpoint(run_dir / "last.pt")
+    after = iag.network.checkpoint.read_checkpoint(run_dir / "last.pt")
     assert after["step"] >= killed_step
     steps = [r["step"] for r in read_log(run_dir) if r["kind"] == "step"]
     assert steps == list(range(1, len(steps) + 1))  # the log holds each step once, in order
@@ -589,7 +563,7 @@ def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write(tmp_path):
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after the write
     finally:
         signal.signal(signal.SIGINT, outer)
-    assert set(iag.checkpoint.read_checkpoint(path)["model"]) == set(model.state_dict())
+    assert set(iag.network.checkpoint.read_checkpoint(path)["model"]) == set(model.state_dict())
     assert not list(tmp_path.glob(".*.tmp"))
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import viser
 
 from iag.errors import IagError
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 from explorer.panels import escape_markdown
 from explorer.studies.choosing import shortfall_note

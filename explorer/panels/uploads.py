@@ -12,14 +12,14 @@ import logging
 import viser
 
 from iag.errors import IagError
-from iag.io import CLOUD_SUFFIXES
+from iag.data.io import CLOUD_SUFFIXES
 
 from explorer.session import ClientSession
-from explorer.state import (
+from explorer.inputs import ImageData
+from explorer.uploads import (
     MAX_UPLOAD_BYTES,
     MAX_UPLOAD_POINTS,
     UPLOAD_IMAGE_SUFFIXES,
-    ImageData,
     read_cloud_upload,
     read_image_upload,
     safe_name,

@@ -8,11 +8,11 @@ from typing import Union
 
 import numpy as np
 
-from iag.io import BoxPair
-from iag.studies import StudyCell
+from iag.data.io import BoxPair
+from iag.evaluation.studies import StudyCell
 
 from explorer.catalog import CloudItem
-from explorer.state import CloudData, ImageData
+from explorer.inputs import CloudData, ImageData
 
 
 @dataclass(frozen=True)

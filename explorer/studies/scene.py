@@ -9,12 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from iag.io import BoxPair
+from iag.data.io import BoxPair
 
 from explorer.drawing import BoxDrawing, plane_pixel_mapping
 from explorer.figures import preview_image
 from explorer.session import ClientSession
-from explorer.state import ImageData
+from explorer.inputs import ImageData
 from explorer.studies.titles import TITLE_CHARS, TITLE_CHARS_WIDE
 from explorer.studies.requests import Study
 from explorer.studies.layout import LEAD_HEIGHT, LEAD_MAX_WIDTH, GridLayout, grid_layout

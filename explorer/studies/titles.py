@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 
-from explorer.state import ImageData
+from explorer.inputs import ImageData
 
 
 # Characters of a label above a copy that stay clear of its neighbours (wider cells with a thumbnail).

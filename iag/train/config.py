@@ -14,8 +14,8 @@ from typing import Any
 
 from iag.constants import SETTINGS
 from iag.errors import InputError
-from iag.metrics import METRIC_NAMES
-from iag.model import IAGConfig
+from iag.evaluation.metrics import METRIC_NAMES
+from iag.network.model import IAGConfig, without_removed_fields
 
 
 IMAGE_WEIGHT_CHOICES = ("none", "imagenet")
@@ -24,6 +24,8 @@ IMAGE_WEIGHT_CHOICES = ("none", "imagenet")
 SELECT_METRICS = (*METRIC_NAMES, "top1")  # MAE is minimised, the others maximised; top1: the share of right top-1 affordances
 
 
+# Fields of experiments that were not kept (git tag experiments-archive), with the value that meant "off".
+REMOVED_FIELDS = {"occluder": 0.0, "shape_augment": 0.0, "mismatch": 0.0}
 # Fields a resumed run may change; any other change would break "continues exactly".
 RESUMABLE_FIELDS = ("data", "out", "max_steps", "save_every", "num_workers", "device")
 
@@ -65,14 +67,11 @@ class TrainConfig:
     val_fraction: float = 0.1  # share of the training images held out for model selection
     select_metric: str = "aIOU"  # validation figure that picks best.pt (MAE: lowest)
     augment: bool = True
-    photometric: float = 0.0  # strength of the photo-like augmentation (iag.augment); 0 = off
+    photometric: float = 0.0  # strength of the photo-like augmentation (iag.data.augment); 0 = off
     flip: float = 0.0  # probability of mirroring a training image left to right (boxes too); 0 = off
     zoom_out: float = 0.0  # probability of a looser crop: the image on a larger blurred canvas (boxes moved); 0 = off
-    occluder: float = 0.0  # probability of a rectangle hiding part of a training image (iag.data.occlude); 0 = off
-    shape_augment: float = 0.0  # probability a training cloud is stretched, patched and shaken (iag.augment.shape_augment); 0 = off
-    mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.mixstyle); 0 = off
-    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.modules.swap_rows); 0 = off
-    mismatch: float = 0.0  # probability an item's cloud also meets another class's image, trained to keep the mass in its class (iag.train.step)
+    mix_style: float = 0.0  # probability per step, after each of the trunk's first three stages, of MixStyle (iag.train.mixstyle); 0 = off
+    head_image_swap: float = 0.0  # probability per pair that the affordance head reads g_i of another pair (iag.train.heads); 0 = off
     head_only: bool = False  # train the affordance head alone; the rest frozen and run as at inference (heatmaps unchanged)
     object_gate: bool = False  # an object head on the cloud gates the affordances by its class (IAGConfig.object_gate)
     gate_only: bool = False  # train the object head alone (with head_only: both heads); the heatmaps unchanged
@@ -98,6 +97,7 @@ class TrainConfig:
 
     def replace(self, changes: Mapping[str, Any], source: str = "config") -> TrainConfig:
         """A copy with ``changes`` applied, each checked against the field's type."""
+        changes = without_removed_fields(changes, REMOVED_FIELDS, source)
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
         unknown = sorted(set(changes) - set(defaults))
         if unknown:
@@ -134,9 +134,6 @@ class TrainConfig:
         need(0 <= self.zoom_out <= 1, "zoom_out", "a probability in [0, 1]")
         need(0 <= self.mix_style <= 1, "mix_style", "a probability in [0, 1]")
         need(0 <= self.head_image_swap <= 1, "head_image_swap", "a probability in [0, 1]")
-        need(0 <= self.mismatch <= 1, "mismatch", "a probability in [0, 1]")
-        need(0 <= self.occluder <= 1, "occluder", "a probability in [0, 1]")
-        need(0 <= self.shape_augment <= 1, "shape_augment", "a probability in [0, 1]")
         need(self.freeze_trunk_epochs >= 0, "freeze_trunk_epochs", "at least 0")
         need(self.trunk_stages >= 0, "trunk_stages", "at least 0 (0: the whole trunk fine-tunes)")
         need(0 < self.trunk_lr_scale <= 10 and math.isfinite(self.trunk_lr_scale), "trunk_lr_scale", "a number in (0, 10]")

@@ -13,8 +13,8 @@ import numpy as np
 
 from iag.errors import InputError
 from iag.render import figure_to_image
-from iag.result_charts import confusion_chart, group_bars, pair_scatter, value_histogram
-from iag.results import compare_results
+from iag.evaluation.result_charts import confusion_chart, group_bars, pair_scatter, value_histogram
+from iag.evaluation.results import compare_results
 
 from explorer.panels.results.shown import ShownResults, DIFFERENT_SHOWN, CHARTS
 

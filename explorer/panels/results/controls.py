@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from iag.corrupt import CORRUPTIONS, DEFAULT_LEVELS
-from iag.metrics import METRIC_NAMES
-from iag.results import ALL
+from iag.data.corrupt import CORRUPTIONS, DEFAULT_LEVELS
+from iag.evaluation.metrics import METRIC_NAMES
+from iag.evaluation.results import ALL
 
 from explorer.panels import escape_markdown, user_event
 from explorer.panels.results.shown import CLEAN, ORDERS, CHARTS, MAX_UPLOAD_NOTE

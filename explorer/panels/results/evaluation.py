@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 
 from iag.errors import IagError, InputError
-from iag.results import ResultsKey, SplitResults, compare_results, evaluate_split, results_key
+from iag.evaluation.results import ResultsKey, SplitResults, compare_results, evaluate_split, results_key
 
 from explorer.panels.results.shown import CLEAN
 

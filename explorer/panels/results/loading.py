@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from iag.errors import IagError
-from iag.results import parse_eval_results, read_eval_results
+from iag.evaluation.results import parse_eval_results, read_eval_results
 
 from explorer.panels import escape_markdown
 from explorer.uploads import safe_name

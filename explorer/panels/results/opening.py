@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from iag.errors import IagError
-from iag.metrics import METRIC_NAMES
+from iag.evaluation.metrics import METRIC_NAMES
 
 from explorer.catalog import CloudItem
 from explorer.changes import Change

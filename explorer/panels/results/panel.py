@@ -7,7 +7,7 @@ import threading
 
 import viser
 
-from iag.results import PairDifferences
+from iag.evaluation.results import PairDifferences
 
 from explorer.panels.results.charts import ResultsCharts
 from explorer.panels.results.controls import ResultsControls

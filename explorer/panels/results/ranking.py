@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from iag.constants import AFFORDANCES, OBJECTS
-from iag.metrics import format_metric
+from iag.evaluation.metrics import format_metric
 from iag.render import figure_to_image
-from iag.results import ALL, SplitResults, compare_results
+from iag.evaluation.results import ALL, SplitResults, compare_results
 
 from explorer.glossary import term
 from explorer.panels import escape_markdown

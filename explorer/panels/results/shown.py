@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from iag.metrics import format_metric
-from iag.results import SplitResults
+from iag.evaluation.metrics import format_metric
+from iag.evaluation.results import SplitResults
 
 __all__ = ["ShownResults", "cell", "ROWS_SHOWN", "DIFFERENT_SHOWN", "CLEAN", "ORDERS", "CHARTS", "EXPORT_SCALE", "MAX_UPLOAD_NOTE"]
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from iag.errors import InputError
-from iag.results import CheckpointFile, ResultsCache, default_cache_dir
+from iag.evaluation.results import CheckpointFile, ResultsCache, default_cache_dir
 
 from explorer.session import ClientSession
 
