@@ -1,4 +1,8 @@
-"""Shared fixtures: torch thread counts, and headless Chromium through Playwright's sync API.
+"""Shared paths and fixtures: the repository's and ../shared's folders, torch thread counts, and headless
+Chromium through Playwright's sync API.
+
+Tests that read ../shared (the real PIAD samples, the real validation photos, the published network's
+spec) skip with the reason where it is absent. Tests import the paths as ``from conftest import SAMPLES``.
 
 Browser tests are marked ``browser``; they skip (with the reason) where
 Debian's Chromium (``/usr/bin/chromium``, see scripts/setup.sh) or Playwright
@@ -11,6 +15,13 @@ from pathlib import Path
 
 import pytest
 import torch
+
+REPO = Path(__file__).resolve().parents[1]
+ASSETS = REPO / "assets"  # the bundled SynthPIAD subset and demo model
+SHARED = REPO.parent / "shared"
+SAMPLES = SHARED / "piad_samples"  # four real PIAD files: a check, never training data
+REAL_DEV = SHARED / "real_dev"  # real photos for choosing between models
+SPEC = SHARED / "spec"  # the published network's reference and state-dict manifest
 
 CHROMIUM = Path("/usr/bin/chromium")
 # Software WebGL (SwiftShader) lets viser's three.js scene render without a GPU.

@@ -14,7 +14,7 @@ from iag.data.corrupt import CORRUPTIONS, Corrupted, corrupt, corruption_rng, la
 from iag.data.corrupt_pointcloud_c import LEVELS, POINTCLOUD_C
 from iag.errors import FileFormatError, InputError
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 DATA = REPO / "assets" / "synthpiad"
 MODEL = REPO / "assets" / "demo_model.pt"
 

@@ -10,7 +10,7 @@ from explorer.studies import study_state
 from test_explorer_browser import choose, open_explorer
 from test_explorer_studies_browser import app, run_and_wait  # noqa: F401  (app is a fixture)
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(120), pytest.mark.slow]
 
 
 def test_pointcloud_c_kind_at_five_levels_and_seven_at_one(app, page):  # noqa: F811

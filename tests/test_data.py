@@ -21,7 +21,7 @@ from iag.data.piad_files import parse_image_name
 from iag.errors import DatasetError, InputError
 from iag.data.io import BoxPair
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"real PIAD samples not found at {SAMPLES}")
 
 IMAGES = {"Bag": "Img_Test_Bag_lift_1", "Chair": "Img_Test_Chair_sit_1"}

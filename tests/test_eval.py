@@ -23,7 +23,7 @@ from iag.evaluation.evaluate import evaluate
 from iag.evaluation.eval_files import output_paths
 from iag.evaluation.metrics import piad_metrics
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 PAIRS = {"Bag": ("Img_Test_Bag_lift_1", "Point_Test_Bag_1", "lift"), "Chair": ("Img_Test_Chair_sit_1", "Point_Test_Chair_1", "sit")}
 SMALL = iag.IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
 METRICS = ("AUC", "aIOU", "SIM", "MAE")
@@ -94,7 +94,6 @@ def sim(p: np.ndarray, t: np.ndarray) -> float:
     return float(np.minimum(p / (p.sum() + 1e-12), t / (t.sum() + 1e-12)).sum())
 
 
-@pytest.mark.slow
 def test_eval_end_to_end_on_the_real_samples(tree, published_checkpoint, tmp_path, capsys):
     out = tmp_path / "results" / "seen.json"
     argv = ["--data", str(tree), "--setting", "Seen", "--checkpoint", str(published_checkpoint), "--out", str(out),
@@ -229,7 +228,6 @@ def test_bad_inputs_exit_2_with_a_clear_message(tree, small_checkpoint, tmp_path
     assert not list(tmp_path.glob("r*"))
 
 
-@pytest.mark.slow
 def test_console_script_reports_a_missing_checkpoint(tree, tmp_path):
     script = Path(sys.executable).parent / "iag-eval"
     command = [str(script)] if script.is_file() else [sys.executable, "-m", "iag.cli.eval"]

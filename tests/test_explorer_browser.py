@@ -26,7 +26,7 @@ from explorer.uploads import MAX_UPLOAD_BYTES
 
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(90)]
 SHOTS = Path("/tmp/explorer_shots")
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from explorer.changes import INPUT_CHANGES, Change, check_changes
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 
 
 def test_topics_are_strings_and_typos_are_refused():

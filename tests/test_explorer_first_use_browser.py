@@ -24,7 +24,7 @@ from explorer.panels.results import results_panel
 from test_explorer_browser import SHOTS, camera_known, choose, open_explorer, wait_for, wait_settled
 from test_explorer_state import SAMPLES, build_small_checkpoint, build_tiny_tree
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(180)]
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from explorer.scene import PREDICTION_CENTRE
 from test_explorer_browser import SHOTS, choose, drag, open_explorer, screen_position, shown_colours, wait_for, wait_settled
 from test_explorer_state import build_small_checkpoint, build_tiny_tree
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(120), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

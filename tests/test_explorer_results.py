@@ -28,7 +28,7 @@ from explorer.panels.results import CHARTS, ResultsPanel, results_panel
 
 from test_explorer_state import build_small_checkpoint
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
+from conftest import ASSETS
 DATA, MODEL = ASSETS / "synthpiad", ASSETS / "demo_model.pt"
 
 pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.timeout(300)]

@@ -20,10 +20,10 @@ from explorer.panels.results import results_panel
 
 from test_explorer_browser import SHOTS, open_explorer, wait_for
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
+from conftest import ASSETS
 DATA, MODEL = ASSETS / "synthpiad", ASSETS / "demo_model.pt"
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(300), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

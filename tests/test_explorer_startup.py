@@ -28,7 +28,7 @@ from explorer.loading import LoadingScreen
 
 from test_explorer_browser import wait_for, wait_settled
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 
 
 def run_command(*argv: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
@@ -98,7 +98,6 @@ def test_bad_paths_fail_before_serving(tmp_path):
     assert "open http" not in done.stdout
 
 
-@pytest.mark.slow
 def test_files_found_bad_while_loading_end_the_command_with_their_message(tmp_path):
     broken = tmp_path / "broken.pt"
     broken.write_bytes(b"these are not weights")
@@ -119,7 +118,6 @@ def page_text(page) -> str:
 
 
 @pytest.mark.browser
-@pytest.mark.slow
 @pytest.mark.timeout(120)
 @pytest.mark.usefixtures("app_threads")
 def test_a_tab_open_while_loading_gets_the_heatmap_without_a_reload(page):
@@ -164,7 +162,6 @@ def test_a_tab_open_while_loading_gets_the_heatmap_without_a_reload(page):
 
 
 @pytest.mark.browser
-@pytest.mark.slow
 @pytest.mark.timeout(120)
 @pytest.mark.usefixtures("app_threads")
 def test_a_loading_error_is_shown_in_the_open_tab(page, tmp_path):

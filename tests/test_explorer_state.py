@@ -28,7 +28,7 @@ from explorer.context import ExplorerContext
 from explorer.state import IMAGE_AFFORDANCE, ExplorerState, clamp_box
 from explorer.uploads import MAX_UPLOAD_BYTES, read_cloud_upload, read_image_upload, safe_name
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 SMALL_CONFIG = IAGConfig(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125)
 
 

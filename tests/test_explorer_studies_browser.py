@@ -26,7 +26,7 @@ from test_explorer_browser import SHOTS, choose, drag, open_explorer, screen_pos
 from test_explorer_state import build_small_checkpoint
 from test_explorer_studies import build_study_tree
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(90), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

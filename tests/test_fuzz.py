@@ -69,7 +69,7 @@ from explorer.catalog import DatasetCatalog
 from explorer.uploads import read_cloud_upload, read_image_upload
 
 # PIL and torch warn about what they skip in a damaged file; the tests check what comes out.
-pytestmark = [pytest.mark.filterwarnings("ignore::UserWarning:PIL"), pytest.mark.filterwarnings("ignore::UserWarning:torch")]
+pytestmark = [pytest.mark.filterwarnings("ignore::UserWarning:PIL"), pytest.mark.filterwarnings("ignore::UserWarning:torch"), pytest.mark.slow]
 
 DEEP = int(os.environ.get("IAG_FUZZ_EXAMPLES", "0") or 0)
 # Hard limit on one example; generous so that a loaded CI machine does not trip it.

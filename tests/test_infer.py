@@ -18,7 +18,7 @@ from iag.errors import InputError
 from iag.inference import Grounder
 from iag.data.io import load_image, read_labelme_boxes, read_piad_points
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 pytestmark = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
 
 BAG_IMAGE = SAMPLES / "Img_Test_Bag_lift_1.jpg"

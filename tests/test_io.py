@@ -35,7 +35,7 @@ from iag.data.io import (
     spread_weights,
 )
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
 
 PIAD_LINE = "abc123 Bag 0.1 0.2 0.3 " + " ".join(["0.0"] * 17)

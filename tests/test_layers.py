@@ -16,7 +16,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 # Where modules live that these rules cover (tests aside).
 TREES = ("iag", "explorer", "benchmarks", "scripts")
 

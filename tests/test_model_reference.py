@@ -14,9 +14,8 @@ from PIL import Image
 import iag
 import reference_iag as ref
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+from conftest import SAMPLES, SHARED
 MANIFEST = SHARED / "spec" / "iag_state_dict_manifest.json"
-SAMPLES = SHARED / "piad_samples"
 needs_shared = pytest.mark.skipif(not MANIFEST.is_file(), reason=f"{SHARED} (spec and PIAD samples) is absent")
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -125,19 +124,16 @@ def test_a_cloud_encoding_carries_its_cloud_only_projections_and_forward_uses_th
     assert trained.projected is None and trained.common is None
 
 
-@pytest.mark.slow
 def test_fast_model_matches_reference_on_random_inputs(models):
     # Two samples, the second without a subject box.
     compare(*models, ref.random_inputs(seed=21, batch=2, zero_subject=(1,)))
 
 
-@pytest.mark.slow
 def test_fast_model_matches_reference_with_other_point_counts_and_one_cached_cloud(models):
     # 1000 points; two images (one without a subject) re-grounded on one encoded cloud.
     compare(*models, ref.random_inputs(seed=22, batch=2, n=1000, zero_subject=(0,)), one_cloud=True)
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not (SAMPLES / "Point_Test_Bag_1.txt").is_file(), reason=f"PIAD samples absent under {SAMPLES}")
 def test_fast_model_matches_reference_on_a_real_piad_pair(models):
     compare(*models, piad_sample_inputs("Img_Test_Bag_lift_1", "Point_Test_Bag_1.txt"))
@@ -148,7 +144,6 @@ def test_fast_model_matches_reference_on_a_real_piad_pair(models):
 # ----------------------------------------------------------------------------
 
 
-@pytest.mark.slow
 def test_every_parameter_gets_the_reference_gradient_in_a_training_step(models, tmp_path):
     """One training step's loss (train mode: batch statistics, nothing folded) back-propagated through
     both networks: the gradient of every parameter equals the plain reference's.

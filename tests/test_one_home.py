@@ -25,7 +25,7 @@ from iag.render import colours
 from iag.errors import CheckpointError, DatasetError, InputError
 from iag.data.io import BoxPair
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 SMALL = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)
 
 

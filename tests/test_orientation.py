@@ -291,7 +291,6 @@ def test_up_x_is_a_usage_error(command, capsys, tmp_path):
     assert "Traceback" not in err
 
 
-@pytest.mark.slow
 def test_iag_render_reads_clouds_with_up(mug_files, checkpoint, photo, tmp_path, capsys, monkeypatch):
     from iag.cli import render as render_cli
     from iag.evaluation import studies

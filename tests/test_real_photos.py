@@ -20,14 +20,12 @@ from iag.inference import Grounder
 from iag.data.io import image_to_tensor, load_image, read_cloud_with_labels, read_labelme_boxes
 from iag.evaluation.metrics import per_sample_metrics
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 sys.path.insert(0, str(REPO / "benchmarks"))
 import real_photos  # noqa: E402
 from real_photos import find_clouds, find_photos, majority, measure, score  # noqa: E402
 
-SHARED = REPO.parent / "shared"
-SAMPLES = SHARED / "piad_samples"
-REAL_DEV = SHARED / "real_dev"
+from conftest import REAL_DEV, SAMPLES  # noqa: E402
 SYNTHPIAD = REPO / "assets" / "synthpiad"
 BUNDLED = REPO / "assets" / "demo_model.pt"
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"the shared PIAD samples are absent ({SAMPLES})")

@@ -16,7 +16,7 @@ from iag import render
 from iag.errors import InputError, OutputError
 from iag.data.io import BoxPair
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
 
 GREY, RED, WHITE = (190, 190, 190), (255, 0, 0), (255, 255, 255)
@@ -366,7 +366,6 @@ def written_size(out: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
-@pytest.mark.slow
 def test_cli_pairs_end_to_end(dataset, checkpoint, tmp_path, capsys):
     out = tmp_path / "pairs.png"
     code, stdout, stderr = run_cli(
@@ -399,7 +398,6 @@ def test_cli_pairs_end_to_end(dataset, checkpoint, tmp_path, capsys):
 
 
 @needs_samples
-@pytest.mark.slow
 def test_cli_image_clouds_and_cloud_images(checkpoint, tmp_path, capsys):
     bag, chair = SAMPLES / "Point_Test_Bag_1.txt", SAMPLES / "Point_Test_Chair_1.txt"
     code, stdout, stderr = run_cli(
@@ -464,7 +462,6 @@ def test_cli_usage_errors_exit_2(capsys):
     assert "--data" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_console_script_runs_in_a_subprocess(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "iag.cli.render", "image-clouds", "--checkpoint", str(tmp_path / "none.pt"),

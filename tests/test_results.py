@@ -32,7 +32,7 @@ from iag.evaluation.results import (
 
 from test_explorer_state import build_small_checkpoint, build_tiny_tree
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
+from conftest import ASSETS
 DATA, MODEL = ASSETS / "synthpiad", ASSETS / "demo_model.pt"
 
 pytestmark = pytest.mark.usefixtures("one_thread")

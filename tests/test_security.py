@@ -68,7 +68,7 @@ from explorer.uploads import read_cloud_upload, read_image_upload
 from test_explorer_state import SMALL_CONFIG, build_small_checkpoint
 from test_train import SMALL, SMALL_FLAGS, make_tiny_piad
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")

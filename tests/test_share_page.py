@@ -299,8 +299,8 @@ def test_cli_refuses_a_bad_out_before_any_work(tmp_path, monkeypatch, capsys):
 needs_assets = pytest.mark.skipif(not (ASSETS.is_dir() and DEMO_MODEL.is_file()), reason="the bundled assets are missing")
 
 
-@needs_assets
 @pytest.mark.slow
+@needs_assets
 def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
     from iag.cli.inputs import spread_indices
     from iag.data.piad_dataset import PiadDataset
@@ -330,7 +330,6 @@ def test_cli_one_pair_and_a_4x6_grid_within_their_sizes(tmp_path, capsys):
 
 
 @needs_assets
-@pytest.mark.slow
 def test_cli_a_pair_of_your_own_with_and_without_ground_truth(tmp_path, capsys):
     image = ASSETS / "Seen" / "Img" / "Test" / "Bag" / "grasp" / "Img_Test_Bag_grasp_141.jpg"
     boxes = ASSETS / "Seen" / "Box" / "Test" / "Bag" / "grasp" / "Img_Test_Bag_grasp_141.json"
@@ -456,8 +455,8 @@ def wait_for_colours(page, name: str, condition, timeout: float = 30.0) -> np.nd
         time.sleep(0.5)
 
 
-@pytest.mark.browser
 @pytest.mark.slow
+@pytest.mark.browser
 @pytest.mark.timeout(180)
 def test_page_in_chromium_shows_each_step_where_the_values_say(page, tmp_path):
     folder = tmp_path / "quadrants"
@@ -491,9 +490,9 @@ def test_page_in_chromium_shows_each_step_where_the_values_say(page, tmp_path):
         server.stop()
 
 
+@pytest.mark.slow
 @needs_assets
 @pytest.mark.browser
-@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_cli_page_in_chromium_has_heatmap_colours_and_a_truth_step(page, tmp_path, capsys):
     folder = tmp_path / "one"

@@ -33,7 +33,7 @@ from explorer.app import create_app
 from explorer.studies.controller import study_state
 from iag.render import share_page
 
-pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.usefixtures("app_threads"), pytest.mark.browser, pytest.mark.timeout(240), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

@@ -49,6 +49,8 @@ from explorer.session import ClientSession
 
 from test_explorer_state import build_small_checkpoint, build_tiny_tree
 
+pytestmark = pytest.mark.slow  # the long tier: pytest -m slow
+
 SOAK_SECONDS = float(os.environ.get("IAG_SOAK_SECONDS", "60") or 60)
 CLIENTS = 5
 MAX_LIVE_GROWTH_MB = 150.0  # memory in use (after gc and malloc_trim): the LRU caches filling, nothing else
@@ -227,7 +229,6 @@ def run_clients(app, seconds: float, timings: list) -> dict:
 
 
 @pytest.mark.browser
-@pytest.mark.slow
 @pytest.mark.timeout(int(SOAK_SECONDS) + 300)
 def test_five_clients_grounding_and_uploading(soak_app, capsys, request, monkeypatch):
     pytest.importorskip("playwright.async_api", reason="playwright is not installed")
@@ -323,7 +324,6 @@ def test_five_clients_grounding_and_uploading(soak_app, capsys, request, monkeyp
     assert rss_end - rss_start < MAX_RSS_GROWTH_MB, line
 
 
-@pytest.mark.slow
 def test_memory_is_bounded_by_the_caches(tmp_path):
     """Many uploads through one session: once the LRU caches are full, resident memory stops growing."""
     import iag

@@ -18,7 +18,7 @@ from iag.inference import Grounder
 from iag.data.io import BoxPair, boxes_to_network, image_to_tensor, normalize_cloud, read_piad_points
 from iag.network.model import IAG, IAGConfig
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "piad_samples"
+from conftest import SAMPLES
 needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"PIAD samples not found at {SAMPLES}")
 
 SMALL = dict(image_backbone="mobilenet_v3_small", dim=64, point_width=0.125, group_scale=0.25)  # fast; studies do not depend on size

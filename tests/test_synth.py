@@ -604,7 +604,6 @@ def _lists(root: Path, setting: str) -> dict[str, list[str]]:
     return {name: (root / setting / f"{name}.txt").read_text().splitlines() for name in LIST_NAMES}
 
 
-@pytest.mark.slow
 def test_tiny_tree_matches_its_lists_and_config(tiny):
     config = json.loads((tiny / "synth_config.json").read_text())
     assert config["scale"] == "tiny" and config["seed"] == 0 and config["num_points"] == NUM_POINTS
@@ -625,7 +624,6 @@ def test_tiny_tree_matches_its_lists_and_config(tiny):
     assert seen_test == set(OBJECTS)
 
 
-@pytest.mark.slow
 def test_tiny_point_files_are_piad_clouds_with_the_class_labels(tiny):
     for path in sorted(tiny.glob("*/Point/*/*/*.txt")):
         lines = path.read_text().splitlines()
@@ -645,7 +643,6 @@ def test_tiny_point_files_are_piad_clouds_with_the_class_labels(tiny):
         assert all(labels[:, k].max() == 1.0 for k in afforded)
 
 
-@pytest.mark.slow
 def test_tiny_images_decode_and_boxes_fit_and_touch(tiny):
     boxes = sorted(tiny.glob("*/Box/*/*/*/*.json"))
     assert len(boxes) == 92
@@ -665,7 +662,6 @@ def test_tiny_images_decode_and_boxes_fit_and_touch(tiny):
         assert gap(pair.subject, pair.object) <= 2.0, box_path
 
 
-@pytest.mark.slow
 def test_tiny_test_pairs_match_by_class_but_never_by_instance(tiny):
     for setting in ("Seen", "Unseen"):
         lines = _lists(tiny, setting)
@@ -677,7 +673,6 @@ def test_tiny_test_pairs_match_by_class_but_never_by_instance(tiny):
             assert shown != parsed.shape_id
 
 
-@pytest.mark.slow
 def test_tiny_loads_with_the_project_dataset_reader(tiny):
     data = pytest.importorskip("iag.data.piad_dataset")
     for setting in ("Seen", "Unseen"):

@@ -29,7 +29,7 @@ from iag.errors import CheckpointError, InputError
 from iag.train.losses import iag_loss
 from iag.train import TrainConfig, build_config, build_model, load_image_weights, read_config_file, train, train_step
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 PYTHON = sys.executable
 
 # A light architecture so that a step takes well under a second on a CPU.
@@ -339,7 +339,6 @@ def test_head_image_swap_bad_values():
             TrainConfig(data="d", out="o", head_image_swap=value).validate()
 
 
-@pytest.mark.slow
 def test_resume_continues_exactly(tiny, tmp_path, uninterrupted):
     run_a, result_a, _ = uninterrupted
     run_b = tmp_path / "b"
@@ -499,7 +498,6 @@ def steps_after_resume(run_dir: Path) -> int:
     return text[marker:].count('"kind": "step"') if marker >= 0 else 0
 
 
-@pytest.mark.slow
 def test_sigkill_during_a_checkpoint_write_and_ctrl_c_keep_a_whole_checkpoint(tiny, tmp_path):
     run_dir = tmp_path / "killed"
     argv = [PYTHON, "-m", "iag.cli.train", "--data", str(tiny), "--out", str(run_dir), "--epochs", "50", "--batch-size", "2",
@@ -626,6 +624,7 @@ def test_allocator_environment_adds_the_huge_page_tunable_once():
     assert allocator_environment({"GLIBC_TUNABLES": "glibc.malloc.hugetlb=0"}) is None  # the user's own choice
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux" or platform.libc_ver()[0] != "glibc", reason="glibc's tunables are Linux/glibc only")
 def test_the_command_runs_with_the_tunable_and_the_log_says_so(tiny, tmp_path):
     from iag.cli.allocator import SWITCH, TUNABLE

@@ -11,7 +11,7 @@ import viser
 from explorer import viser_icons, viser_private
 from explorer.upload_guard import UploadGuard
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 
 
 @pytest.fixture()
