@@ -1,7 +1,7 @@
 """A light index of a PIAD-format dataset: which images, boxes and clouds there are.
 
 The explorer must show its page within seconds even for the full PIAD, so it
-does not build :class:`iag.data.PiadDataset` (which reads and checks every
+does not build :class:`iag.data.piad_dataset.PiadDataset` (which reads and checks every
 file up front). It reads the split lists (or, without lists, the PIAD file
 names) once, resolves their lines to files, and leaves every image, box file
 and cloud to be read when a user picks it.

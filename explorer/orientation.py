@@ -2,7 +2,7 @@
 
 A cloud comes in as its file has it (PIAD's y up). :class:`CloudOrientation`
 keeps that cloud (the *source*) and an :class:`Orientation`: the source's up
-axis (``"y"`` or ``"z"``, turned y-up as :func:`iag.orientation.to_y_up` does,
+axis (``"y"`` or ``"z"``, turned y-up as :func:`iag.data.orientation.to_y_up` does,
 so the explorer grounds a z-up file as ``iag-infer --up z`` does) followed by
 a free turn about the origin, the accumulated mouse drags. Each change makes
 the oriented cloud and hands it to :meth:`ExplorerState.set_cloud`, which
@@ -210,7 +210,7 @@ class CloudOrientation:
         """``source`` under ``orientation``: the source itself when upright, else a new cloud with its own key."""
         if orientation.is_default:
             return source
-        points = to_y_up(source.points, orientation.up)  # exact, as iag.io.read_cloud(up=...) does
+        points = to_y_up(source.points, orientation.up)  # exact, as iag.data.io.read_cloud(up=...) does
         if orientation.turned:
             points = rotate_points(points, orientation.turn_matrix, name=f"{source.name} turned")
         turn_key = tuple(round(v, _KEY_DIGITS) + 0.0 for row in orientation.turn for v in row)  # + 0.0: no -0.0

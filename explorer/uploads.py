@@ -1,4 +1,4 @@
-"""Files a browser uploads: checked against size caps, then read by :mod:`iag.io`.
+"""Files a browser uploads: checked against size caps, then read by :mod:`iag.data.io`.
 
 Upload names come from the browser; they only ever label things, they are
 never opened as paths.
@@ -83,8 +83,8 @@ def read_image_upload(content: bytes, filename: str) -> ImageData:
 def read_boxes_upload(content: bytes, filename: str, image_size: tuple[int, int]) -> BoxPair:
     """Check and read an uploaded LabelMe JSON (at most 20 MB) of the boxes of a photo of ``image_size``.
 
-    The same reader and checks as a dataset's box files (:func:`iag.io.read_labelme_boxes`,
-    :func:`iag.io.check_boxes`): boxes drawn on a resized copy are scaled, boxes that do not fit are refused.
+    The same reader and checks as a dataset's box files (:func:`iag.data.io.read_labelme_boxes`,
+    :func:`iag.data.io.check_boxes`): boxes drawn on a resized copy are scaled, boxes that do not fit are refused.
 
     Raises:
         InputError / FileFormatError: naming the file and what is wrong.

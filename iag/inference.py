@@ -3,14 +3,14 @@
 The narrow interface the command line, the explorer and the studies use::
 
     grounder = Grounder(iag.load_model(path), device="cpu")
-    cloud = grounder.prepare_cloud(iag.io.read_cloud("chair.ply"))   # encoded once
-    image = grounder.prepare_image(iag.io.load_image("sit.jpg"), "30,80,400,600")
+    cloud = grounder.prepare_cloud(iag.data.io.read_cloud("chair.ply"))   # encoded once
+    image = grounder.prepare_image(iag.data.io.load_image("sit.jpg"), "30,80,400,600")
     result = grounder.ground(image, cloud)
     result.heatmap        # [N] for every point of the file, in file order
     result.top            # (("sit", 0.71), ("lay", 0.12), ("support", 0.05))
     result.top_for("Chair")   # (("sit", 0.85), ("move", 0.15)): among what a chair affords
 
-Preprocessing follows the published test pipeline (see :mod:`iag.io`): the
+Preprocessing follows the published test pipeline (see :mod:`iag.data.io`): the
 image is resized to 224x224 and ImageNet-normalised; boxes are checked
 against the image and scaled to 224-pixel coordinates; the cloud is
 resampled to 2048 points when it has another size (farthest point sampling
@@ -91,7 +91,7 @@ class PreparedImage(NamedTuple):
 
 
 def image_tensor(image: Image.Image) -> Tensor:
-    """The network's input ``[3, 224, 224]`` of an RGB image (see :func:`iag.io.image_to_tensor`).
+    """The network's input ``[3, 224, 224]`` of an RGB image (see :func:`iag.data.io.image_to_tensor`).
 
     Made once per image, it can be paired with any boxes by
     :meth:`Grounder.prepare_tensor`.
@@ -101,7 +101,7 @@ def image_tensor(image: Image.Image) -> Tensor:
 
 def photo_crop_pixels(image: PreparedImage) -> np.ndarray:
     """``[224, 224, 3]`` uint8: what the photo's class reading (``IAGConfig.photo_object``) sees of ``image``, the
-    square about its object box in the photo's own proportions (:func:`iag.model.photo_crop`), as pixels."""
+    square about its object box in the photo's own proportions (:func:`iag.network.model.photo_crop`), as pixels."""
     if not isinstance(image, PreparedImage):
         raise InputError(f"image: expected a PreparedImage from Grounder.prepare_image, got {type(image).__name__}")
     with torch.inference_mode():
@@ -115,7 +115,7 @@ def object_regions(object_box: Sequence[float], image_size: tuple[int, int]) -> 
     Row ``r * 4 + c`` is the bin in row ``r`` (top to bottom) and column ``c``
     (left to right): column ``r * 4 + c`` of the similarity phi. The ROI
     includes the network's half-cell widening on the right
-    (:data:`iag.modules.OBJECT_ROI_PAD_CELLS` of a feature cell), clipped to the image.
+    (:data:`iag.network.image_encoder.OBJECT_ROI_PAD_CELLS` of a feature cell), clipped to the image.
     """
     width, height = image_size
     x1, y1, x2, y2 = (float(v) for v in object_box)
@@ -210,7 +210,7 @@ class Grounder:
     """Ground images on point clouds with one IAG model.
 
     Args:
-        model: an :class:`~iag.model.IAG`, e.g. from :func:`iag.load_model`.
+        model: an :class:`~iag.network.model.IAG`, e.g. from :func:`iag.load_model`.
             It is moved to ``device`` and put in eval mode.
         device: where the network runs; the caller chooses, ``"cpu"`` always works.
         top_k: how many affordances :attr:`Grounding.top` lists.
@@ -254,8 +254,8 @@ class Grounder:
         """Check ``boxes`` against ``image`` and build the network inputs.
 
         Args:
-            image: an RGB PIL image (see :func:`iag.io.load_image`).
-            boxes: a :class:`~iag.io.BoxPair` in the image's pixels, or a box
+            image: an RGB PIL image (see :func:`iag.data.io.load_image`).
+            boxes: a :class:`~iag.data.io.BoxPair` in the image's pixels, or a box
                 string ``x1,y1,x2,y2[;x1,y1,x2,y2]`` (object, then subject).
             name: how error messages name the boxes.
         """

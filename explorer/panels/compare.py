@@ -6,7 +6,7 @@ Photo's affordance: until then nothing is compared, never the model's own
 guess), or any of the 17. Beside the
 prediction the scene shows the ground truth or the error ``|pred - gt|`` in
 the same colour map; the metrics are this pair's AUC and aIOU (percent), SIM
-and MAE, computed as the PIAD protocol does (:func:`iag.metrics.per_sample_metrics`).
+and MAE, computed as the PIAD protocol does (:func:`iag.evaluation.metrics.per_sample_metrics`).
 Only clouds with labels (PIAD point files) have a ground truth.
 """
 

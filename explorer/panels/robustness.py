@@ -1,6 +1,6 @@
 """Robustness (the paper's supplement C.8): the current pair with its cloud corrupted.
 
-The corruptions of ``iag-eval --corrupt`` (:mod:`iag.corrupt`): PointCloud-C's
+The corruptions of ``iag-eval --corrupt`` (:mod:`iag.data.corrupt`): PointCloud-C's
 seven (scale, jitter, rotate, dropout_global, dropout_local, add_global,
 add_local) at their severities 0-4, as PIAD-C uses them, and four of our own
 with a free level: ``rotate_so3`` (largest angle as a fraction of pi),

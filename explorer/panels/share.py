@@ -1,6 +1,6 @@
 """Export tab, "Interactive page": what the scene shows, as a folder of static files that opens with no Python.
 
-The download is a zip of one folder (see :mod:`iag.share_page`): viser's web
+The download is a zip of one folder (see :mod:`iag.render.share_page`): viser's web
 client, the recorded scene, an ``index.html`` that opens it, the colour bar
 and ``page.json``. Any static file server shows it (``python -m http.server``
 in the folder, GitHub Pages). The scene is the one on show:
@@ -111,7 +111,7 @@ def browser_camera(session: ClientSession) -> PageCamera | None:
 
 
 def page_of_view(session: ClientSession, camera: PageCamera | None = None) -> SharePage:
-    """The :class:`~iag.share_page.SharePage` of what this tab shows (the study on show, else the main view).
+    """The :class:`~iag.render.share_page.SharePage` of what this tab shows (the study on show, else the main view).
 
     Raises:
         InputError: nothing is grounded yet.

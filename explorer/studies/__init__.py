@@ -13,7 +13,7 @@ A panel puts a request (:class:`ManyClouds`, :class:`ManyImages`,
 :class:`Corruptions`, :class:`AllModels`) with :meth:`StudyState.ask`; the
 tab's worker computes it after the grounding and outside the atomic block
 (:meth:`explorer.session.ClientSession.on_compute`) through
-:mod:`iag.studies`, on the context's cached cloud encodings (each cloud is
+:mod:`iag.evaluation.studies`, on the context's cached cloud encodings (each cloud is
 encoded once per model), then the scene shows it as a grid of offset copies
 in place of the main view, each labelled (:class:`StudyScene`). While a study
 is shown it follows the inputs: a new image, box, cloud or model re-runs it.

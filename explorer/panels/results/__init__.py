@@ -3,7 +3,7 @@
 For the open dataset's setting, its test split, a model and a corruption:
 
 - "Evaluate" runs the PIAD protocol of ``iag-eval`` (the same code, pairs
-  and metrics, :mod:`iag.results`) in a background thread, with a progress
+  and metrics, :mod:`iag.evaluation.results`) in a background thread, with a progress
   bar (pairs done / total, time left) and "Cancel"; the tab's other panels
   keep grounding meanwhile. Results are kept in memory and on disk, keyed by
   the checkpoint's content hash, the data folder, setting, split and
@@ -31,8 +31,8 @@ background thread), :mod:`.loading`, :mod:`.ranking` (the overall line and the
 ranked tables), :mod:`.charts`, :mod:`.opening` (a pair in the main view, and
 back: to the results or to the user's own input), :mod:`.downloads`, with
 :mod:`.sources` (checkpoint files, cache, readable folders) and :mod:`.shown`
-(what is on show). The work behind them lives in :mod:`iag.results` and
-:mod:`iag.result_charts`; tests drive the panel's methods without a browser.
+(what is on show). The work behind them lives in :mod:`iag.evaluation.results` and
+:mod:`iag.evaluation.result_charts`; tests drive the panel's methods without a browser.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ class ResultsSources:
 
     @classmethod
     def open(cls, names, paths, cache_dir: str | Path | None = None, *, data: str | Path | None = None) -> ResultsSources:
-        """``cache_dir`` None: the user's cache folder (:func:`iag.results.default_cache_dir`); ``data`` the data folder."""
+        """``cache_dir`` None: the user's cache folder (:func:`iag.evaluation.results.default_cache_dir`); ``data`` the data folder."""
         folder = default_cache_dir() if cache_dir is None else Path(cache_dir)
         roots = tuple(Path(p).expanduser().resolve() for p in (data, folder, Path.cwd()) if p is not None)
         return cls({name: CheckpointFile(path) for name, path in zip(names, paths)}, ResultsCache(folder), roots)
