@@ -14,17 +14,17 @@ file can be uploaded too (read and checked as a dataset's box files are).
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import viser
 
+from iag.data.io import BoxPair
 from iag.errors import IagError
 
 from explorer.drawing import box_drawing
 from explorer.figures import object_regions, region_of_pixel
 from explorer.glossary import hint
 from explorer.panels import user_event
+from explorer.panels.uploads import read_or_notify
 from explorer.scene import IMAGE_CENTRE
 from explorer.session import ClientSession
 from explorer.state import BOX_NAMES, DRAW_MODES, ExplorerState, whole_image_box
@@ -35,7 +35,6 @@ __all__ = ["build_boxes_panel", "BOXES_EXPLAINED", "boxes_note", "drawing_label"
 BOXES_EXPLAINED = "**Subject** (yellow): the person or hand acting. **Object** (red): the thing acted on."
 IMAGE_LABEL = "interaction image"  # the image plane's label when nothing is being drawn
 
-log = logging.getLogger(__name__)
 
 _CORNERS = ("x1", "y1", "x2", "y2")
 
@@ -150,15 +149,13 @@ def build_boxes_panel(gui: viser.GuiApi, session: ClientSession) -> None:
         if state.image is None:
             session.notify("Boxes not loaded", "choose or upload the photo first", error=True)
             return
-        try:
+        def read_and_use() -> BoxPair:
             boxes = read_boxes_upload(file.content, file.name, state.image.size)
             state.use_boxes(boxes)
-        except IagError as exc:
-            session.notify("Boxes not loaded", str(exc), error=True)
-            return
-        except Exception as exc:  # a reader failure we did not foresee must not end the session
-            log.exception("reading uploaded boxes failed")
-            session.notify("Boxes not loaded", f"{safe_name(file.name)}: could not be read ({type(exc).__name__})", error=True)
+            return boxes
+
+        boxes = read_or_notify(session, file, "Boxes not loaded", read_and_use)
+        if boxes is None:
             return
         session.changed("boxes")
         subject = "with a subject box" if boxes.subject is not None else "no subject box"

@@ -8,6 +8,8 @@ else. The uploaded file's name only labels it; it is never used as a path.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
+from typing import TypeVar
 
 import viser
 
@@ -15,7 +17,7 @@ from iag.errors import IagError
 from iag.data.io import CLOUD_SUFFIXES
 
 from explorer.session import ClientSession
-from explorer.inputs import ImageData
+from explorer.inputs import CloudData, ImageData
 from explorer.uploads import (
     MAX_UPLOAD_BYTES,
     MAX_UPLOAD_POINTS,
@@ -25,21 +27,32 @@ from explorer.uploads import (
     safe_name,
 )
 
-__all__ = ["build_uploads_panel", "image_from_upload", "image_loaded_text"]
+__all__ = ["build_uploads_panel", "read_or_notify", "image_from_upload", "image_loaded_text"]
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+def read_or_notify(session: ClientSession, upload, failure_title: str, read: Callable[[], T]) -> T | None:
+    """``read()`` what ``upload`` holds; on failure notify the client with ``failure_title`` and return None.
+
+    A project error says what is wrong with the file; any other failure of a reader is logged and named by
+    its type, so that a file no check foresaw never ends the session.
+    """
+    try:
+        return read()
+    except IagError as exc:
+        session.notify(failure_title, str(exc), error=True)
+    except Exception as exc:
+        log.exception("reading the uploaded file %s failed", safe_name(upload.name))
+        session.notify(failure_title, f"{safe_name(upload.name)}: could not be read ({type(exc).__name__})", error=True)
+    return None
 
 
 def image_from_upload(session: ClientSession, upload, failure_title: str) -> ImageData | None:
     """Decode an uploaded image; on failure notify the client with ``failure_title`` and return None."""
-    try:
-        return read_image_upload(upload.content, upload.name)
-    except IagError as exc:
-        session.notify(failure_title, str(exc), error=True)
-    except Exception as exc:  # a decoder failure we did not foresee must not end the session
-        log.exception("reading an uploaded image failed")
-        session.notify(failure_title, f"{safe_name(upload.name)}: could not be read ({type(exc).__name__})", error=True)
-    return None
+    return read_or_notify(session, upload, failure_title, lambda: read_image_upload(upload.content, upload.name))
 
 
 def image_loaded_text(image: ImageData) -> str:
@@ -74,16 +87,14 @@ def build_uploads_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     @cloud_button.on_upload
     def _(event) -> None:
         upload = cloud_button.value
-        name = safe_name(upload.name)
-        try:
-            cloud = read_cloud_upload(upload.content, upload.name, context.upload_key(name))
-            state.set_cloud(cloud)
-        except IagError as exc:
-            session.notify("Point cloud not loaded", str(exc), error=True)
-            return
-        except Exception as exc:
-            log.exception("reading an uploaded cloud failed")
-            session.notify("Point cloud not loaded", f"{name}: could not be read ({type(exc).__name__})", error=True)
+
+        def read_and_use() -> CloudData:
+            cloud = read_cloud_upload(upload.content, upload.name, context.upload_key(safe_name(upload.name)))
+            state.set_cloud(cloud)  # encodes it: a cloud the network cannot take fails here
+            return cloud
+
+        cloud = read_or_notify(session, upload, "Point cloud not loaded", read_and_use)
+        if cloud is None:
             return
         session.changed("cloud")
         labels = "with ground truth" if cloud.labels is not None else "no ground truth"
