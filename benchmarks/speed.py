@@ -8,11 +8,20 @@ is also split into forward (with the losses), backward and the Adam step, each
 beside resnet18's. Peak memory is the peak resident set of a fresh process
 doing only that measurement; for the training step ``iag_peak_rss_mb`` is
 taken after two IAG steps and before resnet18's first (``peak_rss_mb`` has
-both). The training step runs with iag-train's
-malloc setting (glibc's transparent huge pages, ``iag.cli.allocator``) unless
-``--plain-malloc``; resnet18's step is timed in the same process.
+both).
 
-    python benchmarks/speed.py [--repeats 5] [--config published|demo] [--threads T] [--plain-malloc]
+The training step runs with iag-train's malloc setting (glibc's transparent
+huge pages, ``iag.cli.allocator``) unless ``--plain-malloc``; resnet18's step
+runs in the same process, so under the same setting, its steps interleaved
+with IAG's (``--train-steps`` of each, at least 4, after two warm-up steps
+each). Its ``ratio`` is IAG's best step over resnet18's best (a step is only
+ever slowed by the machine, never sped up, so the best is the steadiest
+figure); ``ratio_of_medians`` and every step's time are beside it. The split
+into forward / backward / Adam is that of the best step. ``--profile`` also
+runs one more IAG step under ``torch.profiler`` and lists its heaviest
+operators by their own CPU time (the full table on stderr).
+
+    python benchmarks/speed.py [--repeats 5] [--train-steps 5] [--profile] [--config published|demo] [--threads T] [--plain-malloc]
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -42,6 +52,7 @@ CONFIGS = {
     "published": IAGConfig(),
     "demo": IAGConfig(image_backbone="efficientnet_lite0", dim=128, point_width=0.25, group_scale=0.25),
 }
+PROFILE_ROWS = 15
 
 
 def _inputs(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
@@ -54,7 +65,27 @@ def _inputs(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
     return img, pts, sub, obj
 
 
-def measure(task: str, config: str, repeats: int) -> dict[str, float]:
+def profile_step(step: Callable[[], object], rows: int = PROFILE_ROWS) -> list[dict[str, object]]:
+    """The heaviest operators of one more call of ``step``, by their own CPU time (children excluded).
+
+    The full table goes to stderr; the top ``rows`` come back for the JSON.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step()
+    averages = prof.key_averages()
+    print(averages.table(sort_by="self_cpu_time_total", row_limit=rows), file=sys.stderr)
+    total = sum(event.self_cpu_time_total for event in averages) or 1.0
+    heaviest = sorted(averages, key=lambda event: event.self_cpu_time_total, reverse=True)[:rows]
+    return [
+        {"op": event.key, "self_cpu_s": round(event.self_cpu_time_total / 1e6, 3),
+         "share": round(event.self_cpu_time_total / total, 3), "calls": event.count}
+        for event in heaviest
+    ]
+
+
+def measure(task: str, config: str, repeats: int, train_steps: int = 5, profile: bool = False) -> dict[str, object]:
     """Time one task for IAG and for resnet18, in this process."""
     model = IAG(CONFIGS[config]).eval()
     ref = torchvision.models.resnet18(weights=None).eval()
@@ -98,19 +129,26 @@ def measure(task: str, config: str, repeats: int) -> dict[str, float]:
         iag_step(), iag_step()  # warm-up; the second step runs as every later one (buffers handed on)
         # The IAG step's own peak, before resnet18 adds its own to this process's.
         iag_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        ref_step()
-        runs = max(2, repeats // 2)
-        # Interleaved, so that a change in the machine's load hits both alike.
-        pairs = [(iag_step(), ref_step()) for _ in range(runs)]
-        pairs.sort(key=lambda pair: sum(pair[0]))
-        mine, theirs = pairs[len(pairs) // 2]
+        ref_step(), ref_step()
+        # Interleaved, so that a change in the machine's load hits both alike; the best of several of each,
+        # since a step is only ever slowed (by the load, page faults, another process), never sped up.
+        pairs = [(iag_step(), ref_step()) for _ in range(max(4, train_steps))]
+        mine_all = sorted((pair[0] for pair in pairs), key=sum)
+        theirs_all = sorted((pair[1] for pair in pairs), key=sum)
+        mine, theirs = mine_all[0], theirs_all[0]
         t_model, t_ref = sum(mine), sum(theirs)
+        iag_median, ref_median = statistics.median(map(sum, mine_all)), statistics.median(map(sum, theirs_all))
         phases_report = {
+            "steps": len(pairs),
+            "iag_median_s": iag_median, "resnet18_median_s": ref_median, "ratio_of_medians": iag_median / ref_median,
+            "iag_all_s": [round(sum(m), 3) for m in mine_all], "resnet18_all_s": [round(sum(t), 3) for t in theirs_all],
             "iag_forward_s": mine[0], "iag_backward_s": mine[1], "iag_adam_s": mine[2],
             "resnet18_forward_s": theirs[0], "resnet18_backward_s": theirs[1], "resnet18_adam_s": theirs[2],
             "forward_ratio": mine[0] / theirs[0], "backward_ratio": mine[1] / theirs[1],
             "iag_peak_rss_mb": iag_peak_mb,
         }
+        if profile:
+            phases_report["profile_top"] = profile_step(iag_step)
     else:
         raise SystemExit(f"unknown task {task}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -125,12 +163,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tasks", default="forward1,forward16,reground1,train16")
     parser.add_argument("--plain-malloc", action="store_true",
                         help="time the training step without iag-train's glibc malloc setting (iag.cli.allocator)")
+    parser.add_argument("--train-steps", type=int, default=5, help="interleaved training steps of each (at least 4)")
+    parser.add_argument("--profile", action="store_true",
+                        help="also profile one more IAG training step: its heaviest operators (table on stderr)")
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.one:
-        print(json.dumps(measure(args.one, args.config, args.repeats)))
+        print(json.dumps(measure(args.one, args.config, args.repeats, args.train_steps, args.profile)))
         return
     result: dict[str, object] = {
         "config": args.config,
@@ -139,14 +180,17 @@ def main(argv: list[str] | None = None) -> None:
         "iag_version": iag.__version__,
     }
     for task in args.tasks.split(","):
-        cmd = [sys.executable, __file__, "--one", task, "--config", args.config, "--repeats", str(args.repeats)]
+        cmd = [sys.executable, __file__, "--one", task, "--config", args.config, "--repeats", str(args.repeats),
+               "--train-steps", str(args.train_steps), *(["--profile"] if args.profile else [])]
         if args.threads:
             cmd += ["--threads", str(args.threads)]
         env = dict(os.environ)
         if task == "train16" and not args.plain_malloc:
             # As iag-train runs (iag.cli.allocator); resnet18 is measured in the same process, alike.
             env = allocator_environment(os.environ) or env
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+        done = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, stderr=None if args.profile else subprocess.PIPE,
+                              text=True, env=env)
+        out = done.stdout
         result[task] = json.loads(out.strip().splitlines()[-1])
         if task == "train16":
             result[task]["malloc"] = env.get("GLIBC_TUNABLES", "")
