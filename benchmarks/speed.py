@@ -17,7 +17,9 @@ with IAG's (``--train-steps`` of each, at least 4, after two warm-up steps
 each). Its ``ratio`` is IAG's best step over resnet18's best (a step is only
 ever slowed by the machine, never sped up, so the best is the steadiest
 figure); ``ratio_of_medians`` and every step's time are beside it. The split
-into forward / backward / Adam is that of the best step. ``--profile`` also
+into forward / backward / Adam is that of the best step; ``cpu_ratio`` is
+the same ratio in the process's CPU seconds per step, which other processes
+on a busy machine stretch less than wall time. ``--profile`` also
 runs one more IAG step under ``torch.profiler`` and lists its heaviest
 operators by their own CPU time (the full table on stderr).
 
@@ -112,20 +114,25 @@ def measure(task: str, config: str, repeats: int, train_steps: int = 5, profile:
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
         opt_ref = torch.optim.Adam(ref.parameters(), lr=1e-4)
 
-        def phases(forward_loss, optimizer) -> Callable[[], tuple[float, float, float]]:
+        def phases(forward_loss, optimizer, cpu_log: list[float]) -> Callable[[], tuple[float, float, float]]:
             def step() -> tuple[float, float, float]:
                 optimizer.zero_grad(set_to_none=True)
+                cpu0 = time.process_time()
                 t0 = time.perf_counter()
                 loss = forward_loss()
                 t1 = time.perf_counter()
                 loss.backward()
                 t2 = time.perf_counter()
                 optimizer.step()
-                return t1 - t0, t2 - t1, time.perf_counter() - t2
+                t3 = time.perf_counter()
+                cpu_log.append(time.process_time() - cpu0)
+                return t1 - t0, t2 - t1, t3 - t2
             return step
 
-        iag_step = phases(lambda: iag_loss(model(img, pts, sub, obj), target, label).total, opt)
-        ref_step = phases(lambda: torch.nn.functional.cross_entropy(ref(img), label), opt_ref)
+        iag_cpu: list[float] = []
+        ref_cpu: list[float] = []
+        iag_step = phases(lambda: iag_loss(model(img, pts, sub, obj), target, label).total, opt, iag_cpu)
+        ref_step = phases(lambda: torch.nn.functional.cross_entropy(ref(img), label), opt_ref, ref_cpu)
         iag_step(), iag_step()  # warm-up; the second step runs as every later one (buffers handed on)
         # The IAG step's own peak, before resnet18 adds its own to this process's.
         iag_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -138,8 +145,12 @@ def measure(task: str, config: str, repeats: int, train_steps: int = 5, profile:
         mine, theirs = mine_all[0], theirs_all[0]
         t_model, t_ref = sum(mine), sum(theirs)
         iag_median, ref_median = statistics.median(map(sum, mine_all)), statistics.median(map(sum, theirs_all))
+        # CPU seconds of the process per step (both threads, spin-waits included): less stretched by other
+        # processes than wall time, a second view of the same ratio on a busy machine.
+        iag_cpu_best, ref_cpu_best = min(iag_cpu[-len(pairs):]), min(ref_cpu[-len(pairs):])
         phases_report = {
             "steps": len(pairs),
+            "iag_best_cpu_s": iag_cpu_best, "resnet18_best_cpu_s": ref_cpu_best, "cpu_ratio": iag_cpu_best / ref_cpu_best,
             "iag_median_s": iag_median, "resnet18_median_s": ref_median, "ratio_of_medians": iag_median / ref_median,
             "iag_all_s": [round(sum(m), 3) for m in mine_all], "resnet18_all_s": [round(sum(t), 3) for t in theirs_all],
             "iag_forward_s": mine[0], "iag_backward_s": mine[1], "iag_adam_s": mine[2],
@@ -152,6 +163,7 @@ def measure(task: str, config: str, repeats: int, train_steps: int = 5, profile:
     else:
         raise SystemExit(f"unknown task {task}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    phases_report["load_average_after"] = [round(load, 2) for load in os.getloadavg()]
     return {"iag_s": t_model, "resnet18_s": t_ref, "ratio": t_model / t_ref, "peak_rss_mb": peak_mb, **phases_report}
 
 
