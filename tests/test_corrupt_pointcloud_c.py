@@ -337,6 +337,7 @@ def run_cli(*args):
     return main([str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_cli_suite_end_to_end(tiny, tmp_path, capsys):
     out = tmp_path / "piad_c.json"
     code = run_cli("--data", tiny, "--setting", "Seen", "--checkpoint", MODEL, "--corrupt-suite", "pointcloud-c",
