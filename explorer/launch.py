@@ -29,7 +29,15 @@ from iag.constants import SETTINGS
 from iag.errors import CheckpointError, DatasetError, IagError, InputError
 
 from explorer.loading import LoadingScreen
-from explorer.server import DEFAULT_CHECKPOINT, DEFAULT_DATA, default_threads, is_loopback, open_server, server_url
+from explorer.server import (
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DATA,
+    default_threads,
+    is_loopback,
+    limit_malloc_arenas,
+    open_server,
+    server_url,
+)
 
 if TYPE_CHECKING:
     from explorer.app import ExplorerApp
@@ -203,6 +211,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 <= args.port <= 65535:
         print(f"iag-explore: error: --port {args.port}: expected 0..65535", file=sys.stderr)
         return 2
+    limit_malloc_arenas()  # before viser and torch start their threads
     try:
         serve(args.data, args.setting, args.checkpoint, args.host, args.port, args.device, args.threads, args.cache_dir)
     except IagError as exc:
