@@ -290,6 +290,7 @@ def test_dataset_drops_labels_with_points_and_adds_zeros(tiny):
             np.testing.assert_array_equal(view.item_clouds(i)["points"].numpy(), item["points"].numpy())
 
 
+@pytest.mark.slow
 def test_suite_entries_equal_single_runs_and_means_are_means(tiny, model):
     from iag.evaluation.corruption_suite import SuiteResult, drop_against_clean, evaluate_suite
     from iag.data.piad_dataset import PiadDataset

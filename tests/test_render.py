@@ -462,6 +462,7 @@ def test_cli_usage_errors_exit_2(capsys):
     assert "--data" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_console_script_runs_in_a_subprocess(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "iag.cli.render", "image-clouds", "--checkpoint", str(tmp_path / "none.pt"),
