@@ -28,11 +28,11 @@ import asyncio
 import contextlib
 import ctypes
 import gc
-import io
 import json
 import logging
 import os
 import statistics
+import sys
 import threading
 import time
 from pathlib import Path
@@ -40,7 +40,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from PIL import Image
 
 from explorer.app import create_app
 from explorer.server import default_threads
@@ -48,6 +47,12 @@ from explorer.colors import heat_colors
 from explorer.session import ClientSession
 
 from test_explorer_state import build_small_checkpoint, build_tiny_tree
+
+from conftest import REPO
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+# The uploads and the percentile of the memory benchmark, which drives the explorer with the same actions.
+from explorer_memory import cloud_upload, percentile, png_upload  # noqa: E402
 
 pytestmark = pytest.mark.slow  # the long tier: pytest -m slow
 
@@ -83,24 +88,6 @@ class ServerLog(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         self.records.append(f"{record.name}: {record.getMessage()}")
-
-
-def png_upload(k: int) -> bytes:
-    rng = np.random.default_rng(k)
-    buffer = io.BytesIO()
-    Image.fromarray(rng.integers(0, 256, size=(120, 160, 3), dtype=np.uint8)).save(buffer, format="PNG")
-    return buffer.getvalue()
-
-
-def cloud_upload(k: int) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, np.random.default_rng(1000 + k).normal(size=(1500, 3)).astype(np.float32))
-    return buffer.getvalue()
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(round(q * (len(ordered) - 1))))]
 
 
 @pytest.fixture
