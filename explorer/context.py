@@ -15,7 +15,7 @@ import numpy as np
 from PIL import Image
 
 from iag.errors import InputError
-from iag.inference import Grounder, Grounding, PreparedCloud, PreparedImage, image_tensor
+from iag.inference import Grounder, Grounding, Keypoints, PreparedCloud, PreparedImage, image_tensor
 from iag.data.io import BoxPair, check_boxes, load_image, read_labelme_boxes, read_piad_points
 
 from explorer.catalog import CloudItem, DatasetCatalog, ImageItem
@@ -110,6 +110,29 @@ class ExplorerContext:
         except KeyError:
             raise InputError(f"model {model!r}: expected one of {', '.join(self.grounders)}") from None
 
+    def body_grounder(self) -> Grounder | None:
+        """The first grounder whose model reads the body in the photo (IAGConfig.body_cue), or None."""
+        return next((g for g in self.grounders.values() if g.model.body_head is not None), None)
+
+    @property
+    def body_problem(self) -> str | None:
+        """Why photos are read without the body, when a model has a body cue and its keypoint models cannot run."""
+        grounder = self.body_grounder()
+        return None if grounder is None else grounder.body_problem
+
+    def keypoints(self, image: ImageData) -> Keypoints | None:
+        """``image``'s pose and hand keypoints, read once per image, when a model has a body cue (else None)."""
+        grounder = self.body_grounder()
+        if grounder is None:
+            return None
+        if not image.body:
+            image.body.append(grounder.read_keypoints(image.image))
+        return image.body[0]
+
+    def prepare_image(self, image: ImageData, boxes: BoxPair, *, name: str = "boxes") -> PreparedImage:
+        """The network inputs of ``image`` with ``boxes``, its keypoints included where a model reads them."""
+        return Grounder.prepare_tensor(image.tensor, image.size, boxes, name=name, keypoints=self.keypoints(image))
+
     def prepared_cloud(self, cloud: CloudData, model: str) -> PreparedCloud:
         """``cloud`` resampled, normalised and encoded by ``model`` (cached per cloud and model)."""
         grounder = self.grounder(model)
@@ -150,7 +173,7 @@ class ExplorerContext:
             boxes = BoxPair(object=(8.0, 8.0, 56.0, 56.0))
             image = ImageData("warm-up", picture, image_tensor(picture), "warm-up", boxes=boxes)
         boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(image.size[0]), float(image.size[1])))
-        prepared_image = Grounder.prepare_tensor(image.tensor, image.size, boxes)
+        prepared_image = self.prepare_image(image, boxes)
         for name in self.grounders:
             if cloud is None:
                 with self._model_lock:

@@ -326,7 +326,7 @@ class ExplorerState:
             raise InputError("no image: choose a dataset image or upload one")
         if obj is None:
             raise InputError("no object box: draw one on the image")
-        return Grounder.prepare_tensor(image.tensor, image.size, BoxPair(object=obj, subject=subject))
+        return self.context.prepare_image(image, BoxPair(object=obj, subject=subject))
 
     def ground(self) -> GroundingResult | None:
         """Ground the current image and boxes on the current cloud; None (and :attr:`problem`) when not possible.

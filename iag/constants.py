@@ -54,6 +54,7 @@ SETTINGS: tuple[str, ...] = ("Seen", "Unseen")
 
 NUM_POINTS = 2048  # points per cloud the published network was trained on
 IMAGE_SIZE = 224  # side of the square network input image
+BODY_FEATURES = 65  # length of the body feature (iag.data.keypoints.body_feature) the body head reads
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 

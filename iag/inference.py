@@ -37,7 +37,7 @@ from PIL import Image
 from torch import Tensor
 
 from iag.affordances import rank_in_object
-from iag.constants import AFFORDANCES, IMAGE_SIZE, NUM_POINTS, OBJECTS
+from iag.constants import AFFORDANCES, BODY_FEATURES, IMAGE_SIZE, NUM_POINTS, OBJECTS
 from iag.errors import InputError
 from iag.data.io import (
     BoxPair,
@@ -53,11 +53,12 @@ from iag.data.io import (
     spread_weights,
     tensor_to_pixels,
 )
+from iag.data.keypoints import NO_KEYPOINTS, BodyModelError, Keypoints, body_feature, keypoint_reader
 from iag.network.model import IAG, ImageEncoding, PointEncoding, photo_crop
 from iag.network.image_encoder import OBJECT_ROI_PAD_CELLS
 
-__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "image_tensor", "object_regions", "photo_crop_pixels",
-           "FEATURE_GRID", "UNSURE_OBJECT", "GREY"]
+__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "Keypoints", "image_tensor", "object_regions",
+           "photo_crop_pixels", "FEATURE_GRID", "UNSURE_OBJECT", "GREY"]
 
 FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
 # Below this probability for its first class, an object gate is unsure what the object is (Grounding.object_unsure).
@@ -78,6 +79,8 @@ class PreparedImage(NamedTuple):
     obj_box: Tensor  # [4]
     boxes: BoxPair  # the checked boxes in the image's own pixels
     image_size: tuple[int, int]  # (width, height) of the original image
+    # The pose and hand keypoints read from the image (a model with IAGConfig.body_cue only; None: not read).
+    keypoints: Keypoints | None = None
 
     @property
     def aspect(self) -> float:
@@ -187,6 +190,10 @@ class Grounding(NamedTuple):
     # both; these are the object head's alone (the cloud) and the photo's alone (its object box).
     cloud_classes: tuple[tuple[str, float], ...] = ()
     photo_classes: tuple[tuple[str, float], ...] = ()
+    # With a body cue (IAGConfig.body_cue) and a body found in the photo: [17] float32, the softmax of the body
+    # head's own logits, and the weight the answer gives them (None: no cue, or no body found).
+    body_probabilities: np.ndarray | None = None
+    body_weight: float = 0.0
 
     def top_for(self, object_class: str, k: int | None = None) -> tuple[tuple[str, float], ...]:
         """``object_class``'s affordances as (name, probability), best first, renormalised over them
@@ -197,7 +204,19 @@ class Grounding(NamedTuple):
         class the object head reads in the cloud.
         """
         probabilities = self.probabilities if self.head_probabilities is None else self.head_probabilities
+        if self.body_probabilities is not None:
+            # Within one class the answer is the head's times the body's to the body weight, renormalised.
+            probabilities = probabilities * np.power(np.maximum(self.body_probabilities, 1e-12), self.body_weight)
         return rank_in_object(probabilities, object_class, k)
+
+    def body_top(self, object_class: str | None = None, k: int | None = None) -> tuple[tuple[str, float], ...]:
+        """What the body in the photo says alone (IAGConfig.body_cue): ``object_class``'s affordances (default: the
+        class the gate reads first) as (name, probability) from the body head, best first; () where no person or
+        hand was found, or the model has no body cue."""
+        if self.body_probabilities is None:
+            return ()
+        object_class = object_class or (self.object_classes[0][0] if self.object_classes else None)
+        return () if object_class is None else rank_in_object(self.body_probabilities, object_class, k)
 
     @property
     def object_unsure(self) -> bool:
@@ -247,6 +266,8 @@ class Grounder:
         self._photos = _TensorCache(4 * max(0, int(feature_cache)))
         # One grey tensor for every image the photo is hidden from, so its trunk features are cached once.
         self._grey = image_to_tensor(Image.new("RGB", (IMAGE_SIZE, IMAGE_SIZE), GREY))
+        # Why this grounder reads photos without the body, when its model has a body cue and it cannot.
+        self.body_problem: str | None = None
 
     # -- preparation ---------------------------------------------------------
 
@@ -261,11 +282,29 @@ class Grounder:
         """
         if not isinstance(image, Image.Image):
             raise InputError(f"image: expected a PIL image, got {type(image).__name__}")
-        return self.prepare_tensor(image_to_tensor(image), (int(image.width), int(image.height)), boxes, name=name)
+        return self.prepare_tensor(image_to_tensor(image), (int(image.width), int(image.height)), boxes, name=name,
+                                   keypoints=self.read_keypoints(image))
+
+    def read_keypoints(self, image: Image.Image) -> Keypoints | None:
+        """The pose and hand keypoints of ``image`` when this grounder's model has a body cue (else None).
+
+        Where the keypoint models cannot run (``mediapipe`` missing or damaged) this returns None, logs why
+        once and keeps it in :attr:`body_problem`: the photo is then grounded without the body.
+        """
+        if self.model.body_head is None:
+            return None
+        try:
+            return keypoint_reader().read(image)
+        except BodyModelError as exc:
+            if self.body_problem is None:
+                log.warning("photos are read without the body: %s", exc)
+            self.body_problem = str(exc)
+            return None
 
     @staticmethod
     def prepare_tensor(
-        tensor: Tensor, image_size: tuple[int, int], boxes: BoxPair | str, *, name: str = "boxes"
+        tensor: Tensor, image_size: tuple[int, int], boxes: BoxPair | str, *, name: str = "boxes",
+        keypoints: Keypoints | None = None,
     ) -> PreparedImage:
         """As :meth:`prepare_image`, for an image whose network tensor was made already.
 
@@ -273,6 +312,7 @@ class Grounder:
             tensor: ``[3, 224, 224]`` from :func:`image_tensor` of the image.
             image_size: ``(width, height)`` of the original image, which ``boxes`` refer to.
             boxes / name: as for :meth:`prepare_image`.
+            keypoints: the image's keypoints (:meth:`read_keypoints`), for a model with a body cue.
 
         Needs no model, so the class can call it (``Grounder.prepare_tensor(...)``).
         """
@@ -286,7 +326,9 @@ class Grounder:
         size = (int(image_size[0]), int(image_size[1]))
         checked = check_boxes(boxes, size, name)
         sub, obj = boxes_to_network(checked, size)
-        return PreparedImage(tensor, sub, obj, checked, size)
+        if keypoints is not None and not isinstance(keypoints, Keypoints):
+            raise InputError(f"keypoints: expected Keypoints from Grounder.read_keypoints, got {type(keypoints).__name__}")
+        return PreparedImage(tensor, sub, obj, checked, size, keypoints)
 
     def prepare_cloud(self, points: np.ndarray) -> PreparedCloud:
         """Resample, normalise and encode a cloud ``[N, 3]`` (raw coordinates, N >= 3).
@@ -315,7 +357,7 @@ class Grounder:
         """
         if not isinstance(image, PreparedImage):
             raise InputError(f"image: expected a PreparedImage, got {type(image).__name__}")
-        return image._replace(tensor=self._grey)
+        return image._replace(tensor=self._grey, keypoints=None if image.keypoints is None else NO_KEYPOINTS)
 
     # -- grounding -----------------------------------------------------------
 
@@ -379,7 +421,12 @@ class Grounder:
                     torch.stack([i.tensor for i in batch]).to(self.device),
                     torch.stack([i.obj_box for i in batch]).to(self.device),
                     torch.tensor([i.aspect for i in batch], dtype=torch.float32, device=self.device))))
-        return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1], photo)
+        body = None
+        if self.model.body_head is not None and any(i.keypoints is not None for i in images):
+            rows = [None if i.keypoints is None else body_feature(i.keypoints, i.boxes.subject, i.boxes.object) for i in images]
+            nothing = np.full(BODY_FEATURES, np.nan, dtype=np.float32)
+            body = self.model.read_body(torch.from_numpy(np.stack([nothing if r is None else r for r in rows])).to(self.device))
+        return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1], photo, body)
 
     def _results(self, out: Any, clouds: Sequence[PreparedCloud]) -> list[Grounding]:
         heatmaps = out.heatmap.float().cpu().numpy()
@@ -391,6 +438,7 @@ class Grounder:
             return None if t is None else torch.softmax(t.float().cpu(), dim=1).numpy()
 
         objects, head = softmax(out.gate_object_logits), softmax(out.head_logits)
+        body = softmax(out.body_logits)  # NaN rows where no body was found
         alone = (softmax(out.object_logits), softmax(out.photo_object_logits)) if out.photo_object_logits is not None else ()
 
         def ranked(p: np.ndarray) -> tuple[tuple[str, float], ...]:
@@ -409,7 +457,9 @@ class Grounder:
             cloud_classes, photo_classes = (ranked(alone[0][b]), ranked(alone[1][b])) if alone else ((), ())
             results.append(
                 Grounding(heatmap, network_heatmap.copy(), logits[b].copy(), probabilities[b].copy(), similarity[b].copy(), top,
-                          classes, None if head is None else head[b].copy(), cloud_classes, photo_classes)
+                          classes, None if head is None else head[b].copy(), cloud_classes, photo_classes,
+                          *((body[b].copy(), float(self.model.config.body_weight))
+                            if body is not None and np.isfinite(body[b]).all() else ()))
             )
         return results
 

@@ -26,6 +26,8 @@ import iag  # noqa: E402
 from iag.atomic import atomic_directory, atomic_write_text  # noqa: E402
 from iag.constants import UNSEEN_TEST_OBJECTS  # noqa: E402
 from iag.data.piad_files import parse_image_name  # noqa: E402
+from iag.network.body_head import BodyHead  # noqa: E402
+from iag.train.body import collect_body_examples, fit_body_head  # noqa: E402
 from iag.train.trunk_weights import load_imagenet_classifier  # noqa: E402
 
 
@@ -103,7 +105,9 @@ def subset_setting(
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", help="a generated SynthPIAD root (not needed with --model-only)")
-    parser.add_argument("--run", required=True, help="an iag-train run folder (best.pt, train_config.json, log.jsonl, curves.png)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--run", help="an iag-train run folder (best.pt, train_config.json, log.jsonl, curves.png)")
+    source.add_argument("--from-model", help="a saved model to start from instead (its training records in --out are kept)")
     parser.add_argument("--out", default="assets")
     parser.add_argument("--test-clouds", type=int, default=2)
     parser.add_argument("--unseen-test-clouds", type=int, default=2)
@@ -114,16 +118,31 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--photo-object", action="store_true",
                         help="let the photo name the object's class too: load the trunk's ImageNet classifier from the "
                              "installed package and set photo_object (the model needs an object gate and an untouched trunk)")
+    parser.add_argument("--body-head", nargs="+", metavar="SYNTHPIAD",
+                        help="add a body cue: fit a body head on the training renders of these SynthPIAD roots "
+                             "(needs mediapipe, the 'body' extra) and set body_cue (the model needs an object gate)")
+    parser.add_argument("--body-hidden", type=int, default=32, help="the body head's hidden width")
+    parser.add_argument("--body-decay", type=float, default=0.1, help="the body head's weight decay")
+    parser.add_argument("--body-weight", type=float, default=1.0, help="the body head's weight against the affordance head's")
     args = parser.parse_args(argv)
     if not args.model_only and not args.data:
         parser.error("--data is required unless --model-only")
-    src, out, run = Path(args.data or "."), Path(args.out), Path(args.run)
+    src, out = Path(args.data or "."), Path(args.out)
+    run = Path(args.run) if args.run else None
 
     counts = {}
     if not args.model_only:
         _write_subset(src, out, args, counts)
-    _write_model(run, out, photo_object=args.photo_object)
-    print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": str(run)}, indent=2))
+    body = None
+    if args.body_head:
+        examples = collect_body_examples(args.body_head)
+        head = fit_body_head(examples.features, examples.objects, examples.affordances, hidden=args.body_hidden,
+                             weight_decay=args.body_decay)
+        body = (head, args.body_weight)
+        counts["body_head"] = {"from": args.body_head, "images": examples.images, "with_a_body": len(examples.features)}
+    _write_model(run or Path(args.from_model), out, photo_object=args.photo_object, body=body)
+    print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": args.run or args.from_model},
+                     indent=2))
 
 
 def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) -> None:
@@ -137,14 +156,19 @@ def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) 
         (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
 
 
-def _write_model(run: Path, out: Path, *, photo_object: bool = False) -> None:
-    ckpt = run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
+def _write_model(run: Path, out: Path, *, photo_object: bool = False, body: tuple[BodyHead, float] | None = None) -> None:
+    """The model of ``run`` (a run folder, or a model file) to ``out/demo_model.pt``; a run's records beside it."""
+    ckpt = run if run.is_file() else run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
     model = iag.load_model(ckpt)
     if photo_object:
         model = _with_photo_object(model)
+    if body is not None:
+        model = _with_body_head(model, *body)
     saved = iag.network.checkpoint.read_checkpoint(ckpt)
     iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
                         metrics=saved.get("metrics", {}), source=str(ckpt))
+    if run.is_file():
+        return
     shutil.copy2(run / "train_config.json", out / "demo_model_train_config.json")
     if (run / "curves.png").exists():
         shutil.copy2(run / "curves.png", out / "demo_model_curves.png")
@@ -158,6 +182,16 @@ def _with_photo_object(model: iag.IAG) -> iag.IAG:
     photo = _with_config(model, photo_object=True)
     load_imagenet_classifier(photo)
     return photo.eval()
+
+
+def _with_body_head(model: iag.IAG, head: BodyHead, weight: float) -> iag.IAG:
+    """``model`` with ``body_cue`` on, ``head`` as its body head and ``weight`` as its body weight."""
+    changed = iag.IAG(dataclasses.replace(model.config, body_cue=True, body_weight=float(weight)))
+    missing, unexpected = changed.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or any(not key.startswith("body_head.") for key in missing):
+        raise SystemExit(f"body head: the model's weights do not match (missing {missing}, unexpected {unexpected})")
+    changed.body_head.load_state_dict(head.state_dict(), strict=True)
+    return changed.eval()
 
 
 def _with_config(model: iag.IAG, **changes) -> iag.IAG:

@@ -126,7 +126,7 @@ def _state_on(context: ExplorerContext, name: str = "Img_Test_Bag_lift_1") -> Ex
 
 def _one_pair(context: ExplorerContext, state: ExplorerState, cloud, model: str = "small", image=None, boxes=None):
     """The plain one-pair grounding the studies must agree with."""
-    prepared_image = state.prepared_image() if image is None else prepare_image(image, boxes)
+    prepared_image = state.prepared_image() if image is None else prepare_image(context, image, boxes)
     grounding, _ = context.ground(prepared_image, context.prepared_cloud(cloud, model), model)
     return grounding
 

@@ -140,7 +140,22 @@ def photo_decides_text(state: ExplorerState) -> str:
     decided = result.grounding.top[0][0] != hidden.grounding.top[0][0]
     verdict = ("**the photo decided**: without it the top-1 is another" if decided
                else "the same top-1 without it: the cloud and the boxes decide")
-    return f"With the photo: {top(result.grounding)} · photo hidden (grey, same boxes): {top(hidden.grounding)} · {verdict}"
+    line = f"With the photo: {top(result.grounding)} · photo hidden (grey, same boxes): {top(hidden.grounding)} · {verdict}"
+    body = body_text(state, result.grounding)
+    return f"{line}  \n{body}" if body else line
+
+
+def body_text(state: ExplorerState, grounding) -> str:
+    """What the body in the photo said (a model with a body cue), or why it said nothing; '' for other models."""
+    if state.context.grounder(state.model).model.body_head is None:
+        return ""
+    problem = state.context.body_problem
+    if problem is not None:
+        return f"*The photo is read without the body*: {problem}"
+    said = grounding.body_top(k=3)
+    if not said:
+        return "The body: *no person or hand found in the photo*, so the photo's pixels and boxes speak alone"
+    return "The body (pose and hands about the object box) says: " + ", ".join(f"{n} {100 * p:.0f}%" for n, p in said)
 
 
 def affordance_table(state: ExplorerState) -> str:

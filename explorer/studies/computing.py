@@ -10,7 +10,7 @@ import numpy as np
 from iag.constants import AFFORDANCE_INDEX
 from iag.data.corrupt import CORRUPTIONS
 from iag.errors import InputError
-from iag.inference import Grounder, PreparedImage
+from iag.inference import PreparedImage
 from iag.data.io import BoxPair
 from iag.evaluation.studies import StudyCell, model_name, one_cloud_many_images, one_image_many_clouds, robustness
 
@@ -23,12 +23,12 @@ from explorer.studies.requests import AllModels, Corruptions, ManyClouds, ManyIm
 from explorer.studies.layout import MAX_CELLS
 
 
-def prepare_image(image: ImageData, boxes: BoxPair | None = None) -> PreparedImage:
+def prepare_image(context: ExplorerContext, image: ImageData, boxes: BoxPair | None = None) -> PreparedImage:
     """The network inputs of ``image`` with ``boxes`` (default: its own, else the whole image as the object box)."""
     if boxes is None:
         width, height = image.size
         boxes = image.boxes or BoxPair(object=(0.0, 0.0, float(width), float(height)))
-    return Grounder.prepare_tensor(image.tensor, image.size, boxes, name=f"boxes of {image.name}")
+    return context.prepare_image(image, boxes, name=f"boxes of {image.name}")
 
 
 def _has_truth(labels: np.ndarray | None, affordance: str | None) -> bool:
@@ -60,12 +60,12 @@ def _current(state: ExplorerState) -> tuple[str, ImageData | None, BoxPair | Non
         return state.model, state.image, boxes, state.cloud
 
 
-def _need_image(image: ImageData | None, boxes: BoxPair | None) -> PreparedImage:
+def _need_image(context: ExplorerContext, image: ImageData | None, boxes: BoxPair | None) -> PreparedImage:
     if image is None:
         raise InputError("no image: choose a dataset image or upload one (Input tab)")
     if boxes is None:
         raise InputError("no object box: draw one on the image (Boxes tab)")
-    return prepare_image(image, boxes)
+    return prepare_image(context, image, boxes)
 
 
 def _need_cloud(cloud: CloudData | None) -> CloudData:
@@ -77,7 +77,7 @@ def _need_cloud(cloud: CloudData | None) -> CloudData:
 def _many_clouds(context: ExplorerContext, state: ExplorerState, request: ManyClouds) -> Study:
     started = time.perf_counter()
     model, image, boxes, _ = _current(state)
-    prepared_image = _need_image(image, boxes)
+    prepared_image = _need_image(context, image, boxes)
     if not request.clouds:
         raise InputError("clouds: the set is empty; add clouds first")
     clouds = [context.dataset_cloud(c) if isinstance(c, CloudItem) else c for c in request.clouds[:MAX_CELLS]]
@@ -114,7 +114,7 @@ def _many_images(context: ExplorerContext, state: ExplorerState, request: ManyIm
     if not request.images:
         raise InputError("images: the set is empty; add images first")
     items = request.images[:MAX_CELLS]
-    prepared_images = [prepare_image(image, boxes) for image, boxes in items]
+    prepared_images = [prepare_image(context, image, boxes) for image, boxes in items]
     prepared = context.prepared_cloud(cloud, model)
     chosen_column = state.gt_column if state.gt_column != IMAGE_AFFORDANCE else None
     affordances = [chosen_column or image.affordance for image, _ in items]
@@ -141,7 +141,7 @@ def _many_images(context: ExplorerContext, state: ExplorerState, request: ManyIm
 def _corruptions(context: ExplorerContext, state: ExplorerState, request: Corruptions) -> Study:
     started = time.perf_counter()
     model, image, boxes, cloud = _current(state)
-    prepared_image = _need_image(image, boxes)
+    prepared_image = _need_image(context, image, boxes)
     cloud = _need_cloud(cloud)
     prepared = context.prepared_cloud(cloud, model)
     affordance = _truth_affordance(state, image)
@@ -179,7 +179,7 @@ def _corruptions(context: ExplorerContext, state: ExplorerState, request: Corrup
 def _models(context: ExplorerContext, state: ExplorerState, request: AllModels) -> Study:
     started = time.perf_counter()
     _, image, boxes, cloud = _current(state)
-    prepared_image = _need_image(image, boxes)
+    prepared_image = _need_image(context, image, boxes)
     cloud = _need_cloud(cloud)
     affordance = _truth_affordance(state, image)
     truth = _has_truth(cloud.labels, affordance)

@@ -172,6 +172,13 @@ def run(args: argparse.Namespace) -> list[str]:
     lines.extend(f"  {name:<{width}}  {prob:.3f}" for name, prob in result.top)
     verdict = "the photo changed the top-1" if hidden.top[0][0] != result.top[0][0] else "the same top-1 without the photo"
     lines.append(f"with the photo: {listed(result.top)} | photo hidden (grey, same boxes): {listed(hidden.top)} ({verdict})")
+    if grounder.model.body_head is not None:
+        if grounder.body_problem is not None:
+            lines.append(f"the photo is read without the body: {grounder.body_problem}")
+        elif result.body_top():
+            lines.append(f"the body (pose and hands about the object box) says: {listed(result.body_top(k=3))}")
+        else:
+            lines.append("the body: no person or hand found in the photo (read without it)")
     if object_class is None and result.object_unsure:
         name, prob = result.object_classes[0]
         lines.append(f"the object gate is unsure what the object is ({name} {prob:.3f} at most), so is the top-1: "

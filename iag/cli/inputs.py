@@ -90,6 +90,7 @@ def pair_predictions(batch, models, device) -> list[tuple[Any, Any]]:
             out = model(
                 batch["img"].to(device), batch["points"][:, 0].to(device),
                 batch["sub_box"].to(device), batch["obj_box"].to(device), batch["image_aspect"].to(device),
+                batch["body"].to(device) if "body" in batch else None,
             )
         predictions.append((out.heatmap.float().cpu().numpy(), torch.softmax(out.logits.float(), 1).cpu().numpy()))
     return predictions

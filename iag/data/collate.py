@@ -12,7 +12,7 @@ from iag.errors import InputError
 __all__ = ["collate", "TENSOR_KEYS", "METADATA_KEYS"]
 
 # Items: tensors that collate stacks, and metadata it keeps as lists.
-TENSOR_KEYS = ("img", "points", "labels", "point_index", "sub_box", "obj_box", "image_aspect", "affordance")
+TENSOR_KEYS = ("img", "points", "labels", "point_index", "sub_box", "obj_box", "image_aspect", "affordance", "body")
 METADATA_KEYS = ("index", "image_path", "box_path", "cloud_paths", "object_class", "affordance_name")
 
 

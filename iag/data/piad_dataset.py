@@ -53,7 +53,7 @@ import torch
 from torch.utils.data import Dataset
 
 from iag.data.augment import photometric_jitter
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, NUM_POINTS, OBJECTS, SETTINGS
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, BODY_FEATURES, NUM_POINTS, OBJECTS, SETTINGS
 from iag.data.corrupt import corrupt, corruption_rng, labels_after, parse_corruption
 from iag.data.augment import mirror_with_boxes, random_crop_keeping_boxes, zoom_out_with_boxes
 from iag.errors import DatasetError, FileFormatError, InputError
@@ -68,6 +68,7 @@ from iag.data.io import (
     read_piad_points,
     resample_cloud,
 )
+from iag.data.keypoints import BodyModelError, body_feature, keypoint_reader
 from iag.data.piad_files import cloud_name_class, find_setting_dir, parse_image_name
 
 __all__ = ["PiadDataset"]
@@ -164,7 +165,9 @@ class PiadDataset(Dataset):
         absent); ``image_aspect`` float, width / height of the image (after its
         crop) that ``img`` was squashed from; ``affordance`` long; and metadata ``index``, ``image_path``,
         ``box_path``, ``cloud_paths`` (P strings), ``object_class``,
-        ``affordance_name``.
+        ``affordance_name``; with ``body``, ``body [BODY_FEATURES]``, the image's body feature
+        (:func:`iag.data.keypoints.body_feature`, after any augmentation), NaN where no person or hand was found
+        or the keypoint models cannot run here (:attr:`body_problem` says why).
 
     Raises:
         InputError: a bad argument.
@@ -188,6 +191,7 @@ class PiadDataset(Dataset):
         skip_bad: bool = False,
         corruption: str | tuple[str, float] | None = None,
         corruption_seed: int = 0,
+        body: bool = False,
     ):
         if setting not in SETTINGS:
             raise InputError(f"setting: {setting!r}, expected one of {', '.join(SETTINGS)}")
@@ -224,6 +228,8 @@ class PiadDataset(Dataset):
         self.skip_bad = bool(skip_bad)
         self.corruption = corruption
         self.corruption_seed = int(corruption_seed)
+        self.body = bool(body)
+        self.body_problem: str | None = None
         self.epoch = 0
         self._problems: list[str] = []
         self._clouds: dict[Path, _Cloud] = {}  # the per-instance cache of parsed point files
@@ -309,6 +315,7 @@ class PiadDataset(Dataset):
         if self.zoom_out > 0 and rng.random() < self.zoom_out:
             image, boxes = zoom_out_with_boxes(image, boxes, rng)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
+        body = {"body": self._body_feature(image, boxes)} if self.body else {}
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
         clouds = self._cloud_tensors(index, cloud_paths, affordance)
@@ -325,7 +332,20 @@ class PiadDataset(Dataset):
             "cloud_paths": [str(p) for p in cloud_paths],
             "object_class": image_info.object_class,
             "affordance_name": image_info.affordance,
+            **body,
         }
+
+    def _body_feature(self, image, boxes) -> torch.Tensor:
+        try:
+            feature = body_feature(keypoint_reader().read(image), boxes.subject, boxes.object)
+        except BodyModelError as exc:
+            if self.body_problem is None:
+                log.warning("%s: images are read without the body: %s", self.root, exc)
+            self.body_problem = str(exc)
+            feature = None
+        if feature is None:
+            return torch.full((BODY_FEATURES,), float("nan"))
+        return torch.from_numpy(feature)
 
     def item_clouds(self, index: int) -> dict[str, torch.Tensor]:
         """Only the clouds of item ``index``, as ``__getitem__`` gives them (its image is not read).

@@ -262,7 +262,8 @@ def evaluate_suite(
                 image = model.encode_image(batch["img"].to(device).repeat_interleave(p, dim=0),
                                            batch["sub_box"].to(device).repeat_interleave(p, dim=0),
                                            batch["obj_box"].to(device).repeat_interleave(p, dim=0),
-                                           batch["image_aspect"].to(device).repeat_interleave(p, dim=0))
+                                           batch["image_aspect"].to(device).repeat_interleave(p, dim=0),
+                                           batch["body"].to(device).repeat_interleave(p, dim=0) if "body" in batch else None)
                 for condition in (None, *conditions):
                     if condition is None:
                         points, labels = batch["points"], batch["labels"]
@@ -347,7 +348,7 @@ def run_suite_evaluation(
     data, out, checkpoint, ckpt, config, model, torch_device = load_evaluation_inputs(
         data, setting, checkpoint, out, batch_size=batch_size, device=device)
     started = time.perf_counter()
-    dataset = PiadDataset(data, setting, "test", skip_bad=skip_bad)
+    dataset = PiadDataset(data, setting, "test", skip_bad=skip_bad, body=model.config.body_cue)
     result = evaluate_suite(model, dataset, suite, seed=seed, batch_size=batch_size, device=torch_device,
                             progress=progress, num_workers=num_workers)
     info = run_info(

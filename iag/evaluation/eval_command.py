@@ -121,7 +121,7 @@ def run_evaluation(
     data, out, checkpoint, ckpt, config, model, torch_device = load_evaluation_inputs(
         data, setting, checkpoint, out, batch_size=batch_size, device=device)
     started = time.perf_counter()
-    dataset = PiadDataset(data, setting, "test", skip_bad=skip_bad)
+    dataset = PiadDataset(data, setting, "test", skip_bad=skip_bad, body=model.config.body_cue)
     result = evaluate(
         model, dataset, batch_size=batch_size, device=torch_device, corruption=parsed, seed=seed,
         progress=progress, num_workers=num_workers, keep_predictions=save_predictions,

@@ -131,14 +131,15 @@ def evaluate(
                 sub_box = batch["sub_box"].to(device).repeat_interleave(p, dim=0)
                 obj_box = batch["obj_box"].to(device).repeat_interleave(p, dim=0)
                 aspect = batch["image_aspect"].to(device).repeat_interleave(p, dim=0)
-                out = model(img, points, sub_box, obj_box, aspect)
+                body = batch["body"].to(device).repeat_interleave(p, dim=0) if "body" in batch else None
+                out = model(img, points, sub_box, obj_box, aspect, body)
                 heatmaps = out.heatmap.float().cpu().numpy()
                 labels = batch["labels"].reshape(b * p, -1).numpy()
                 logits = out.logits.float().cpu().numpy()
                 predicted = logits.argmax(axis=1).tolist()
                 objects = [batch["object_class"][row // p] for row in range(b * p)]
                 # Given the object's class, a gated model answers with its head's own logits among the class's.
-                own = logits if out.head_logits is None else out.head_logits.float().cpu().numpy()
+                own = model.class_given_logits(out).float().cpu().numpy()
                 in_object = top1_in_object(own, objects) if logits.shape[1] == len(AFFORDANCES) else [""] * (b * p)
                 named = [""] * (b * p) if out.object_logits is None else [OBJECTS[k] for k in out.gate_object_logits.argmax(1).tolist()]
                 metrics = per_sample_metrics(heatmaps, labels)

@@ -18,11 +18,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from iag.affordances import object_mask
-from iag.constants import AFFORDANCES, IMAGE_SIZE, OBJECTS
+from iag.constants import AFFORDANCES, BODY_FEATURES, IMAGE_SIZE, OBJECTS
 from iag.errors import InputError
 from iag.network.imagenet_classes import photo_class_matrix
 from iag.network.image_encoder import IMAGE_BACKBONES, ImageEncoder, region_features
 from iag.network.arm import AffordanceRevealedModule
+from iag.network.body_head import BodyHead
 from iag.network.decoder import Decoder
 from iag.network.jra import JointRegionAlignment
 from iag.network.point_branch import PointEncoder
@@ -72,6 +73,12 @@ class IAGConfig:
             (:meth:`IAG.classify_photo`) and the gate takes the product of both readings.
             It needs the trunk and its classifier as ImageNet trained them (a frozen
             trunk; ``iag-train --photo-object`` and ``scripts/make_assets.py --photo-object`` load the classifier).
+        body_cue: with the object gate, the hands and the body in the photo speak too: a body head
+            (:class:`~iag.network.body_head.BodyHead`) reads the photo's pose and hand keypoints about the
+            object box (``body`` of :meth:`IAG.encode_image`), its affordance logits are read through the
+            gate, and ``body_weight`` times them is added to the affordance head's (:meth:`IAG.forward`).
+            A photo where no person or hand was found is read as without the cue.
+        body_weight: the body head's weight against the affordance head's (``body_cue`` only).
     """
 
     image_backbone: str = "resnet18"
@@ -83,6 +90,8 @@ class IAGConfig:
     heads: int = 4
     object_gate: bool = False
     photo_object: bool = False
+    body_cue: bool = False
+    body_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -102,6 +111,12 @@ class IAGConfig:
             raise InputError(f"photo_object: expected true or false, got {self.photo_object!r}")
         if self.photo_object and not self.object_gate:
             raise InputError("photo_object: needs object_gate (the photo's reading joins the object head's)")
+        if not isinstance(self.body_cue, bool):
+            raise InputError(f"body_cue: expected true or false, got {self.body_cue!r}")
+        if self.body_cue and not self.object_gate:
+            raise InputError("body_cue: needs object_gate (the body head's logits are read among what the object affords)")
+        if isinstance(self.body_weight, bool) or not isinstance(self.body_weight, (int, float)) or not 0 <= self.body_weight <= 10:
+            raise InputError(f"body_weight: expected a number in [0, 10], got {self.body_weight!r}")
 
     @property
     def is_published(self) -> bool:
@@ -140,6 +155,9 @@ class IAGOutput(NamedTuple):
     # [B, 23] log p(class | photo) from the object box (photo_object only); the gate used
     # object_logits + photo_object_logits (gate_object_logits).
     photo_object_logits: Tensor | None = None
+    # [B, 17] the body head's own logits (body_cue only; NaN rows: no body found, or none read). The answer
+    # (logits) is the log-softmax of the gated head's plus body_weight times the body's read through the same gate.
+    body_logits: Tensor | None = None
 
     @property
     def gate_object_logits(self) -> Tensor | None:
@@ -155,12 +173,15 @@ class ImageEncoding(NamedTuple):
     Each ``[B, C, 16]``: ``f_i`` the object box, ``f_s`` the subject box,
     ``f_e`` the scene with both boxes masked out. ``photo_object_logits`` ``[B, 23]``:
     what the object box shows, ``log p(class | photo)`` (:meth:`IAG.classify_photo`; photo_object only).
+    ``body_logits`` ``[B, 17]``: the body head's logits, a row of NaN where the photo showed no body (body_cue only;
+    None: no body was read, as without the cue).
     """
 
     f_i: Tensor
     f_s: Tensor
     f_e: Tensor
     photo_object_logits: Tensor | None = None
+    body_logits: Tensor | None = None
 
 
 @dataclass
@@ -273,6 +294,7 @@ class IAG(nn.Module):
         if config.photo_object:
             # Not a weight: the table of iag.network.imagenet_classes [1000, 23].
             self.register_buffer("photo_classes", torch.from_numpy(photo_class_matrix()), persistent=False)
+        self.body_head = BodyHead() if config.body_cue else None
 
     # -- object gate ----------------------------------------------------------
 
@@ -306,6 +328,29 @@ class IAG(nn.Module):
         imagenet = torch.softmax(self.img_encoder.imagenet_logits(photo_crop(img, obj_box, image_aspect)).float(), dim=1)
         return torch.log((imagenet @ self.photo_classes).clamp(min=1e-12)).to(img.dtype)
 
+    def read_body(self, body: Tensor | None) -> Tensor | None:
+        """The body head's logits ``[B, 17]`` of body features ``body [B, BODY_FEATURES]`` (rows of NaN: no body
+        found, which stay NaN), or None without a body head or without ``body``."""
+        if self.body_head is None or body is None:
+            return None
+        if body.ndim != 2 or body.shape[1] != BODY_FEATURES:
+            raise InputError(f"body: expected [B, {BODY_FEATURES}] body features, got {list(body.shape)}")
+        found = ~torch.isnan(body).any(dim=1, keepdim=True)
+        logits = self.body_head(torch.nan_to_num(body.float()))
+        return logits.masked_fill(~found, float("nan"))
+
+    def class_given_logits(self, out: IAGOutput) -> Tensor:
+        """``[B, 17]`` logits whose softmax over one class's affordances is this model's answer given that class:
+        the affordance head's own, plus ``body_weight`` times the body head's log-softmax where a body was found
+        (the logits themselves without an object gate)."""
+        if out.head_logits is None:
+            return out.logits
+        if out.body_logits is None:
+            return out.head_logits
+        found = ~torch.isnan(out.body_logits).any(dim=1, keepdim=True)
+        body = torch.log_softmax(torch.nan_to_num(out.body_logits).to(out.head_logits.dtype), dim=1)
+        return out.head_logits + self.config.body_weight * body * found
+
     # -- point branch -------------------------------------------------------
 
     def encode_points(self, points: Tensor) -> PointEncoding:
@@ -331,15 +376,17 @@ class IAG(nn.Module):
     # -- image branch -------------------------------------------------------
 
     def encode_image(self, img: Tensor, sub_box: Tensor, obj_box: Tensor,
-                     image_aspect: Tensor | None = None) -> ImageEncoding:
+                     image_aspect: Tensor | None = None, body: Tensor | None = None) -> ImageEncoding:
         """Encode ``img [B, 3, 224, 224]`` with its boxes once, for grounding on many clouds.
 
         ``image_aspect [B]``: width / height of the photos (see :meth:`classify_photo`; only a model
-        with ``photo_object`` reads it). ``forward(encoding, points, None, None)`` then skips the image branch.
+        with ``photo_object`` reads it). ``body [B, BODY_FEATURES]``: the photos' body features (see
+        :meth:`read_body`; only a model with ``body_cue`` reads them). ``forward(encoding, points, None, None)``
+        then skips the image branch.
         """
         img, sub_box, obj_box = _check_image_and_boxes(img, sub_box, obj_box)
         photo = self.classify_photo(img, obj_box, image_aspect) if self.config.photo_object else None
-        return self.encode_regions(self.img_encoder(img), sub_box, obj_box, img.shape[-1], photo)
+        return self.encode_regions(self.img_encoder(img), sub_box, obj_box, img.shape[-1], photo, self.read_body(body))
 
     def image_feature_map(self, img: Tensor) -> Tensor:
         """``F_I [B, C, 7, 7]`` of ``img [B, 3, 224, 224]``: the box-independent part of the image branch.
@@ -349,15 +396,16 @@ class IAG(nn.Module):
         return self.img_encoder(_check_image(img))
 
     def encode_regions(self, feature_map: Tensor, sub_box: Tensor, obj_box: Tensor, image_size: int = IMAGE_SIZE,
-                       photo_object_logits: Tensor | None = None) -> ImageEncoding:
+                       photo_object_logits: Tensor | None = None, body_logits: Tensor | None = None) -> ImageEncoding:
         """The region features of boxes ``[B, 4]`` (224-pixel coordinates) on a cached ``feature_map``;
-        ``photo_object_logits`` (:meth:`classify_photo` of the image and object box) are passed through."""
-        return ImageEncoding(*region_features(feature_map, image_size, sub_box, obj_box), photo_object_logits)
+        ``photo_object_logits`` (:meth:`classify_photo` of the image and object box) and ``body_logits``
+        (:meth:`read_body`) are passed through."""
+        return ImageEncoding(*region_features(feature_map, image_size, sub_box, obj_box), photo_object_logits, body_logits)
 
     # -- full network -------------------------------------------------------
 
     def forward(self, img: Tensor | ImageEncoding, points: Tensor | PointEncoding, sub_box: Tensor | None,
-                obj_box: Tensor | None, image_aspect: Tensor | None = None) -> IAGOutput:
+                obj_box: Tensor | None, image_aspect: Tensor | None = None, body: Tensor | None = None) -> IAGOutput:
         if isinstance(points, PointEncoding):
             encoding = points
             if encoding.folded == self.training:
@@ -367,8 +415,8 @@ class IAG(nn.Module):
                 )
         else:
             encoding = self.encode_points(points)
-        image = img if isinstance(img, ImageEncoding) else self.encode_image(img, sub_box, obj_box, image_aspect)
-        f_i, f_s, f_e, photo = image
+        image = img if isinstance(img, ImageEncoding) else self.encode_image(img, sub_box, obj_box, image_aspect, body)
+        f_i, f_s, f_e, photo, body_logits = image
         images = f_i.shape[0]
         batch = max(images, encoding.batch_size)
         encoding = encoding.expand(batch)
@@ -377,6 +425,7 @@ class IAG(nn.Module):
                 raise InputError(f"img: a batch of {images} images cannot pair with {batch} clouds")
             f_i, f_s, f_e = (t.expand(batch, *t.shape[1:]) for t in (f_i, f_s, f_e))
             photo = None if photo is None else photo.expand(batch, -1)
+            body_logits = None if body_logits is None else body_logits.expand(batch, -1)
 
         f_p = encoding.projected if encoding.projected is not None else self._project_points(encoding.features())
         if self.JRA is not None:
@@ -402,11 +451,17 @@ class IAG(nn.Module):
             if self.config.photo_object:
                 if photo is None:
                     raise InputError("img: this ImageEncoding has no photo_object_logits; encode the image with this model")
-                logits = self.gate(logits, object_logits + photo)
+                gate_objects = object_logits + photo
             else:
-                logits = self.gate(logits, object_logits)
+                gate_objects = object_logits
+            logits = self.gate(logits, gate_objects)
+            if self.body_head is not None and body_logits is not None:
+                # The body's reading through the same gate, added where a body was found.
+                found = ~torch.isnan(body_logits).any(dim=1, keepdim=True)
+                gated = self.gate(torch.nan_to_num(body_logits).to(logits.dtype), gate_objects)
+                logits = torch.log_softmax(logits + self.config.body_weight * gated * found, dim=1)
         return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits, head_logits,
-                         photo if self.config.photo_object else None)
+                         photo if self.config.photo_object else None, body_logits if self.body_head is not None else None)
 
 
 def _check_points(points: Tensor) -> Tensor:

@@ -137,7 +137,7 @@ def evaluate_split(
             if progress is not None:
                 progress(len(found), len(found))
             return replace(found, model=model_name or found.model, source="cache")
-    dataset = PiadDataset(key.data, key.setting, key.split, skip_bad=skip_bad)
+    dataset = PiadDataset(key.data, key.setting, key.split, skip_bad=skip_bad, body=model.config.body_cue)
     run = SplitEvaluation(model, dataset, key, model_name=model_name, batch_size=batch_size, device=device)
     results = run.run(progress, cancelled)
     if results is not None and cache is not None:
