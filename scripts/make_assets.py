@@ -121,9 +121,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--body-head", nargs="+", metavar="SYNTHPIAD",
                         help="add a body cue: fit a body head on the training renders of these SynthPIAD roots "
                              "(needs mediapipe, the 'body' extra) and set body_cue (the model needs an object gate)")
-    parser.add_argument("--body-hidden", type=int, default=32, help="the body head's hidden width")
+    parser.add_argument("--body-hidden", type=int, default=64, help="the body head's hidden width")
     parser.add_argument("--body-decay", type=float, default=0.1, help="the body head's weight decay")
-    parser.add_argument("--body-weight", type=float, default=1.0, help="the body head's weight against the affordance head's")
+    parser.add_argument("--body-weight", type=float, default=0.5, help="the body head's weight against the affordance head's")
     args = parser.parse_args(argv)
     if not args.model_only and not args.data:
         parser.error("--data is required unless --model-only")
@@ -186,7 +186,8 @@ def _with_photo_object(model: iag.IAG) -> iag.IAG:
 
 def _with_body_head(model: iag.IAG, head: BodyHead, weight: float) -> iag.IAG:
     """``model`` with ``body_cue`` on, ``head`` as its body head and ``weight`` as its body weight."""
-    changed = iag.IAG(dataclasses.replace(model.config, body_cue=True, body_weight=float(weight)))
+    hidden = head.net[0].out_features
+    changed = iag.IAG(dataclasses.replace(model.config, body_cue=True, body_weight=float(weight), body_hidden=hidden))
     missing, unexpected = changed.load_state_dict(model.state_dict(), strict=False)
     if unexpected or any(not key.startswith("body_head.") for key in missing):
         raise SystemExit(f"body head: the model's weights do not match (missing {missing}, unexpected {unexpected})")

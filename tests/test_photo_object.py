@@ -307,13 +307,15 @@ def test_the_dataset_and_the_grounder_read_the_photo_alike():
     root = Path(__file__).resolve().parents[1] / "assets"
     model = load_model(root / "demo_model.pt")
     grounder = iag.Grounder(model)
-    data = PiadDataset(root / "synthpiad", "Seen", "test", augment=False)
+    # The bundled model reads the body too (where mediapipe is installed): the dataset gives its feature.
+    data = PiadDataset(root / "synthpiad", "Seen", "test", augment=False, body=model.config.body_cue)
     items = [data[i] for i in range(0, len(data), len(data) // 3)][:3]
     aspects = [float(item["image_aspect"]) for item in items]
     assert min(abs(a - 1) for a in aspects) > 0.02  # the case the aspect is for
     batch = collate(items)
     with torch.no_grad():
-        out = model(batch["img"], batch["points"][:, 0], batch["sub_box"], batch["obj_box"], batch["image_aspect"])
+        out = model(batch["img"], batch["points"][:, 0], batch["sub_box"], batch["obj_box"], batch["image_aspect"],
+                    batch.get("body"))
     for b, item in enumerate(items):
         picture = load_image(item["image_path"])
         assert aspects[b] == pytest.approx(picture.width / picture.height, rel=1e-6)

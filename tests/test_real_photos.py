@@ -14,7 +14,8 @@ import torch
 from PIL import Image
 
 import iag
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, BODY_FEATURES
+from iag.data.keypoints import body_feature
 from iag.errors import DatasetError, FileFormatError
 from iag.inference import Grounder
 from iag.data.io import image_to_tensor, load_image, read_cloud_with_labels, read_labelme_boxes
@@ -247,9 +248,12 @@ def test_shared_pairs_scored_as_the_network_scores_them(bundled):
     prepared = bundled.prepare_image(image, read_labelme_boxes(SAMPLES / "Img_Test_Chair_sit_1.json"))
     loaded = read_cloud_with_labels(SAMPLES / "Point_Test_Chair_1.txt")
     points = bundled.prepare_cloud(loaded.points).network_points
+    # The body cue's feature of the photo's keypoints (a row of NaN where none were found).
+    feature = body_feature(prepared.keypoints, prepared.boxes.subject, prepared.boxes.object)
+    body = torch.full((1, BODY_FEATURES), float("nan")) if feature is None else torch.from_numpy(feature)[None]
     with torch.inference_mode():
         out = model(prepared.tensor[None], points, prepared.sub_box[None], prepared.obj_box[None],
-                    torch.tensor([image.width / image.height]))
+                    torch.tensor([image.width / image.height]), body)
     record = next(r for r in result["pairs"] if r["cloud"] == "Point_Test_Chair_1.txt" and r["condition"] == "with_photo")
     truth = loaded.labels[:, AFFORDANCE_INDEX["sit"]]
     assert record["AUC"] == pytest.approx(float(per_sample_metrics(out.heatmap.numpy(), truth[None])["AUC"][0]), abs=1e-3)
@@ -276,3 +280,7 @@ def test_real_dev_protocol(bundled):
         assert result["summary"][condition]["top1_photos"] == pytest.approx(100 * share)
     assert result["summary"]["photo_over_grey_points"] == pytest.approx(
         result["summary"]["with_photo"]["top1_photos"] - result["summary"]["grey"]["top1_photos"])
+    # The bundled model's figures (docs/model_card.md), kept: the photo decides on real photos.
+    summary = result["summary"]
+    assert summary["with_photo"]["top1_photos"] >= 80 and summary["with_photo"]["top1_groups"] >= 80
+    assert summary["photo_over_grey_points"] >= 25

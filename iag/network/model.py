@@ -23,7 +23,7 @@ from iag.errors import InputError
 from iag.network.imagenet_classes import photo_class_matrix
 from iag.network.image_encoder import IMAGE_BACKBONES, ImageEncoder, region_features
 from iag.network.arm import AffordanceRevealedModule
-from iag.network.body_head import BodyHead
+from iag.network.body_head import BODY_HIDDEN, BodyHead
 from iag.network.decoder import Decoder
 from iag.network.jra import JointRegionAlignment
 from iag.network.point_branch import PointEncoder
@@ -79,6 +79,7 @@ class IAGConfig:
             gate, and ``body_weight`` times them is added to the affordance head's (:meth:`IAG.forward`).
             A photo where no person or hand was found is read as without the cue.
         body_weight: the body head's weight against the affordance head's (``body_cue`` only).
+        body_hidden: the body head's hidden width (``body_cue`` only).
     """
 
     image_backbone: str = "resnet18"
@@ -92,6 +93,7 @@ class IAGConfig:
     photo_object: bool = False
     body_cue: bool = False
     body_weight: float = 1.0
+    body_hidden: int = BODY_HIDDEN
 
     def __post_init__(self) -> None:
         if self.image_backbone not in IMAGE_BACKBONES:
@@ -117,6 +119,8 @@ class IAGConfig:
             raise InputError("body_cue: needs object_gate (the body head's logits are read among what the object affords)")
         if isinstance(self.body_weight, bool) or not isinstance(self.body_weight, (int, float)) or not 0 <= self.body_weight <= 10:
             raise InputError(f"body_weight: expected a number in [0, 10], got {self.body_weight!r}")
+        if isinstance(self.body_hidden, bool) or not isinstance(self.body_hidden, int) or not 4 <= self.body_hidden <= 1024:
+            raise InputError(f"body_hidden: expected a whole number in 4..1024, got {self.body_hidden!r}")
 
     @property
     def is_published(self) -> bool:
@@ -294,7 +298,7 @@ class IAG(nn.Module):
         if config.photo_object:
             # Not a weight: the table of iag.network.imagenet_classes [1000, 23].
             self.register_buffer("photo_classes", torch.from_numpy(photo_class_matrix()), persistent=False)
-        self.body_head = BodyHead() if config.body_cue else None
+        self.body_head = BodyHead(hidden=config.body_hidden) if config.body_cue else None
 
     # -- object gate ----------------------------------------------------------
 

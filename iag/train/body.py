@@ -68,7 +68,7 @@ def fit_body_head(features: np.ndarray, objects: Sequence[str], affordances: Seq
         loss.backward()
         optimiser.step()
         if epoch % 100 == 0 or epoch == epochs - 1:
-            log.info("body head: epoch %d/%d, loss %.4f", epoch + 1, epochs, float(loss))
+            log.info("body head: step %d/%d, loss %.4f", epoch + 1, epochs, loss.item())
     return head.eval()
 
 
