@@ -431,3 +431,37 @@ def test_without_mediapipe_the_explorer_says_the_photo_is_read_without_the_body(
     assert result is not None and result.grounding.body_probabilities is None
     assert body_text(state, result.grounding) == ("*The photo is read without the body*: the body cue needs mediapipe "
                                                   "0.10.14 (pip install 'iag-explore[body]'): gone")
+
+
+# -- what iag-infer says ------------------------------------------------------
+
+@needs_samples
+@needs_mediapipe
+def test_iag_infer_says_what_the_body_said(tmp_path, capsys):
+    from iag.cli.infer import main
+
+    image, boxes, points = (SAMPLES / f"{n}" for n in ("Img_Test_Chair_sit_1.jpg", "Img_Test_Chair_sit_1.json",
+                                                       "Point_Test_Chair_1.txt"))
+    code = main(["--checkpoint", str(ASSETS / "demo_model.pt"), "--image", str(image), "--boxes", str(boxes),
+                 "--points", str(points), "--out", str(tmp_path / "chair.npz")])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    line = next(line for line in printed.out.splitlines() if line.startswith("the body (pose and hands about the object box) says: "))
+    said = [(n, float(p)) for n, p in (item.split() for item in line.split(": ", 1)[1].split(", "))]
+    grounder = Grounder(iag.load_model(ASSETS / "demo_model.pt"))
+    result = grounder.ground(grounder.prepare_image(load_image(image), read_labelme_boxes(boxes)),
+                             grounder.prepare_cloud(iag.data.io.read_piad_points(points).points))
+    assert [n for n, _ in said] == [n for n, _ in result.body_top(k=3)] and said[0][0] == "sit"
+    assert [p for _, p in said] == pytest.approx([p for _, p in result.body_top(k=3)], abs=6e-4)
+
+
+@needs_samples
+@needs_mediapipe
+def test_mediapipes_start_up_notes_are_kept_off_the_terminal():
+    import subprocess
+
+    code = ("from iag.data.keypoints import keypoint_reader; from iag.data.io import load_image; import sys; "
+            f"k = keypoint_reader().read(load_image({str(SAMPLES / 'Img_Test_Chair_sit_1.jpg')!r})); print(k.pose is not None)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "True" and done.stderr == ""

@@ -13,10 +13,13 @@ photo is grounded without the body.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 import threading
 import warnings
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -72,8 +75,6 @@ class KeypointReader:
     """
 
     def __init__(self) -> None:
-        # MediaPipe logs through glog / absl to stderr; quiet below errors unless the user asked otherwise.
-        os.environ.setdefault("GLOG_minloglevel", "2")
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -87,8 +88,15 @@ class KeypointReader:
             raise BodyModelError(f"the body cue needs mediapipe {MEDIAPIPE_VERSION}, found {version} "
                                  f"(later releases ship no pose or hand models): pip install mediapipe=={MEDIAPIPE_VERSION}")
         try:
-            self._pose = pose.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
-            self._hands = hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=1)
+            # MediaPipe's graphs print their start-up notes (TensorFlow Lite, absl) from native code as they load
+            # their models, on the first image; load them here, on a blank one, with those notes silenced.
+            with _native_stderr_silenced(), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self._pose = pose.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
+                self._hands = hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=1)
+                blank = np.zeros((64, 64, 3), dtype=np.uint8)
+                self._pose.process(blank)
+                self._hands.process(blank)
         except Exception as exc:  # MediaPipe raises RuntimeError or its own types for unreadable model files
             raise BodyModelError(
                 f"mediapipe {version} at {os.path.dirname(mediapipe.__file__)}: its pose or hand model could not be "
@@ -118,6 +126,22 @@ class KeypointReader:
         with self._lock:
             self._pose.close()
             self._hands.close()
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 on /dev/null for the block (what native libraries print there; Python's own
+    stderr is flushed first and restored after)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
 
 
 _READERS: dict[int, KeypointReader | BodyModelError] = {}  # one per process (a forked worker makes its own)
