@@ -256,10 +256,18 @@ def encode_first_sample(context: ExplorerContext) -> None:
     is waiting for the models, :meth:`ExplorerContext.warm_up`'s extra
     groundings would only delay its first heatmap (its first pass is the warm-up).
     """
-    _, cloud = first_sample(context)
+    image, cloud = first_sample(context)
+    reading = None
+    if image is not None and context.body_grounder() is not None:
+        # A model reads the body: MediaPipe's models load (about a second, mostly native code) and read the
+        # first image beside the cloud's encoding, not after it.
+        reading = threading.Thread(target=context.keypoints, args=(image,), name="first-keypoints", daemon=True)
+        reading.start()
     if cloud is not None:
         for name in context.model_names:
             context.prepared_cloud(cloud, name)
+    if reading is not None:
+        reading.join()
 
 
 def first_sample(context: ExplorerContext) -> tuple[ImageData | None, CloudData | None]:

@@ -26,6 +26,7 @@ import iag  # noqa: E402
 from iag.atomic import atomic_directory, atomic_write_text  # noqa: E402
 from iag.constants import UNSEEN_TEST_OBJECTS  # noqa: E402
 from iag.data.piad_files import parse_image_name  # noqa: E402
+from iag.errors import IagError  # noqa: E402
 from iag.network.body_head import BodyHead  # noqa: E402
 from iag.train.body import collect_body_examples, fit_body_head  # noqa: E402
 from iag.train.trunk_weights import load_imagenet_classifier  # noqa: E402
@@ -102,7 +103,17 @@ def subset_setting(
             "train_clouds": len(out["Point_Train.txt"])}
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
+    """The command line; 0 when written, 2 (with the reason on stderr, nothing written) on bad input."""
+    try:
+        _main(argv)
+    except IagError as exc:
+        print(f"make_assets: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", help="a generated SynthPIAD root (not needed with --model-only)")
     source = parser.add_mutually_exclusive_group(required=True)
@@ -203,4 +214,4 @@ def _with_config(model: iag.IAG, **changes) -> iag.IAG:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

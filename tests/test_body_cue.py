@@ -465,3 +465,52 @@ def test_mediapipes_start_up_notes_are_kept_off_the_terminal():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "True" and done.stderr == ""
+
+
+# -- make_assets --------------------------------------------------------------
+
+def test_make_assets_without_mediapipe_says_so_and_writes_nothing(tmp_path, monkeypatch, capsys, bodied):
+    sys.path.insert(0, str(ASSETS.parent / "scripts"))
+    import make_assets
+
+    def missing():
+        raise BodyModelError("the body cue needs mediapipe 0.10.14 (pip install 'iag-explore[body]'): gone")
+    monkeypatch.setattr(iag.train.body, "keypoint_reader", missing)
+    gated = IAG(IAGConfig(object_gate=True, **LIGHT)).eval()
+    save_checkpoint(tmp_path / "start.pt", gated, epoch=1)
+    out = tmp_path / "out"
+    out.mkdir()
+    code = make_assets.main(["--model-only", "--from-model", str(tmp_path / "start.pt"), "--out", str(out),
+                             "--body-head", str(ASSETS / "synthpiad")])
+    assert code == 2
+    assert "make_assets: error: the body cue needs mediapipe 0.10.14" in capsys.readouterr().err
+    assert list(out.iterdir()) == []
+
+
+def test_make_assets_adds_a_fitted_body_head(tmp_path, monkeypatch):
+    """With keypoints read (here, a fake reader with one person for every render), the model written carries the
+    body head fitted on the roots' training renders and the weight asked for; every other weight is the start's."""
+    sys.path.insert(0, str(ASSETS.parent / "scripts"))
+    import make_assets
+
+    monkeypatch.setattr(iag.train.body, "keypoint_reader", lambda: FakeReader(a_pose()))
+    torch.manual_seed(0)
+    gated = IAG(IAGConfig(object_gate=True, **LIGHT)).eval()
+    save_checkpoint(tmp_path / "start.pt", gated, epoch=1)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert make_assets.main(["--model-only", "--from-model", str(tmp_path / "start.pt"), "--out", str(out),
+                             "--body-head", str(ASSETS / "synthpiad"), "--body-hidden", "8", "--body-weight", "0.3"]) == 0
+    written = load_model(out / "demo_model.pt")
+    assert written.config.body_cue and written.config.body_weight == 0.3 and written.config.body_hidden == 8
+    start = gated.state_dict()
+    for key, value in written.state_dict().items():
+        if not key.startswith("body_head."):
+            torch.testing.assert_close(value, start[key])
+    renders = sorted((ASSETS / "synthpiad").glob("*/Img/Train/*/*/*.jpg"))
+    assert len(renders) >= 10
+    features = []
+    for render in renders:
+        boxes = read_labelme_boxes(str(render).replace("/Img/", "/Box/")[:-4] + ".json")
+        features.append(body_feature(a_pose(), boxes.subject, boxes.object))
+    np.testing.assert_allclose(written.body_head.mean.numpy(), np.mean(features, axis=0), rtol=1e-4, atol=1e-5)
