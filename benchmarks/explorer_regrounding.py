@@ -43,7 +43,7 @@ from timing import median_time  # noqa: E402 (benchmarks/timing.py, beside this 
 CONFIGS = {
     "published": IAGConfig(),
     "demo": IAGConfig(image_backbone="efficientnet_lite0", dim=128, point_width=0.25, group_scale=0.25, object_gate=True,
-                      photo_object=True),
+                      photo_object=True, body_cue=True, body_weight=0.5),
 }
 
 
@@ -80,8 +80,8 @@ def measure(context: ExplorerContext, repeats: int) -> dict[str, object]:
     images = [context.dataset_image(item) for item in items[: max(2, min(len(items), 8))]]
     new_times, seen_times = [], []
     for k in range(repeats):
-        # A new image: its own tensor (as an upload gets), so the trunk must run on it.
-        image = dataclasses.replace(images[k % len(images)], tensor=images[k % len(images)].tensor.clone())
+        # A new image: its own tensor (as an upload gets), so the trunk must run on it, and its keypoints not yet read.
+        image = dataclasses.replace(images[k % len(images)], tensor=images[k % len(images)].tensor.clone(), body=[])
         started = time.perf_counter()
         state.set_image(image)
         state.ground()

@@ -257,17 +257,14 @@ def encode_first_sample(context: ExplorerContext) -> None:
     groundings would only delay its first heatmap (its first pass is the warm-up).
     """
     image, cloud = first_sample(context)
-    reading = None
-    if image is not None and context.body_grounder() is not None:
-        # A model reads the body: MediaPipe's models load (about a second, mostly native code) and read the
-        # first image beside the cloud's encoding, not after it.
-        reading = threading.Thread(target=context.keypoints, args=(image,), name="first-keypoints", daemon=True)
-        reading.start()
+    # A model that reads the body loads MediaPipe's models (about a second) and reads the first image beside
+    # the cloud's encoding, not after it.
+    reading = context.keypoints(image) if image is not None else None
     if cloud is not None:
         for name in context.model_names:
             context.prepared_cloud(cloud, name)
     if reading is not None:
-        reading.join()
+        reading.result()
 
 
 def first_sample(context: ExplorerContext) -> tuple[ImageData | None, CloudData | None]:

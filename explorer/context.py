@@ -8,6 +8,7 @@ import itertools
 import logging
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
@@ -47,6 +48,8 @@ class ExplorerContext:
         self._encodings = LruCache(cache_size)
         self._upload_ids = itertools.count(1)
         self.results_sources = None  # the Results tab's checkpoint files and cache (explorer.panels.results.ResultsSources)
+        self._keypoint_thread: ThreadPoolExecutor | None = None  # made on the first image a model reads the body of
+        self._keypoint_lock = threading.Lock()
 
     def page_text(self, text: str) -> str:
         """``text`` as the page may show it: the server's folders (the dataset's, the results cache, the folder the
@@ -120,14 +123,19 @@ class ExplorerContext:
         grounder = self.body_grounder()
         return None if grounder is None else grounder.body_problem
 
-    def keypoints(self, image: ImageData) -> Keypoints | None:
-        """``image``'s pose and hand keypoints, read once per image, when a model has a body cue (else None)."""
+    def keypoints(self, image: ImageData) -> Future[Keypoints | None] | None:
+        """``image``'s pose and hand keypoints when a model has a body cue (else None): read once per image, on
+        the context's one keypoint thread, so that the image trunk runs meanwhile (the grounder waits for them
+        after the trunk)."""
         grounder = self.body_grounder()
         if grounder is None:
             return None
-        if not image.body:
-            image.body.append(grounder.read_keypoints(image.image))
-        return image.body[0]
+        with self._keypoint_lock:
+            if not image.body:
+                if self._keypoint_thread is None:
+                    self._keypoint_thread = ThreadPoolExecutor(1, thread_name_prefix="keypoints")
+                image.body.append(self._keypoint_thread.submit(grounder.read_keypoints, image.image))
+            return image.body[0]
 
     def prepare_image(self, image: ImageData, boxes: BoxPair, *, name: str = "boxes") -> PreparedImage:
         """The network inputs of ``image`` with ``boxes``, its keypoints included where a model reads them."""

@@ -162,6 +162,7 @@ class ExplorerState:
 
     def set_image(self, image: ImageData) -> None:
         """Use ``image``; its own boxes when it has them, else both boxes are the whole image."""
+        self.context.keypoints(image)  # a model that reads the body starts reading it now, beside what follows
         with self.lock:
             self.image = image
             self.boxes = self.image_boxes(image)

@@ -26,6 +26,7 @@ import dataclasses
 import logging
 import threading
 import weakref
+from concurrent.futures import Future
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -79,8 +80,9 @@ class PreparedImage(NamedTuple):
     obj_box: Tensor  # [4]
     boxes: BoxPair  # the checked boxes in the image's own pixels
     image_size: tuple[int, int]  # (width, height) of the original image
-    # The pose and hand keypoints read from the image (a model with IAGConfig.body_cue only; None: not read).
-    keypoints: Keypoints | None = None
+    # The pose and hand keypoints read from the image (a model with IAGConfig.body_cue only; None: not read), or
+    # a Future of them (still being read; grounding waits for it after the image trunk).
+    keypoints: Keypoints | Future | None = None
 
     @property
     def aspect(self) -> float:
@@ -312,7 +314,8 @@ class Grounder:
             tensor: ``[3, 224, 224]`` from :func:`image_tensor` of the image.
             image_size: ``(width, height)`` of the original image, which ``boxes`` refer to.
             boxes / name: as for :meth:`prepare_image`.
-            keypoints: the image's keypoints (:meth:`read_keypoints`), for a model with a body cue.
+            keypoints: the image's keypoints (:meth:`read_keypoints`), or a :class:`concurrent.futures.Future`
+                of them, for a model with a body cue.
 
         Needs no model, so the class can call it (``Grounder.prepare_tensor(...)``).
         """
@@ -326,8 +329,9 @@ class Grounder:
         size = (int(image_size[0]), int(image_size[1]))
         checked = check_boxes(boxes, size, name)
         sub, obj = boxes_to_network(checked, size)
-        if keypoints is not None and not isinstance(keypoints, Keypoints):
-            raise InputError(f"keypoints: expected Keypoints from Grounder.read_keypoints, got {type(keypoints).__name__}")
+        if keypoints is not None and not isinstance(keypoints, (Keypoints, Future)):
+            raise InputError(f"keypoints: expected Keypoints from Grounder.read_keypoints (or a Future of them), "
+                             f"got {type(keypoints).__name__}")
         return PreparedImage(tensor, sub, obj, checked, size, keypoints)
 
     def prepare_cloud(self, points: np.ndarray) -> PreparedCloud:
@@ -423,7 +427,8 @@ class Grounder:
                     torch.tensor([i.aspect for i in batch], dtype=torch.float32, device=self.device))))
         body = None
         if self.model.body_head is not None and any(i.keypoints is not None for i in images):
-            rows = [None if i.keypoints is None else body_feature(i.keypoints, i.boxes.subject, i.boxes.object) for i in images]
+            read = [i.keypoints.result() if isinstance(i.keypoints, Future) else i.keypoints for i in images]
+            rows = [None if k is None else body_feature(k, i.boxes.subject, i.boxes.object) for k, i in zip(read, images)]
             nothing = np.full(BODY_FEATURES, np.nan, dtype=np.float32)
             body = self.model.read_body(torch.from_numpy(np.stack([nothing if r is None else r for r in rows])).to(self.device))
         return self.model.encode_regions(torch.cat(maps), sub, obj, images[0].tensor.shape[-1], photo, body)
