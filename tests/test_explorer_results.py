@@ -73,7 +73,7 @@ def test_evaluate_shows_iag_eval_figures(tab, reference):
     evaluate(panel)
     results = panel.shown.results
     line = " · ".join(f"{m} {digits(m, document['overall'][m])}" for m in METRIC_NAMES)
-    assert line == "AUC 96.97 · aIOU 69.41 · SIM 0.854 · MAE 0.080"
+    assert line == "AUC 97.01 · aIOU 69.72 · SIM 0.855 · MAE 0.078"
     assert panel.overall.content.startswith(f"**{line}**") and "106 pairs" in panel.overall.content
     for table, groups in (("per_affordance", results.per_affordance), ("per_object", results.per_object)):
         assert list(groups) == list(document[table])

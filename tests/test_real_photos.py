@@ -283,4 +283,4 @@ def test_real_dev_protocol(bundled):
     # The bundled model's figures (docs/model_card.md), kept: the photo decides on real photos.
     summary = result["summary"]
     assert summary["with_photo"]["top1_photos"] >= 80 and summary["with_photo"]["top1_groups"] >= 80
-    assert summary["photo_over_grey_points"] >= 25
+    assert summary["photo_over_grey_points"] >= 25 and summary["with_photo"]["mean_auc"] >= 90

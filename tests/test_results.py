@@ -79,7 +79,7 @@ def test_figures_equal_iag_eval_json(bundled):
     printed = run.result.tables("Seen").split("\n\n")[0]
     digits = {m: re.search(rf"^{m}\s*\|\s*(\S+)", printed, re.M).group(1) for m in METRIC_NAMES}
     assert results.overall_line() == " · ".join(f"{m} {digits[m]}" for m in METRIC_NAMES)
-    assert results.overall_line() == "AUC 96.97 · aIOU 69.41 · SIM 0.854 · MAE 0.080"  # the README's figures
+    assert results.overall_line() == "AUC 97.01 · aIOU 69.72 · SIM 0.855 · MAE 0.078"  # the model card's figures
     # iag-eval now records what identifies the model and the data.
     assert document["checkpoint_sha256"] == key.checkpoint_sha256
     assert (document["eval"]["setting"], document["eval"]["split"]) == ("Seen", "test")
