@@ -29,6 +29,10 @@ from iag.data.piad_files import parse_image_name  # noqa: E402
 from iag.errors import IagError  # noqa: E402
 from iag.network.body_head import BodyHead  # noqa: E402
 from iag.train.body import collect_body_examples, fit_body_head  # noqa: E402
+
+from average_models import average as average_models  # noqa: E402 (scripts/average_models.py, beside this one)
+
+AVERAGE_KEEPS = ("decoder.cls_head",)  # --average-with keeps the affordance head (the optional heads are kept anyway)
 from iag.train.trunk_weights import load_imagenet_classifier  # noqa: E402
 
 
@@ -135,6 +139,9 @@ def _main(argv: list[str] | None = None) -> None:
     parser.add_argument("--body-hidden", type=int, default=64, help="the body head's hidden width")
     parser.add_argument("--body-decay", type=float, default=0.1, help="the body head's weight decay")
     parser.add_argument("--body-weight", type=float, default=0.5, help="the body head's weight against the affordance head's")
+    parser.add_argument("--average-with", type=Path, metavar="CKPT",
+                        help="average the model's network with this one's (a fine-tune of the same start; heads kept)")
+    parser.add_argument("--average-weight", type=float, default=0.25, help="--average-with's share of the average")
     args = parser.parse_args(argv)
     if not args.model_only and not args.data:
         parser.error("--data is required unless --model-only")
@@ -151,7 +158,8 @@ def _main(argv: list[str] | None = None) -> None:
                              weight_decay=args.body_decay)
         body = (head, args.body_weight)
         counts["body_head"] = {"from": args.body_head, "images": examples.images, "with_a_body": len(examples.features)}
-    _write_model(run or Path(args.from_model), out, photo_object=args.photo_object, body=body)
+    average = (args.average_with, args.average_weight) if args.average_with else None
+    _write_model(run or Path(args.from_model), out, photo_object=args.photo_object, body=body, average=average)
     print(json.dumps({"subset": counts or "kept", "model": str(out / "demo_model.pt"), "from": args.run or args.from_model},
                      indent=2))
 
@@ -167,7 +175,8 @@ def _write_subset(src: Path, out: Path, args: argparse.Namespace, counts: dict) 
         (tmp / "synth_config.json").write_text(json.dumps(synth_config, indent=2) + "\n")
 
 
-def _write_model(run: Path, out: Path, *, photo_object: bool = False, body: tuple[BodyHead, float] | None = None) -> None:
+def _write_model(run: Path, out: Path, *, photo_object: bool = False, body: tuple[BodyHead, float] | None = None,
+                 average: tuple[Path, float] | None = None) -> None:
     """The model of ``run`` (a run folder, or a model file) to ``out/demo_model.pt``; a run's records beside it."""
     ckpt = run if run.is_file() else run / ("best.pt" if (run / "best.pt").exists() else "last.pt")
     model = iag.load_model(ckpt)
@@ -175,6 +184,9 @@ def _write_model(run: Path, out: Path, *, photo_object: bool = False, body: tupl
         model = _with_photo_object(model)
     if body is not None:
         model = _with_body_head(model, *body)
+    if average is not None:
+        # The network (not its affordance, object or body heads) averaged with a fine-tune of the same start.
+        model = average_models(model, iag.load_model(average[0]), average[1], keep=AVERAGE_KEEPS)
     saved = iag.network.checkpoint.read_checkpoint(ckpt)
     iag.save_checkpoint(out / "demo_model.pt", model, epoch=int(saved.get("Epoch", 0)),
                         metrics=saved.get("metrics", {}), source=str(ckpt))

@@ -43,3 +43,24 @@ def test_models_of_two_configurations_are_refused(tmp_path, capsys):
                                 "--out", str(tmp_path / "ab.pt")]) == 2
     assert "the two models differ in configuration" in capsys.readouterr().err
     assert not (tmp_path / "ab.pt").exists()
+
+
+def test_make_assets_averages_the_network_and_keeps_the_heads(tmp_path):
+    import make_assets
+
+    torch.manual_seed(0)
+    gated = IAG(IAGConfig(object_gate=True, **LIGHT)).eval()
+    plain = IAG(IAGConfig(**LIGHT)).eval()
+    iag.save_checkpoint(tmp_path / "a.pt", gated, epoch=1)
+    iag.save_checkpoint(tmp_path / "b.pt", plain, epoch=1)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert make_assets.main(["--model-only", "--from-model", str(tmp_path / "a.pt"), "--average-with", str(tmp_path / "b.pt"),
+                             "--average-weight", "0.25", "--out", str(out)]) == 0
+    written = iag.load_model(out / "demo_model.pt")
+    assert written.config == gated.config
+    sa, sb = gated.state_dict(), plain.state_dict()
+    for key, value in written.state_dict().items():
+        kept = key.startswith(("object_head.", "decoder.cls_head")) or not sa[key].is_floating_point()
+        expected = sa[key] if kept else 0.75 * sa[key] + 0.25 * sb[key]
+        torch.testing.assert_close(value, expected, rtol=1e-6, atol=1e-7)
