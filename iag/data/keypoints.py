@@ -102,14 +102,16 @@ class KeypointReader:
                 f"mediapipe {version} at {os.path.dirname(mediapipe.__file__)}: its pose or hand model could not be "
                 f"loaded ({type(exc).__name__}: {str(exc).strip()[:300]}); reinstall it "
                 f"(pip install --force-reinstall mediapipe=={MEDIAPIPE_VERSION})") from None
+        # Protobuf's deprecation note, which MediaPipe's results trigger on every image: one filter for the process
+        # (warnings.catch_warnings around each read would swap the filters under other threads).
+        warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated", category=UserWarning)
         self._lock = threading.Lock()
 
     def read(self, image: Image.Image) -> Keypoints:
         """The keypoints of an RGB ``image``, in its own pixels."""
         rgb = np.ascontiguousarray(np.asarray(image.convert("RGB")))
         height, width = rgb.shape[:2]
-        with self._lock, warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # protobuf's deprecation notes from inside MediaPipe
+        with self._lock:
             pose = self._pose.process(rgb)
             hands = self._hands.process(rgb)
         body = world = None
