@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES
+from iag.constants import AFFORDANCE_INDEX, AFFORDANCES, OBJECT_AFFORDANCES, OBJECTS
 from iag.errors import InputError
 
-__all__ = ["object_mask", "rank_in_object", "top1_in_object", "a_class"]
+__all__ = ["object_mask", "affordance_table", "rank_in_object", "top1_in_object", "a_class"]
 
 
 def object_mask(object_class: str) -> np.ndarray:
@@ -30,6 +30,11 @@ def object_mask(object_class: str) -> np.ndarray:
     mask = np.zeros(len(AFFORDANCES), dtype=bool)
     mask[[AFFORDANCE_INDEX[name] for name in names]] = True
     return mask
+
+
+def affordance_table() -> np.ndarray:
+    """``[23, 17]`` bool: row k is :func:`object_mask` of ``OBJECTS[k]`` (the paper's table)."""
+    return np.stack([object_mask(name) for name in OBJECTS])
 
 
 def rank_in_object(probabilities: np.ndarray, object_class: str, k: int | None = None) -> tuple[tuple[str, float], ...]:

@@ -12,12 +12,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from iag.affordances import object_mask
+from iag.affordances import affordance_table
 from iag.constants import AFFORDANCES, BODY_FEATURES, IMAGE_SIZE, OBJECTS
 from iag.errors import InputError
 from iag.network.imagenet_classes import photo_class_matrix
@@ -250,6 +249,11 @@ class PointEncoding:
         )
 
 
+def _found(rows: Tensor) -> Tensor:
+    """``[B, 1]`` bool: the rows of ``rows [B, F]`` that hold a body (a row of NaN: none found)."""
+    return ~torch.isnan(rows).any(dim=1, keepdim=True)
+
+
 class IAG(nn.Module):
     """Interaction-driven 3D Affordance Grounding network.
 
@@ -293,8 +297,7 @@ class IAG(nn.Module):
                 nn.Linear(2 * c_p, 128), nn.BatchNorm1d(128), nn.ReLU(inplace=True), nn.Linear(128, len(OBJECTS))
             )
             # Not a weight: the paper's table [23, 17], so not in the state dict.
-            affords = torch.from_numpy(np.stack([object_mask(name) for name in OBJECTS]))
-            self.register_buffer("affords", affords, persistent=False)
+            self.register_buffer("affords", torch.from_numpy(affordance_table()), persistent=False)
         if config.photo_object:
             # Not a weight: the table of iag.network.imagenet_classes [1000, 23].
             self.register_buffer("photo_classes", torch.from_numpy(photo_class_matrix()), persistent=False)
@@ -339,7 +342,7 @@ class IAG(nn.Module):
             return None
         if body.ndim != 2 or body.shape[1] != BODY_FEATURES:
             raise InputError(f"body: expected [B, {BODY_FEATURES}] body features, got {list(body.shape)}")
-        found = ~torch.isnan(body).any(dim=1, keepdim=True)
+        found = _found(body)
         logits = self.body_head(torch.nan_to_num(body.float()))
         return logits.masked_fill(~found, float("nan"))
 
@@ -351,7 +354,7 @@ class IAG(nn.Module):
             return out.logits
         if out.body_logits is None:
             return out.head_logits
-        found = ~torch.isnan(out.body_logits).any(dim=1, keepdim=True)
+        found = _found(out.body_logits)
         body = torch.log_softmax(torch.nan_to_num(out.body_logits).to(out.head_logits.dtype), dim=1)
         return out.head_logits + self.config.body_weight * body * found
 
@@ -461,7 +464,7 @@ class IAG(nn.Module):
             logits = self.gate(logits, gate_objects)
             if self.body_head is not None and body_logits is not None:
                 # The body's reading through the same gate, added where a body was found.
-                found = ~torch.isnan(body_logits).any(dim=1, keepdim=True)
+                found = _found(body_logits)
                 gated = self.gate(torch.nan_to_num(body_logits).to(logits.dtype), gate_objects)
                 logits = torch.log_softmax(logits + self.config.body_weight * gated * found, dim=1)
         return IAGOutput(heatmap, logits, phi, f_ia.transpose(1, 2), i_align.transpose(1, 2), object_logits, head_logits,

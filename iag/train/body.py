@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from iag.affordances import object_mask
+from iag.affordances import affordance_table
 from iag.constants import AFFORDANCES, BODY_FEATURES, OBJECTS
 from iag.data.io import load_image, read_labelme_boxes
 from iag.data.keypoints import body_feature, keypoint_reader
@@ -29,10 +29,10 @@ __all__ = ["fit_body_head", "within_class_logits", "collect_body_examples", "Bod
 log = logging.getLogger(__name__)
 
 
-def within_class_logits(logits: Tensor, objects: Tensor) -> Tensor:
+def within_class_logits(logits: Tensor, objects: Tensor, affords: Tensor) -> Tensor:
     """``logits [B, 17]`` with every affordance the object class ``objects [B]`` (indices into OBJECTS) does not
-    afford set to -1e4: their softmax is the answer when the class is known."""
-    affords = torch.from_numpy(np.stack([object_mask(name) for name in OBJECTS])).to(logits.device)
+    afford set to -1e4 (``affords``: :func:`iag.affordances.affordance_table` as a tensor): their softmax is the
+    answer when the class is known."""
     return logits.masked_fill(~affords[objects], -1e4)
 
 
@@ -56,6 +56,7 @@ def fit_body_head(features: np.ndarray, objects: Sequence[str], affordances: Seq
     x = torch.from_numpy(features)
     obj = torch.tensor([OBJECTS.index(o) for o in objects])
     aff = torch.tensor([AFFORDANCES.index(a) for a in affordances])
+    affords = torch.from_numpy(affordance_table())
     head = BodyHead(hidden=hidden)
     head.mean.copy_(x.mean(dim=0))
     head.std.copy_(x.std(dim=0).clamp(min=1e-3))
@@ -63,7 +64,7 @@ def fit_body_head(features: np.ndarray, objects: Sequence[str], affordances: Seq
     head.train()
     for epoch in range(epochs):
         order = torch.randperm(len(x), generator=generator)
-        loss = torch.nn.functional.cross_entropy(within_class_logits(head(x[order]), obj[order]), aff[order])
+        loss = torch.nn.functional.cross_entropy(within_class_logits(head(x[order]), obj[order], affords), aff[order])
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
