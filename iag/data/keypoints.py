@@ -124,11 +124,6 @@ class KeypointReader:
                  for h in (hands.multi_hand_landmarks or [])]
         return Keypoints(body, world, np.stack(found) if found else NO_KEYPOINTS.hands)
 
-    def close(self) -> None:
-        with self._lock:
-            self._pose.close()
-            self._hands.close()
-
 
 @contextlib.contextmanager
 def _native_stderr_silenced() -> Iterator[None]:
