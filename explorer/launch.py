@@ -34,10 +34,10 @@ from explorer.server import (
     DEFAULT_DATA,
     default_threads,
     is_loopback,
-    limit_malloc_arenas,
     open_server,
     server_url,
 )
+from explorer.memory import HeapTrimmer, limit_malloc_arenas, release_gpu_library_pages
 
 if TYPE_CHECKING:
     from explorer.app import ExplorerApp
@@ -112,6 +112,8 @@ def load_app(
     log.info("imported the network code in %.1f s (%.1f s of CPU)", time.perf_counter() - started, time.process_time() - cpu_started)
     torch.set_num_threads(threads or default_threads())
     context = open_context(data, setting, checkpoints, device, warm_up=False, progress=loading.step, cache_dir=cache_dir)
+    if device == "cpu":
+        release_gpu_library_pages()  # torch's CUDA build touched them at import; this process never runs them
     loading.step("encoding the first cloud", 0.9)
     encode_first_sample(context)
     loading.step("building the page", 0.98)
@@ -142,6 +144,7 @@ def serve(
     check_paths(data, checkpoints)
     server = open_server(host, port)
     app: ExplorerApp | None = None
+    trimmer = HeapTrimmer()
     try:
         if port and server.get_port() != port:
             print(f"iag-explore: port {port} is taken, serving on {server.get_port()} instead", file=sys.stderr)
@@ -166,6 +169,7 @@ def serve(
     except KeyboardInterrupt:
         pass
     finally:
+        trimmer.stop()
         if app is not None:
             app.stop()  # the tabs' sessions, then the server
         else:

@@ -8,8 +8,6 @@ neither of those imports the other for them.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
 import io
 import ipaddress
 import os
@@ -19,34 +17,12 @@ import viser
 
 from explorer import viser_icons
 
-__all__ = ["open_server", "server_url", "is_loopback", "default_threads", "limit_malloc_arenas", "MALLOC_ARENAS",
+__all__ = ["open_server", "server_url", "is_loopback", "default_threads",
            "ASSETS", "DEFAULT_DATA", "DEFAULT_CHECKPOINT"]
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 DEFAULT_DATA = ASSETS / "synthpiad"
 DEFAULT_CHECKPOINT = ASSETS / "demo_model.pt"
-
-
-MALLOC_ARENAS = 2  # glibc's heaps for the server's many threads (its default is 8 per core)
-_M_ARENA_MAX = -8  # mallopt's parameter number for the arena limit (glibc's malloc.h)
-
-
-def limit_malloc_arenas(arenas: int = MALLOC_ARENAS) -> bool:
-    """Let glibc's malloc share at most ``arenas`` heaps among the threads started from now on.
-
-    Every viser callback, tab and grounding runs on a thread of its own, and glibc gives threads new heaps
-    (arenas) up to eight per core, each keeping what was freed in it: five tabs at work held about 120 MB
-    more that way (``benchmarks/explorer_memory.py``). Call it before those threads start. Returns False
-    where the C library is not glibc (nothing changes).
-    """
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
-    try:
-        mallopt = ctypes.CDLL(name).mallopt
-    except (OSError, AttributeError):  # not glibc
-        return False
-    return bool(mallopt(_M_ARENA_MAX, int(arenas)))
 
 
 def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
