@@ -16,6 +16,7 @@ import numpy as np
 from PIL import Image
 
 from iag.errors import InputError
+from iag.data.keypoints import KeypointFile
 from iag.inference import Grounder, Grounding, Keypoints, PreparedCloud, PreparedImage, image_tensor
 from iag.data.io import BoxPair, check_boxes, load_image, read_labelme_boxes, read_piad_points
 
@@ -50,6 +51,10 @@ class ExplorerContext:
         self.results_sources = None  # the Results tab's checkpoint files and cache (explorer.panels.results.ResultsSources)
         self._keypoint_thread: ThreadPoolExecutor | None = None  # made on the first image a model reads the body of
         self._keypoint_lock = threading.Lock()
+        # The dataset's images' keypoints, read once (the bundled SynthPIAD has them): MediaPipe loads only for others.
+        self._known_keypoints = None
+        if catalog is not None and self.body_grounder() is not None:
+            self._known_keypoints = KeypointFile.near(catalog.root)
 
     def page_text(self, text: str) -> str:
         """``text`` as the page may show it: the server's folders (the dataset's, the results cache, the folder the
@@ -92,7 +97,8 @@ class ExplorerContext:
             boxes = None
             if item.box_path is not None:
                 boxes = check_boxes(read_labelme_boxes(item.box_path), image.size, name=f"boxes of {item.path.name}")
-            return ImageData(item.name, image, image_tensor(image), "dataset", item.affordance, item.object_class, boxes)
+            return ImageData(item.name, image, image_tensor(image), "dataset", item.affordance, item.object_class, boxes,
+                             item.path)
 
         return self._files.get(("image", item.path), read)
 
@@ -124,13 +130,18 @@ class ExplorerContext:
         return None if grounder is None else grounder.body_problem
 
     def keypoints(self, image: ImageData) -> Future[Keypoints | None] | None:
-        """``image``'s pose and hand keypoints when a model has a body cue (else None): read once per image, on
-        the context's one keypoint thread, so that the image trunk runs meanwhile (the grounder waits for them
-        after the trunk)."""
+        """``image``'s pose and hand keypoints when a model has a body cue (else None): the dataset's keypoint
+        file's where it has the image, else read once per image, on the context's one keypoint thread, so that the
+        image trunk runs meanwhile (the grounder waits for them after the trunk)."""
         grounder = self.body_grounder()
         if grounder is None:
             return None
         with self._keypoint_lock:
+            if not image.body and self._known_keypoints is not None and image.path is not None:
+                known = self._known_keypoints.get(image.path)
+                if known is not None:
+                    image.body.append(Future())
+                    image.body[0].set_result(known)
             if not image.body:
                 if self._keypoint_thread is None:
                     self._keypoint_thread = ThreadPoolExecutor(1, thread_name_prefix="keypoints")

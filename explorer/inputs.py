@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Hashable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -24,6 +25,7 @@ class ImageData:
     affordance: str | None = None  # known for dataset images (from the file name)
     object_class: str | None = None
     boxes: BoxPair | None = None  # the dataset's own boxes, checked against the image
+    path: Path | None = None  # the dataset's image file
     # The image's pose and hand keypoints once read ([] until then; ExplorerContext.keypoints).
     body: list = field(default_factory=list, compare=False, repr=False)
 

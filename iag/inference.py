@@ -54,7 +54,7 @@ from iag.data.io import (
     spread_weights,
     tensor_to_pixels,
 )
-from iag.data.keypoints import NO_KEYPOINTS, BodyModelError, Keypoints, body_feature, keypoint_reader
+from iag.data.keypoints import NO_KEYPOINTS, BodyReading, Keypoints, body_feature
 from iag.network.model import IAG, ImageEncoding, PointEncoding, photo_crop
 from iag.network.image_encoder import OBJECT_ROI_PAD_CELLS
 
@@ -268,8 +268,7 @@ class Grounder:
         self._photos = _TensorCache(4 * max(0, int(feature_cache)))
         # One grey tensor for every image the photo is hidden from, so its trunk features are cached once.
         self._grey = image_to_tensor(Image.new("RGB", (IMAGE_SIZE, IMAGE_SIZE), GREY))
-        # Why this grounder reads photos without the body, when its model has a body cue and it cannot.
-        self.body_problem: str | None = None
+        self._body = BodyReading("photos")
 
     # -- preparation ---------------------------------------------------------
 
@@ -287,6 +286,11 @@ class Grounder:
         return self.prepare_tensor(image_to_tensor(image), (int(image.width), int(image.height)), boxes, name=name,
                                    keypoints=self.read_keypoints(image))
 
+    @property
+    def body_problem(self) -> str | None:
+        """Why this grounder reads photos without the body, when its model has a body cue and it cannot."""
+        return self._body.problem
+
     def read_keypoints(self, image: Image.Image) -> Keypoints | None:
         """The pose and hand keypoints of ``image`` when this grounder's model has a body cue (else None).
 
@@ -295,13 +299,7 @@ class Grounder:
         """
         if self.model.body_head is None:
             return None
-        try:
-            return keypoint_reader().read(image)
-        except BodyModelError as exc:
-            if self.body_problem is None:
-                log.warning("photos are read without the body: %s", exc)
-            self.body_problem = str(exc)
-            return None
+        return self._body.read(image)
 
     @staticmethod
     def prepare_tensor(

@@ -273,7 +273,7 @@ class FakeReader:
 
 def test_the_grounder_reads_the_body_and_hides_it_with_the_photo(bodied, monkeypatch):
     reader = FakeReader(a_pose())
-    monkeypatch.setattr(iag.inference, "keypoint_reader", lambda: reader)
+    monkeypatch.setattr(kp, "keypoint_reader", lambda: reader)
     grounder = Grounder(bodied)
     picture = Image.new("RGB", (400, 360), (90, 60, 30))
     boxes = BoxPair(object=(200.0, 100.0, 300.0, 140.0), subject=(60.0, 30.0, 200.0, 340.0))
@@ -296,10 +296,10 @@ def test_the_grounder_reads_the_body_and_hides_it_with_the_photo(bodied, monkeyp
 def test_without_mediapipe_the_grounder_grounds_without_the_body(bodied, monkeypatch, caplog):
     def missing():
         raise BodyModelError("the body cue needs mediapipe 0.10.14 (pip install 'iag-explore[body]'): gone")
-    monkeypatch.setattr(iag.inference, "keypoint_reader", missing)
+    monkeypatch.setattr(kp, "keypoint_reader", missing)
     grounder = Grounder(bodied)
     picture = Image.new("RGB", (200, 200), (90, 60, 30))
-    with caplog.at_level(logging.WARNING, logger="iag.inference"):
+    with caplog.at_level(logging.WARNING, logger="iag.data.keypoints"):
         image = grounder.prepare_image(picture, "10,10,150,150")
         grounder.prepare_image(picture, "10,10,150,150")
     assert image.keypoints is None
@@ -424,7 +424,7 @@ def test_without_mediapipe_the_explorer_says_the_photo_is_read_without_the_body(
 
     def missing():
         raise BodyModelError("the body cue needs mediapipe 0.10.14 (pip install 'iag-explore[body]'): gone")
-    monkeypatch.setattr(iag.inference, "keypoint_reader", missing)
+    monkeypatch.setattr(kp, "keypoint_reader", missing)
     context = ExplorerContext({"demo": Grounder(iag.load_model(ASSETS / "demo_model.pt"))}, DatasetCatalog.scan(tree, "Seen"))
     state = _state_on(context)
     result = state.ground()

@@ -8,28 +8,37 @@ vector about the object box, which :class:`iag.network.body_head.BodyHead` reads
 SynthPIAD's renders (to train the head) and on photos, so both sides see the same detector.
 
 Without ``mediapipe`` everything else works: :func:`keypoint_reader` says why it cannot read bodies and the
-photo is grounded without the body.
+photo is grounded without the body. A dataset may carry its images' keypoints, read once, in a
+:class:`KeypointFile` (``keypoints.npz``; the bundled SynthPIAD does): :class:`BodyReading` takes them from
+there, so MediaPipe loads only for an image the file does not have.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import io
+import logging
 import math
 import os
 import sys
 import threading
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
 
+from iag.atomic import atomic_path
 from iag.constants import BODY_FEATURES
 from iag.errors import IagError
 
 __all__ = ["Keypoints", "KeypointReader", "BodyModelError", "keypoint_reader", "body_feature", "BODY_FEATURES",
-           "NO_KEYPOINTS", "MEDIAPIPE_VERSION"]
+           "NO_KEYPOINTS", "MEDIAPIPE_VERSION", "BodyReading", "KeypointFile", "KEYPOINT_FILE"]
+
+log = logging.getLogger(__name__)
 
 MEDIAPIPE_VERSION = "0.10.14"
 """The ``mediapipe`` release whose pose and hand models the bundled body head was trained with."""
@@ -159,6 +168,138 @@ def keypoint_reader() -> KeypointReader:
     if isinstance(reader, BodyModelError):
         raise reader
     return reader
+
+
+class BodyReading:
+    """The keypoints of images for one reader of bodies (a :class:`iag.inference.Grounder`, a
+    :class:`iag.data.piad_dataset.PiadDataset`): from ``known`` (a dataset's :class:`KeypointFile`) where it
+    has the image, else by MediaPipe (:func:`keypoint_reader`, loaded on the first image that needs it).
+
+    Where MediaPipe cannot run, :meth:`read` returns None, logs why once (``what`` names what is read without
+    the body) and keeps it in :attr:`problem`.
+    """
+
+    def __init__(self, what: str = "photos", known: KeypointFile | None = None):
+        self.what = what
+        self.known = known
+        self.problem: str | None = None
+
+    def read(self, image: Image.Image, path: str | Path | None = None) -> Keypoints | None:
+        """The keypoints of ``image`` (read from the file ``path``, when it is one), or None where they cannot be read."""
+        if path is not None and self.known is not None:
+            found = self.known.get(path)
+            if found is not None:
+                return found
+        try:
+            return keypoint_reader().read(image)
+        except BodyModelError as exc:
+            if self.problem is None:
+                log.warning("%s are read without the body: %s", self.what, exc)
+            self.problem = str(exc)
+            return None
+
+
+KEYPOINT_FILE = "keypoints.npz"
+"""The name of a dataset's :class:`KeypointFile`, in its root (the folder holding ``Seen/`` and ``Unseen/``)."""
+
+
+class KeypointFile:
+    """A dataset's images' keypoints, read once by MediaPipe and kept in ``ROOT/keypoints.npz``.
+
+    Each image is named by its path under ``ROOT`` and its bytes' SHA-256, so an image changed since is read
+    again rather than taken from here; a file of another MediaPipe release is not used at all.
+    """
+
+    def __init__(self, root: Path, entries: dict[str, tuple[str, Keypoints]]):
+        self.root = Path(root)
+        self._entries = entries
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @classmethod
+    def near(cls, folder: str | Path) -> KeypointFile | None:
+        """The keypoint file of the dataset at ``folder`` (its root, or one of its setting folders), or None
+        where there is none or it cannot be used (said in the log, naming the file)."""
+        folder = Path(folder)
+        for root in (folder, folder.parent):
+            path = root / KEYPOINT_FILE
+            if path.is_file():
+                try:
+                    return cls.read(path)
+                except (IagError, OSError, ValueError, KeyError) as exc:
+                    log.warning("%s: not used, its images' keypoints are read again: %s", path, exc)
+                    return None
+        return None
+
+    @classmethod
+    def read(cls, path: str | Path) -> KeypointFile:
+        """Read ``path`` (see :meth:`write`); raises :class:`BodyModelError` for another MediaPipe release's."""
+        path = Path(path)
+        with np.load(path, allow_pickle=False) as data:
+            version = str(data["mediapipe"])
+            if version != MEDIAPIPE_VERSION:
+                raise BodyModelError(f"{path}: read by mediapipe {version}, this release reads {MEDIAPIPE_VERSION}")
+            names, digests = data["names"].tolist(), data["digests"].tolist()
+            pose, world, hands, counts = data["pose"], data["world"], data["hands"], data["hand_count"]
+        if not len(names) == len(digests) == len(pose) == len(world) == len(hands) == len(counts):
+            raise ValueError("its arrays differ in length")
+        entries = {}
+        for k, name in enumerate(names):
+            found = not np.isnan(pose[k]).all()
+            entries[name] = (digests[k], Keypoints(pose[k] if found else None,
+                                                   world[k] if found and not np.isnan(world[k]).all() else None,
+                                                   hands[k, :int(counts[k])]))
+        return cls(path.parent, entries)
+
+    def get(self, image_path: str | Path) -> Keypoints | None:
+        """The keypoints of the image file ``image_path``, or None where this file does not have that image as it
+        is now (not under the root, not in the file, or its bytes changed)."""
+        try:
+            name = Path(image_path).resolve().relative_to(self.root.resolve()).as_posix()
+        except ValueError:
+            return None
+        entry = self._entries.get(name)
+        if entry is None:
+            return None
+        try:
+            digest = hashlib.sha256(Path(image_path).read_bytes()).hexdigest()
+        except OSError:
+            return None
+        return entry[1] if digest == entry[0] else None
+
+    @staticmethod
+    def write(root: str | Path, images: Sequence[str | Path], read: Callable[[Path], Keypoints],
+              progress: Callable[[int, int], None] | None = None) -> Path:
+        """Read the keypoints of ``images`` (files under ``root``) with ``read`` and write them to
+        ``root/keypoints.npz`` (atomically); returns its path."""
+        root = Path(root)
+        if not images:
+            raise BodyModelError(f"{root}: no images to read the keypoints of")
+        names, digests, pose, world, hands, counts = [], [], [], [], [], []
+        nan = np.full((33, 3), np.nan, dtype=np.float32)
+        for k, image in enumerate(images):
+            image = Path(image)
+            found = read(image)
+            names.append(image.resolve().relative_to(root.resolve()).as_posix())
+            digests.append(hashlib.sha256(image.read_bytes()).hexdigest())
+            pose.append(nan if found.pose is None else found.pose)
+            world.append(nan if found.pose_world is None else found.pose_world)
+            padded = np.full((2, 21, 2), np.nan, dtype=np.float32)
+            padded[:min(len(found.hands), 2)] = found.hands[:2]
+            hands.append(padded)
+            counts.append(min(len(found.hands), 2))
+            if progress is not None:
+                progress(k + 1, len(images))
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, mediapipe=np.array(MEDIAPIPE_VERSION), names=np.array(names, dtype=str),
+                            digests=np.array(digests, dtype=str), pose=np.stack(pose).astype(np.float32),
+                            world=np.stack(world).astype(np.float32), hands=np.stack(hands).astype(np.float32),
+                            hand_count=np.array(counts, dtype=np.int64))
+        path = root / KEYPOINT_FILE
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buffer.getvalue())
+        return path
 
 
 # -- the feature --------------------------------------------------------------

@@ -68,7 +68,7 @@ from iag.data.io import (
     read_piad_points,
     resample_cloud,
 )
-from iag.data.keypoints import BodyModelError, body_feature, keypoint_reader
+from iag.data.keypoints import BodyReading, KeypointFile, body_feature
 from iag.data.piad_files import cloud_name_class, find_setting_dir, parse_image_name
 
 __all__ = ["PiadDataset"]
@@ -229,7 +229,7 @@ class PiadDataset(Dataset):
         self.corruption = corruption
         self.corruption_seed = int(corruption_seed)
         self.body = bool(body)
-        self.body_problem: str | None = None
+        self._body = BodyReading(f"{self.root}: images", KeypointFile.near(self.root) if self.body else None)
         self.epoch = 0
         self._problems: list[str] = []
         self._clouds: dict[Path, _Cloud] = {}  # the per-instance cache of parsed point files
@@ -306,6 +306,7 @@ class PiadDataset(Dataset):
         except FileFormatError as exc:
             raise DatasetError(image_info.entry.path, f"{exc.problem} ({image_info.entry.where()})") from None
         boxes = image_info.boxes
+        as_read = image
         if self.augment:
             image, boxes = random_crop_keeping_boxes(image, boxes, rng)
         if self.photometric > 0:
@@ -315,7 +316,8 @@ class PiadDataset(Dataset):
         if self.zoom_out > 0 and rng.random() < self.zoom_out:
             image, boxes = zoom_out_with_boxes(image, boxes, rng)
         sub_box, obj_box = boxes_to_network(boxes, image.size)
-        body = {"body": self._body_feature(image, boxes)} if self.body else {}
+        # An image changed by augmentation is read anew; one as in its file may be in the dataset's keypoint file.
+        body = {"body": self._body_feature(image, boxes, image_info.entry.path if image is as_read else None)} if self.body else {}
 
         affordance = AFFORDANCE_INDEX[image_info.affordance]
         clouds = self._cloud_tensors(index, cloud_paths, affordance)
@@ -335,14 +337,14 @@ class PiadDataset(Dataset):
             **body,
         }
 
-    def _body_feature(self, image, boxes) -> torch.Tensor:
-        try:
-            feature = body_feature(keypoint_reader().read(image), boxes.subject, boxes.object)
-        except BodyModelError as exc:
-            if self.body_problem is None:
-                log.warning("%s: images are read without the body: %s", self.root, exc)
-            self.body_problem = str(exc)
-            feature = None
+    @property
+    def body_problem(self) -> str | None:
+        """Why the images are read without the body (``body`` asked and the keypoint models cannot run), or None."""
+        return self._body.problem
+
+    def _body_feature(self, image, boxes, path: Path | None) -> torch.Tensor:
+        keypoints = self._body.read(image, path)
+        feature = None if keypoints is None else body_feature(keypoints, boxes.subject, boxes.object)
         if feature is None:
             return torch.full((BODY_FEATURES,), float("nan"))
         return torch.from_numpy(feature)
