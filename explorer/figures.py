@@ -1,15 +1,13 @@
 """Pictures the explorer shows: the image preview with its boxes, and the matrix phi.
 
 Both are numpy images made on the server (PIL and matplotlib's Agg canvas,
-no display needed).
+no display needed). matplotlib is imported by the first :class:`SimilarityFigure`
+only: importing it costs about 0.35 s, which a tab's first heatmap need not wait for.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
 from PIL import Image, ImageDraw, ImageFont
 
 from iag.render.colours import OBJECT_COLOUR, SUBJECT_COLOUR
@@ -122,7 +120,13 @@ class SimilarityFigure:
     it costs a few milliseconds instead of a full figure draw.
     """
 
-    def __init__(self, width_px: int = 340, height_px: int = 370, dpi: int = 100):
+    SIZE = (340, 370)  # width, height in pixels
+
+    def __init__(self, width_px: int = SIZE[0], height_px: int = SIZE[1], dpi: int = 100):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Rectangle
+
         self.figure = Figure(figsize=(width_px / dpi, height_px / dpi), dpi=dpi)
         self.canvas = FigureCanvasAgg(self.figure)
         self.axes = self.figure.add_axes((0.17, 0.12, 0.62, 0.8))

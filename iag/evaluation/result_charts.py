@@ -21,11 +21,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from iag.evaluation.metrics import TABLE_DECIMALS, format_metric
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["group_bars", "value_histogram", "confusion_chart", "pair_scatter", "METRIC_LABELS"]
 
@@ -36,6 +39,10 @@ _BASE_DPI = 100
 
 
 def _figure(width: float, height: float, scale: float) -> Figure:
+    # matplotlib is imported by the first chart: the explorer, which imports this module, need not wait for it.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     figure = Figure(figsize=(width, height), dpi=_BASE_DPI * scale, facecolor="white")
     FigureCanvasAgg(figure)
     return figure
