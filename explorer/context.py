@@ -33,13 +33,14 @@ class ExplorerContext:
     Args:
         grounders: model name -> :class:`Grounder` (the first is the default).
         catalog: the dataset index, or None to work from uploads only.
-        cache_size: files and encodings kept in memory.
+        cache_size: files and encodings kept in memory (an encoding of the bundled model is about 2 MB, an image
+            about 1.5 MB; 32 hold a study's 24 clouds and what a few tabs have on show).
 
     The networks run one at a time (a lock), so grounding times are those of
     one request and concurrent clients queue rather than thrash the CPU.
     """
 
-    def __init__(self, grounders: Mapping[str, Grounder], catalog: DatasetCatalog | None, *, cache_size: int = 48):
+    def __init__(self, grounders: Mapping[str, Grounder], catalog: DatasetCatalog | None, *, cache_size: int = 32):
         if not grounders:
             raise InputError("grounders: expected at least one model")
         self.grounders: dict[str, Grounder] = dict(grounders)

@@ -22,6 +22,9 @@ from explorer.session import Change, ClientSession
 __all__ = ["build_similarity_panel"]
 
 NONE = -1  # slider value meaning "nothing chosen"
+# phi's first picture waits this long after the tab's first heatmap (matplotlib loads for it, which would slow the
+# browser's first frame of that heatmap on a small machine).
+FIRST_PICTURE_DELAY_S = 1.5
 
 
 def _unit(values: np.ndarray) -> np.ndarray:
@@ -38,7 +41,7 @@ PHI_EXPLAINED = (f"{term('phi')} between the cloud and the object box: a row is 
 
 def build_similarity_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     state, view = session.state, session.view
-    # Made by the first pass after the one that drew the tab's first heatmap: matplotlib loads then, off its way.
+    # Made by a pass of its own once the tab's first heatmap is drawn: matplotlib loads then, off its way.
     figure: list[SimilarityFigure] = []
     width, height = SimilarityFigure.SIZE
 
@@ -90,7 +93,7 @@ def build_similarity_panel(gui: viser.GuiApi, session: ClientSession) -> None:
                 figure.append(SimilarityFigure())
             picture.image = figure[0].render(phi, state.selected_row, state.selected_column)
         else:
-            session.later(0.0, Change.PHI)
+            session.later(FIRST_PICTURE_DELAY_S, Change.PHI)
         image, obj = state.image, state.boxes["object"]
         if image is not None and obj is not None:
             weights = None
