@@ -13,3 +13,6 @@ fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q --upgrade pip
 .venv/bin/pip install -q -e '.[test,body]'
+# The project's own modules compiled now (an editable install is not compiled by pip): iag-explore then starts
+# without compiling them, also where PYTHONDONTWRITEBYTECODE keeps Python from caching them itself.
+.venv/bin/python -m compileall -q iag explorer >/dev/null
