@@ -1,5 +1,5 @@
-"""The pretrained EfficientNet-Lite0 trunk, its weights from the installed package, freezing,
-trunk-swapping --init, and the photometric augmentation."""
+"""The trunks: ResNet-18 as torchvision's, the pretrained EfficientNet-Lite0 trunk and its weights from the
+installed package, freezing, trunk-swapping --init, and the photometric augmentation."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import torch
 from PIL import Image
 
 from iag.data.augment import photometric_jitter
-from iag.network.backbones import EfficientNetLite0, pretrained_trunk_file
+from iag.network.backbones import EfficientNetLite0, ResNet18, pretrained_trunk_file
 from iag.network.checkpoint import save_checkpoint
 from iag.errors import CheckpointError, InputError
 from iag.network.model import IAG, IAGConfig
@@ -31,6 +31,42 @@ def _batch(b: int = 2) -> dict:
         labels=torch.rand(b, 1, 2048, generator=g), sub_box=torch.tensor([[10.0, 10, 100, 120]] * b),
         obj_box=torch.tensor([[60.0, 50, 200, 210]] * b), affordance=torch.arange(b) % 17,
     )
+
+
+def test_resnet18_is_torchvisions_key_for_key_value_for_value():
+    """Drawn from the same seed, the same tensors under the same names in the same order (so the published and
+    torchvision's ImageNet files load unchanged, and a fresh model is the one torchvision would give); the same
+    outputs in training and in eval mode."""
+    import torchvision
+
+    torch.manual_seed(3)
+    ours = ResNet18()
+    torch.manual_seed(3)
+    theirs = torchvision.models.resnet18(weights=None)
+    mine, reference = ours.state_dict(), theirs.state_dict()
+    assert list(mine) == list(reference)
+    assert all(torch.equal(mine[k], reference[k]) for k in mine)
+    x = torch.randn(2, 3, 160, 224, generator=torch.Generator().manual_seed(1))
+    for mode in (True, False):
+        ours.train(mode)
+        theirs.train(mode)
+        torch.testing.assert_close(ours(x), theirs(x), rtol=0, atol=0)
+    assert ours.features(x).shape == (2, 512, 5, 7)
+
+
+def test_a_resnet18_model_loads_without_torchvision(tmp_path):
+    """The published architecture: saved, loaded and run without importing torchvision (about a second)."""
+    import subprocess
+    import sys
+
+    save_checkpoint(tmp_path / "published.pt", IAG(IAGConfig(image_backbone="resnet18", dim=64, point_width=0.125, group_scale=0.25)), epoch=1)
+    code = ("import sys, torch, iag; m = iag.load_model(sys.argv[1]); "
+            "out = m(torch.randn(1, 3, 224, 224), torch.randn(1, 3, 2048), torch.tensor([[10., 10, 100, 120]]), "
+            "torch.tensor([[60., 50, 200, 210]])); print('torchvision' in sys.modules, tuple(out.heatmap.shape))")
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "published.pt")], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[0] == "False (1, 2048)"
 
 
 def test_lite0_layout_matches_the_published_architecture():

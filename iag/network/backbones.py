@@ -1,5 +1,11 @@
 """Image trunks that do not come from torchvision, and where their pretrained weights live.
 
+``ResNet18`` is He et al.'s 18-layer residual network (2016), the published IAG's image
+encoder, with torchvision's parameter names (``conv1``, ``bn1``, ``layer1.0.conv1`` ...,
+``layer2.0.downsample.0``, ``fc``) and its initialisation drawn in the same order, so the
+published checkpoint and torchvision's ImageNet files load key for key. It is here so that
+the explorer and inference need not import torchvision (about a second and 160 MB).
+
 ``EfficientNetLite0`` is Google's EfficientNet-Lite0 (Tan & Le 2019, the "lite" variant for
 mobile: no squeeze-excitation, ReLU6, a fixed 32-channel stem and 1280-channel head). Its
 parameter names follow the converted ImageNet checkpoint that the PyPI package
@@ -20,11 +26,67 @@ from torch import Tensor, nn
 
 from iag.errors import InputError
 
-__all__ = ["EfficientNetLite0", "LITE0_STAGES", "pretrained_trunk_file", "PRETRAINED_PACKAGES"]
+__all__ = ["ResNet18", "EfficientNetLite0", "LITE0_STAGES", "pretrained_trunk_file", "PRETRAINED_PACKAGES"]
 
 # Batch-norm settings of the TensorFlow original; the converted running statistics assume them.
 _BN_EPS = 1e-3
 _BN_MOMENTUM = 0.01
+
+
+class _BasicBlock(nn.Module):
+    """Two 3x3 convolutions with batch norm and a skip; a 1x1 ``downsample`` where the shape changes."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(out_channels)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(out_channels)
+        self.downsample = None
+        if stride != 1 or in_channels != out_channels:
+            self.downsample = nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
+                                            nn.BatchNorm2d(out_channels))
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = self.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return self.relu(y + (x if self.downsample is None else self.downsample(x)))
+
+
+class ResNet18(nn.Module):
+    """ResNet-18: ``[B, 3, 224, 224]`` -> ``[B, 512, 7, 7]`` after ``layer4`` -> ``fc`` ``[B, 1000]``."""
+
+    FEATURE_CHANNELS = 512
+
+    def __init__(self, num_classes: int = 1000):
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 64, 7, 2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, padding=1)
+        widths = (64, 128, 256, 512)
+        channels = 64
+        for k, width in enumerate(widths):
+            stride = 1 if k == 0 else 2
+            setattr(self, f"layer{k + 1}", nn.Sequential(_BasicBlock(channels, width, stride), _BasicBlock(width, width, 1)))
+            channels = width
+        self.avgpool = nn.AdaptiveAvgPool2d(1)
+        self.fc = nn.Linear(self.FEATURE_CHANNELS, num_classes)
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(module, nn.BatchNorm2d):
+                nn.init.ones_(module.weight)
+                nn.init.zeros_(module.bias)
+
+    def features(self, x: Tensor) -> Tensor:
+        """The last feature map, ``[B, 512, H/32, W/32]``."""
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.fc(self.avgpool(self.features(x)).flatten(1))
 
 
 class _Stage(NamedTuple):

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from iag.network.backbones import EfficientNetLite0
+from iag.network.backbones import EfficientNetLite0, ResNet18
 from iag.network.folded_trunk import FoldedTrunk
 from iag.network.image_ops import adaptive_grid, roi_align_maps
 
@@ -25,13 +25,12 @@ class ImageEncoder(nn.Module):
 
     def __init__(self, backbone: str = "resnet18", dim: int = 512):
         super().__init__()
-        if backbone in ("resnet18", "mobilenet_v3_small"):
-            import torchvision  # only for its trunks: importing it costs about a second
-
         if backbone == "resnet18":
-            self.model = torchvision.models.resnet18(weights=None)
-            channels = 512
+            self.model = ResNet18()
+            channels = ResNet18.FEATURE_CHANNELS
         elif backbone == "mobilenet_v3_small":
+            import torchvision  # only for this trunk: importing it costs about a second
+
             self.model = torchvision.models.mobilenet_v3_small(weights=None)
             channels = 576
         elif backbone == "efficientnet_lite0":
