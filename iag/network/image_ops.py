@@ -2,7 +2,7 @@
 
 :func:`roi_align` has the semantics of ``torchvision.ops.roi_align`` with
 ``spatial_scale=1`` and ``aligned=False`` (the published IAG's call), so the
-network needs torchvision only for its torchvision trunks: importing
+network needs torchvision only for its mobilenet_v3_small trunk: importing
 torchvision costs about a second (its ``ops`` load ``torch._dynamo``), which an
 explorer starting on another trunk does not pay.
 """
