@@ -31,7 +31,6 @@ class Change(str, Enum):
     OBJECT_CLASS = "object_class"  # the class whose affordances the top line ranks: never the grounding
     PHOTO_AFFORDANCE = "photo_affordance"  # the affordance named for an upload: the ground truth, never the grounding
     WITHOUT_PHOTO = "without_photo"  # the grounding with the photo hidden (asked for once the inputs pause)
-    PHI = "phi"  # phi's picture (its first is drawn in a pass of its own, after the tab's first heatmap)
 
     def __str__(self) -> str:
         return self.value

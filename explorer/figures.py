@@ -1,8 +1,8 @@
 """Pictures the explorer shows: the image preview with its boxes, and the matrix phi.
 
-Both are numpy images made on the server (PIL and matplotlib's Agg canvas,
-no display needed). matplotlib is imported by the first :class:`SimilarityFigure`
-only: importing it costs about 0.35 s, which a tab's first heatmap need not wait for.
+Both are numpy images made on the server with PIL (no display, and no
+matplotlib: importing it would cost a tab's first heatmap about 0.35 s and
+the process 30 MB).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from iag.render.colours import OBJECT_COLOUR, SUBJECT_COLOUR
+from iag.render.colours import OBJECT_COLOUR, SUBJECT_COLOUR, colour_map
 from iag.inference import object_regions  # the regions phi's columns stand for: the library's door owns them
 
 __all__ = [
@@ -111,61 +111,74 @@ def region_close_up(
 
 
 class SimilarityFigure:
-    """The cross-similarity phi ``[64, 16]`` as a picture with labelled axes.
+    """The cross-similarity phi ``[64, 16]`` as a picture with labelled axes, drawn with PIL.
 
     Rows are the 64 sa3 centres of the cloud, columns the 16 object-box
-    regions of the image (row-major 4x4). The colours span each matrix's own
-    range (the title gives it). The axes are drawn once; each update redraws
-    only the matrix, the marks and the title on a copy of that background, so
-    it costs a few milliseconds instead of a full figure draw.
+    regions of the image (row-major 4x4), in the paper's grey-red (each
+    matrix's own range: the title gives it). The axes, ticks and colour bar
+    are drawn once; each update pastes the matrix, the marks and the title
+    on a copy of that background (about a millisecond).
     """
 
-    SIZE = (340, 370)  # width, height in pixels
+    SIZE = (340, 330)  # width, height in pixels
+    CELL = (13, 4)  # a column's width, a row's height
+    ORIGIN = (52, 34)  # the matrix's top left corner
+    INK = (40, 40, 40)
 
-    def __init__(self, width_px: int = SIZE[0], height_px: int = SIZE[1], dpi: int = 100):
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-        from matplotlib.patches import Rectangle
+    def __init__(self):
+        width, height = self.SIZE
+        self._font = ImageFont.load_default(size=10)
+        self._title_font = ImageFont.load_default(size=11)
+        background = Image.new("RGB", self.SIZE, (255, 255, 255))
+        draw = ImageDraw.Draw(background)
+        (x0, y0), (x1, y1) = self.ORIGIN, self._corner()
+        draw.rectangle([x0 - 1, y0 - 1, x1, y1], outline=self.INK)
+        for j in range(0, 16, 3):
+            x = x0 + j * self.CELL[0] + self.CELL[0] // 2
+            draw.line([x, y1, x, y1 + 3], fill=self.INK)
+            draw.text((x, y1 + 5), str(j), fill=self.INK, font=self._font, anchor="mt")
+        for i in range(0, 64, 8):
+            y = y0 + i * self.CELL[1] + self.CELL[1] // 2
+            draw.line([x0 - 4, y, x0 - 1, y], fill=self.INK)
+            draw.text((x0 - 6, y), str(i), fill=self.INK, font=self._font, anchor="rm")
+        draw.text(((x0 + x1) // 2, y1 + 20), "object-box cell j (4x4 grid, by rows)", fill=self.INK, font=self._font,
+                  anchor="mt")
+        label = Image.new("RGB", (y1 - y0, 14), (255, 255, 255))
+        ImageDraw.Draw(label).text(((y1 - y0) // 2, 7), "cloud centre i (sa3)", fill=self.INK, font=self._font, anchor="mm")
+        background.paste(label.rotate(90, expand=True), (6, y0))
+        bar_x = x1 + 18
+        ramp = np.linspace(1.0, 0.0, y1 - y0)
+        bar = np.repeat(colour_map(ramp)[:, None, :], 10, axis=1)
+        background.paste(Image.fromarray(bar), (bar_x, y0))
+        draw.rectangle([bar_x - 1, y0 - 1, bar_x + 10, y1], outline=self.INK)
+        for text, y in (("max", y0), ("mid", (y0 + y1) // 2), ("min", y1 - 1)):
+            draw.text((bar_x + 14, y), text, fill=self.INK, font=self._font, anchor="lm")
+        self._background = background
 
-        self.figure = Figure(figsize=(width_px / dpi, height_px / dpi), dpi=dpi)
-        self.canvas = FigureCanvasAgg(self.figure)
-        self.axes = self.figure.add_axes((0.17, 0.12, 0.62, 0.8))
-        colorbar_axes = self.figure.add_axes((0.83, 0.12, 0.04, 0.8))
-        self.picture = self.axes.imshow(
-            np.zeros((64, 16)), aspect="auto", cmap="magma", interpolation="nearest", vmin=0.0, vmax=1.0, animated=True
-        )
-        colorbar = self.figure.colorbar(self.picture, cax=colorbar_axes, ticks=[0.0, 0.5, 1.0])
-        colorbar.ax.set_yticklabels(["min", "mid", "max"])
-        colorbar_axes.tick_params(labelsize=7)
-        self.axes.set_xlabel("object-box cell j (4x4 grid, by rows)", fontsize=8)
-        self.axes.set_ylabel("cloud centre i (sa3)", fontsize=8)
-        self.axes.set_xticks(range(0, 16, 3))
-        self.axes.set_yticks(range(0, 64, 8))
-        self.axes.tick_params(labelsize=7)
-        self.title = self.axes.set_title("", fontsize=8.5, animated=True)
-        style = dict(fill=False, edgecolor="#00c8ff", linewidth=1.6, animated=True)
-        self.row_mark = self.axes.add_patch(Rectangle((-0.5, -0.5), 16, 1, **style))
-        self.column_mark = self.axes.add_patch(Rectangle((-0.5, -0.5), 1, 64, **style))
-        self.canvas.draw()  # animated artists are left out of this background
-        self.background = self.canvas.copy_from_bbox(self.figure.bbox)
+    def _corner(self) -> tuple[int, int]:
+        return (self.ORIGIN[0] + 16 * self.CELL[0], self.ORIGIN[1] + 64 * self.CELL[1])
 
     def render(self, phi: np.ndarray | None, row: int | None = None, column: int | None = None) -> np.ndarray:
         """``[h, w, 3]`` uint8 of ``phi [64, 16]`` (blank when None) with the chosen row / column outlined."""
-        self.canvas.restore_region(self.background)
+        canvas = self._background.copy()
+        draw = ImageDraw.Draw(canvas)
+        (x0, y0), (x1, y1) = self.ORIGIN, self._corner()
         if phi is None:
-            self.picture.set_data(np.zeros((64, 16)))
-            self.title.set_text("phi: no grounding yet")
+            title = "phi: no grounding yet"
+            canvas.paste(Image.new("RGB", (x1 - x0, y1 - y0), tuple(int(c) for c in colour_map(np.zeros(1))[0])), (x0, y0))
         else:
             data = np.asarray(phi, dtype=np.float64)
             low, high = float(data.min()), float(data.max())
-            self.picture.set_data((data - low) / (high - low) if high > low else np.zeros_like(data))
-            self.title.set_text(f"phi: cloud centre vs box cell ({low:.3g} .. {high:.3g})")
-        self.axes.draw_artist(self.picture)
-        self.axes.draw_artist(self.title)
+            unit = (data - low) / (high - low) if high > low else np.zeros_like(data)
+            cells = colour_map(unit.reshape(-1)).reshape(64, 16, 3)
+            pixels = np.repeat(np.repeat(cells, self.CELL[1], axis=0), self.CELL[0], axis=1)
+            canvas.paste(Image.fromarray(pixels), (x0, y0))
+            title = f"phi: cloud centre vs box cell ({low:.3g} .. {high:.3g})"
+        draw.text((self.SIZE[0] // 2, 8), title, fill=self.INK, font=self._title_font, anchor="mt")
         if row is not None:
-            self.row_mark.set_xy((-0.5, row - 0.5))
-            self.axes.draw_artist(self.row_mark)
+            y = y0 + row * self.CELL[1]
+            draw.rectangle([x0 - 1, y - 1, x1, y + self.CELL[1]], outline=SELECTED_COLOR, width=2)
         if column is not None:
-            self.column_mark.set_xy((column - 0.5, -0.5))
-            self.axes.draw_artist(self.column_mark)
-        return np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()
+            x = x0 + column * self.CELL[0]
+            draw.rectangle([x - 1, y0 - 1, x + self.CELL[0], y1], outline=SELECTED_COLOR, width=2)
+        return np.asarray(canvas)

@@ -17,14 +17,12 @@ from explorer.colors import heat_colors
 from explorer.figures import SimilarityFigure, region_close_up
 from explorer.glossary import hint, term
 from explorer.panels import user_event
-from explorer.session import Change, ClientSession
+from explorer.session import ClientSession
 
 __all__ = ["build_similarity_panel"]
 
 NONE = -1  # slider value meaning "nothing chosen"
-# phi's first picture waits this long after the tab's first heatmap (matplotlib loads for it, which would slow the
-# browser's first frame of that heatmap on a small machine).
-FIRST_PICTURE_DELAY_S = 1.5
+
 
 
 def _unit(values: np.ndarray) -> np.ndarray:
@@ -41,13 +39,11 @@ PHI_EXPLAINED = (f"{term('phi')} between the cloud and the object box: a row is 
 
 def build_similarity_panel(gui: viser.GuiApi, session: ClientSession) -> None:
     state, view = session.state, session.view
-    # Made by a pass of its own once the tab's first heatmap is drawn: matplotlib loads then, off its way.
-    figure: list[SimilarityFigure] = []
-    width, height = SimilarityFigure.SIZE
+    figure = SimilarityFigure()
 
     with gui.add_folder("Cross-similarity phi"):
         gui.add_markdown(PHI_EXPLAINED)
-        picture = gui.add_image(np.full((height, width, 3), 255, dtype=np.uint8), label="rows: sa3 centres of the cloud; columns: object-box regions")
+        picture = gui.add_image(figure.render(None), label="rows: sa3 centres of the cloud; columns: object-box regions")
         row = gui.add_slider("Row (sa3 centre)", NONE, 63, 1, NONE,
                              hint=hint("sa3 centre") + "; -1: none; marks the centre in the cloud")
         column = gui.add_slider("Column (region)", NONE, 15, 1, NONE, hint="-1: none; outlines the region on the image")
@@ -82,18 +78,13 @@ def build_similarity_panel(gui: viser.GuiApi, session: ClientSession) -> None:
 
     @session.on_redraw
     def _(changes: frozenset[str]) -> None:
-        if not changes & {"grounding", "selection", "cloud", "display", "image", "boxes", "phi"}:
+        if not changes & {"grounding", "selection", "cloud", "display", "image", "boxes"}:
             return
         result = state.current_result()
         phi = result.grounding.similarity if result is not None else None
         row.value = NONE if state.selected_row is None else state.selected_row
         column.value = NONE if state.selected_column is None else state.selected_column
-        if figure or Change.PHI in changes:
-            if not figure:
-                figure.append(SimilarityFigure())
-            picture.image = figure[0].render(phi, state.selected_row, state.selected_column)
-        else:
-            session.later(FIRST_PICTURE_DELAY_S, Change.PHI)
+        picture.image = figure.render(phi, state.selected_row, state.selected_column)
         image, obj = state.image, state.boxes["object"]
         if image is not None and obj is not None:
             weights = None
