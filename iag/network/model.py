@@ -199,7 +199,9 @@ class PointEncoding:
     xyz: Tensor  # [B, N, 3] the input points, channels last
     levels: list[tuple[Tensor, Tensor]]  # sa1..sa3: (centres [B, S, 3], features [B, S, C])
     neighbours: list[NearestNeighbours]  # 3-NN for fp3 (sa2<-sa3), fp2 (sa1<-sa2), fp1 (raw<-sa1)
-    skips: list[Tensor]  # first-layer skip projections of fp3, fp2, fp1
+    # First-layer skip projections of fp3 and fp2. fp1's, of the raw points, is made for each grounding
+    # (:meth:`IAG.fp1_skip`): [B, N, 128] would be 1 MB a cloud to keep, and takes well under a millisecond to make.
+    skips: list[Tensor]
     folded: bool  # made in eval mode (BatchNorm folded)
     # Eval mode only (else None): F_p after point_proj [B, C, 64], and JRA's common-space projection of it
     # channels last [B, 64, C]; both depend on the cloud alone, so re-grounding on new boxes skips them.
@@ -360,6 +362,11 @@ class IAG(nn.Module):
 
     # -- point branch -------------------------------------------------------
 
+    def fp1_skip(self, xyz: Tensor) -> Tensor:
+        """fp1's first-layer skip projection of the raw points ``xyz [B, N, 3]`` (their coordinates twice, as the
+        published decoder reads them)."""
+        return self.decoder.fp1.skip_projection(torch.cat([xyz, xyz], -1))
+
     def encode_points(self, points: Tensor) -> PointEncoding:
         """Encode ``points [B, 3, N]`` once, for re-grounding with new images or boxes."""
         xyz = _check_points(points).transpose(1, 2).contiguous()
@@ -367,7 +374,7 @@ class IAG(nn.Module):
         (xyz1, f1), (xyz2, f2), (xyz3, _) = levels
         neighbours = [three_nn(xyz2, xyz3), three_nn(xyz1, xyz2), three_nn(xyz, xyz1)]
         d = self.decoder
-        skips = [d.fp3.skip_projection(f2), d.fp2.skip_projection(f1), d.fp1.skip_projection(torch.cat([xyz, xyz], -1))]
+        skips = [d.fp3.skip_projection(f2), d.fp2.skip_projection(f1)]
         encoding = PointEncoding(xyz, levels, neighbours, skips, folded=not self.training)
         if self.object_head is not None:
             encoding.object_logits = self.classify_cloud(encoding.features())
@@ -447,7 +454,8 @@ class IAG(nn.Module):
         p_align, i_align = f_j[:, :n_p], f_j[:, n_p:]
         f_pa, f_ia = f_alpha[:, :n_p], f_alpha[:, n_p:]
         heatmap, logits = self.decoder(
-            p_align, f_pa, encoding.levels, encoding.neighbours, encoding.skips, f_ia.mean(dim=1)
+            p_align, f_pa, encoding.levels, encoding.neighbours, [*encoding.skips, self.fp1_skip(encoding.xyz)],
+            f_ia.mean(dim=1)
         )
         object_logits = head_logits = None
         if self.object_head is not None:
