@@ -157,3 +157,26 @@ def _png() -> bytes:
     buffer = io.BytesIO()
     Image.new("RGB", (80, 60), (120, 90, 60)).save(buffer, format="PNG")
     return buffer.getvalue()
+
+
+def test_write_keypoints_script_writes_the_file_and_names_a_folder_without_images(tmp_path, monkeypatch, capsys):
+    import sys
+
+    sys.path.insert(0, str(ASSETS.parent / "scripts"))
+    import write_keypoints
+
+    class Reader:
+        def read(self, image):
+            return a_pose()
+
+    monkeypatch.setattr(write_keypoints, "keypoint_reader", lambda: Reader())
+    root = tmp_path / "data"
+    for setting in SETTINGS:
+        (root / setting / "Img" / "Test" / "Chair" / "sit").mkdir(parents=True)
+        Image.new("RGB", (64, 48), (1, 2, 3)).save(root / setting / "Img" / "Test" / "Chair" / "sit" / "Img_Test_Chair_sit_1.jpg")
+    assert write_keypoints.main([str(root)]) == 0
+    known = KeypointFile.near(root / "Seen")
+    assert len(known) == 2 and same(known.get(root / "Unseen" / "Img" / "Test" / "Chair" / "sit" / "Img_Test_Chair_sit_1.jpg"), a_pose())
+    capsys.readouterr()
+    assert write_keypoints.main([str(tmp_path / "empty")]) == 2
+    assert f"write_keypoints: error: {tmp_path / 'empty'}: no images" in capsys.readouterr().err
