@@ -16,8 +16,7 @@ import numpy as np
 from PIL import Image
 
 from iag.errors import InputError
-from iag.data.keypoints import KeypointFile
-from iag.inference import Grounder, Grounding, Keypoints, PreparedCloud, PreparedImage, image_tensor
+from iag.inference import Grounder, Grounding, KeypointFile, Keypoints, PreparedCloud, PreparedImage, image_tensor
 from iag.data.io import BoxPair, check_boxes, load_image, read_labelme_boxes, read_piad_points
 
 from explorer.catalog import CloudItem, DatasetCatalog, ImageItem

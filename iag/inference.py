@@ -54,12 +54,12 @@ from iag.data.io import (
     spread_weights,
     tensor_to_pixels,
 )
-from iag.data.keypoints import NO_KEYPOINTS, BodyReading, Keypoints, body_feature
+from iag.data.keypoints import NO_KEYPOINTS, BodyReading, KeypointFile, Keypoints, body_feature
 from iag.network.model import IAG, ImageEncoding, PointEncoding, photo_crop
 from iag.network.image_encoder import OBJECT_ROI_PAD_CELLS
 
-__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "Keypoints", "image_tensor", "object_regions",
-           "photo_crop_pixels", "FEATURE_GRID", "UNSURE_OBJECT", "GREY"]
+__all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "Keypoints", "KeypointFile", "image_tensor",
+           "object_regions", "photo_crop_pixels", "FEATURE_GRID", "UNSURE_OBJECT", "GREY"]
 
 FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
 # Below this probability for its first class, an object gate is unsure what the object is (Grounding.object_unsure).
