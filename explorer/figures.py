@@ -126,7 +126,6 @@ class SimilarityFigure:
     INK = (40, 40, 40)
 
     def __init__(self):
-        width, height = self.SIZE
         self._font = ImageFont.load_default(size=10)
         self._title_font = ImageFont.load_default(size=11)
         background = Image.new("RGB", self.SIZE, (255, 255, 255))

@@ -59,7 +59,7 @@ class HeapTrimmer:
 
     glibc keeps what tensors freed inside its heaps: a grounding's temporaries, an evicted encoding, an upload
     read and dropped. Five tabs at work held about 110 MB more without it. Does nothing where the C library is
-    not glibc (:attr:`running` is False).
+    not glibc.
     """
 
     def __init__(self, every_s: float = TRIM_EVERY_S):
@@ -70,10 +70,6 @@ class HeapTrimmer:
         if self._libc is not None:
             self._thread = threading.Thread(target=self._run, name="heap-trimmer", daemon=True)
             self._thread.start()
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
         while not self._stop.wait(self._every_s):

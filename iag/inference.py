@@ -23,7 +23,6 @@ inverse-distance interpolation, exact on the points the network saw.
 from __future__ import annotations
 
 import dataclasses
-import logging
 import threading
 import weakref
 from concurrent.futures import Future
@@ -64,9 +63,6 @@ __all__ = ["Grounder", "PreparedImage", "PreparedCloud", "Grounding", "Keypoints
 FEATURE_GRID = 7  # side of the backbone's feature map for a 224-pixel image (stride 32)
 # Below this probability for its first class, an object gate is unsure what the object is (Grounding.object_unsure).
 UNSURE_OBJECT = 0.5
-
-log = logging.getLogger(__name__)
-
 
 GREY = (128, 128, 128)
 """The flat grey that :meth:`Grounder.without_photo` puts in place of a photo."""

@@ -24,7 +24,6 @@ __all__ = ["build_similarity_panel"]
 NONE = -1  # slider value meaning "nothing chosen"
 
 
-
 def _unit(values: np.ndarray) -> np.ndarray:
     """``values`` scaled to [0, 1] (all zeros when constant)."""
     spread = float(values.max() - values.min())
