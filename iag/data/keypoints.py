@@ -256,7 +256,7 @@ class KeypointFile:
         """The keypoints of the image file ``image_path``, or None where this file does not have that image as it
         is now (not under the root, not in the file, or its bytes changed)."""
         try:
-            name = Path(image_path).resolve().relative_to(self.root.resolve()).as_posix()
+            name = _entry_name(self.root, image_path)
         except ValueError:
             return None
         entry = self._entries.get(name)
@@ -281,7 +281,7 @@ class KeypointFile:
         for k, image in enumerate(images):
             image = Path(image)
             found = read(image)
-            names.append(image.resolve().relative_to(root.resolve()).as_posix())
+            names.append(_entry_name(root, image))
             digests.append(hashlib.sha256(image.read_bytes()).hexdigest())
             pose.append(nan if found.pose is None else found.pose)
             world.append(nan if found.pose_world is None else found.pose_world)
@@ -300,6 +300,11 @@ class KeypointFile:
         with atomic_path(path) as tmp:
             tmp.write_bytes(buffer.getvalue())
         return path
+
+
+def _entry_name(root: Path, image: str | Path) -> str:
+    """How a :class:`KeypointFile` names ``image``: its path under ``root`` (raises ValueError outside it)."""
+    return Path(image).resolve().relative_to(Path(root).resolve()).as_posix()
 
 
 # -- the feature --------------------------------------------------------------
