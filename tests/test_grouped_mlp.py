@@ -14,7 +14,7 @@ from iag.network import grouped_mlp
 from iag.network.grouped_mlp import grouped_mlp_max
 
 
-def _layers(first: int, widths: tuple[int, ...], dtype: torch.dtype, seed: int = 0):
+def _layers(first: int, widths: tuple[int, ...], dtype: torch.dtype, seed: int = 0, lowest_gamma: float = -1.0):
     torch.manual_seed(seed)
     convs, bns = nn.ModuleList(), nn.ModuleList([nn.BatchNorm2d(first)])
     last = first
@@ -22,8 +22,8 @@ def _layers(first: int, widths: tuple[int, ...], dtype: torch.dtype, seed: int =
         convs.append(nn.Conv2d(last, width, 1))
         bns.append(nn.BatchNorm2d(width))
         last = width
-    for bn in bns:  # some negative scales: the max must still be the BatchNorm output's
-        bn.weight.data.uniform_(-1.0, 2.0)
+    for bn in bns:  # some negative scales (by default): the max must still be the BatchNorm output's
+        bn.weight.data.uniform_(lowest_gamma, 2.0)
         bn.bias.data.normal_()
         bn.running_mean.normal_()
     return convs.to(dtype), bns.to(dtype)
@@ -69,12 +69,14 @@ def _split_biases(grads, convs):
     return biases, grads[:2] + conv_grads[0::2] + grads[2 + count :]
 
 
+# Every BatchNorm scale positive (ReLU(BN) as an add-and-ReLU, the scale moved into the weights), or some not.
+@pytest.mark.parametrize("lowest_gamma", [-1.0, 0.5])
 @pytest.mark.parametrize("block_rows", [1 << 15, 48])  # one block; blocks of 3 centres, the last one short
 @pytest.mark.parametrize("widths", [(12, 10), (6,), (), (9, 7, 5)])
-def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, monkeypatch):
+def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, lowest_gamma, monkeypatch):
     monkeypatch.setattr(grouped_mlp, "_BLOCK_ROWS", block_rows)
     dtype = torch.float64
-    convs, bns = _layers(8, widths, dtype)
+    convs, bns = _layers(8, widths, dtype, lowest_gamma=lowest_gamma)
     g = torch.Generator().manual_seed(1)
     batch, num, centres, k = 2, 300, 40, 16
     group = torch.randint(0, num, (batch, centres, k), generator=g)
@@ -97,8 +99,9 @@ def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, bl
         assert int(bn_o.num_batches_tracked) == 1
 
 
-def test_float32_gradients_agree_to_rounding():
-    convs, bns = _layers(16, (24, 32), torch.float32, seed=3)
+@pytest.mark.parametrize("lowest_gamma", [-1.0, 0.5])
+def test_float32_gradients_agree_to_rounding(lowest_gamma):
+    convs, bns = _layers(16, (24, 32), torch.float32, seed=3, lowest_gamma=lowest_gamma)
     g = torch.Generator().manual_seed(4)
     group = torch.randint(0, 500, (3, 64, 32), generator=g)
     inputs = (torch.randn(3, 500, 16, generator=g), torch.randn(3, 64, 16, generator=g), group)
@@ -177,3 +180,19 @@ def test_max_over_neighbours_is_torch_max(n, k, c):
     expected = block.amax(dim=1)
     assert torch.equal(values, expected)
     assert where.dtype == torch.long and torch.equal(block.gather(1, where[:, None]).squeeze(1), expected)
+
+
+@pytest.mark.parametrize("gammas, fused", [((0.5, 2.0, 1.0), True), ((0.5, -2.0, 1.0), False), ((0.5, 0.0, 1.0), False)])
+def test_relu_of_batch_norm_is_an_add_and_relu_where_every_scale_is_positive(gammas, fused):
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(40, 3, generator=g, dtype=torch.float64)
+    mean, invstd = x.mean(0), x.var(0, unbiased=False).add(1e-5).rsqrt()
+    gamma, beta = torch.tensor(gammas, dtype=torch.float64), torch.randn(3, generator=g, dtype=torch.float64)
+    expected = torch.relu((x - mean) * invstd * gamma + beta)
+    activation = grouped_mlp._ReluBn(mean, invstd, gamma, beta)
+    z = activation(x, out=torch.empty_like(x))
+    assert (activation.column_scale is not None) == fused
+    torch.testing.assert_close(z * activation.column_scale if fused else z, expected, rtol=1e-12, atol=1e-12)
+    assert torch.equal(z > 0, expected > 0)
+    weight = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(z @ activation.weight(weight).t(), expected @ weight.t(), rtol=1e-12, atol=1e-12)

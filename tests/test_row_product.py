@@ -72,7 +72,8 @@ def test_only_the_needed_gradients_are_made():
     assert w.grad is not None and x.grad is None and b.grad is None
 
 
-@pytest.mark.parametrize("rows, k, n", [(16384, 64, 96), (4096, 6, 512), (3, 5, 7)])
+# whole lines of 128 pixels; lines and rows left over; fewer rows than a line
+@pytest.mark.parametrize("rows, k, n", [(16384, 64, 96), (4096, 6, 512), (1000, 96, 128), (3, 5, 7)])
 def test_weight_gradient_is_the_float64_sum_over_rows(rows, k, n):
     g = torch.Generator().manual_seed(k)
     grad, x = torch.randn(rows, n, generator=g), torch.randn(rows, k, generator=g)

@@ -175,21 +175,57 @@ class _Moments:
 
 
 class _Sums:
-    """Per-channel ``sum(g)`` and ``sum(g * x)`` of a BatchNorm's output gradient, a block at a time."""
+    """Per-channel ``sum(g)`` and ``sum(g * x̂)`` of a BatchNorm's output gradient, a block at a time.
 
-    def __init__(self):
+    Both come from one read of ``g`` and ``x`` (``native_batch_norm_backward`` with only its weight
+    and bias gradients asked for: 1.4 to 2.6 times as fast as a product and two sums); the blocks'
+    are merged in float64.
+    """
+
+    def __init__(self, mean: Tensor, invstd: Tensor):
+        self.mean, self.invstd = mean, invstd
         self.g: Tensor | None = None
         self.gx: Tensor | None = None
 
-    def add(self, grad: Tensor, x: Tensor, scratch: Tensor) -> None:
-        g, gx = grad.sum(0).double(), torch.mul(grad, x, out=scratch).sum(0).double()
+    def add(self, grad: Tensor, x: Tensor) -> None:
+        _, gx, g = torch.ops.aten.native_batch_norm_backward(
+            grad, x, None, None, None, self.mean, self.invstd, True, 0.0, [False, True, True])
+        g, gx = g.double(), gx.double()
         self.g, self.gx = (g, gx) if self.g is None else (self.g + g, self.gx + gx)
 
 
-def _relu_bn(x: Tensor, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor, *, out: Tensor) -> Tensor:
-    """ReLU(BN(x)) with given batch statistics, into ``out``."""
-    scale = gamma * invstd
-    return torch.addcmul(beta - mean * scale, x, scale, out=out).relu_()
+class _ReluBn:
+    """ReLU(BN(x)) of a layer's input with the batch's statistics, as ``z`` times a per-channel ``column_scale``.
+
+    Where every channel's scale ``s = gamma invstd`` is positive (as it is in training but for
+    rare channels), ``ReLU(s x + b) = s ReLU(x + b / s)``: ``z`` is one fused add-and-ReLU pass
+    (1.3 to 1.9 times as fast as a product-sum and a ReLU) and ``s`` goes into the weights of
+    the product that reads ``z`` and into that product's weight gradient. Elsewhere ``z`` is
+    ReLU(BN(x)) itself and ``column_scale`` is None. ``z > 0`` where ReLU(BN(x)) is.
+    """
+
+    def __init__(self, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor):
+        scale = gamma * invstd
+        shift = beta - mean * scale
+        if bool((scale > 0).all()):
+            self.column_scale: Tensor | None = scale
+            self.offset, self.scale = shift / scale, None
+        else:
+            self.column_scale, self.offset, self.scale = None, shift, scale
+
+    def __call__(self, x: Tensor, *, out: Tensor) -> Tensor:
+        """``z`` of ``x``, into ``out``."""
+        if self.scale is None:
+            return torch.ops.aten._add_relu.out(x, self.offset, out=out)
+        return torch.addcmul(self.offset, x, self.scale, out=out).relu_()
+
+    def weight(self, weight: Tensor) -> Tensor:
+        """``weight [N, C]`` of a product over ReLU(BN(x)), as the weight of the same product over ``z``."""
+        return weight if self.column_scale is None else weight * self.column_scale
+
+    def weight_gradient(self, grad_weight: Tensor) -> Tensor:
+        """A product's weight gradient taken over ``z``, as the gradient of its weight over ReLU(BN(x))."""
+        return grad_weight if self.column_scale is None else grad_weight.mul_(self.column_scale)
 
 
 def _input_gradient_map(grad_beta: Tensor, grad_gamma: Tensor, gamma: Tensor, mean: Tensor, invstd: Tensor, rows: int):
@@ -230,6 +266,9 @@ class _GroupedMlpMax(torch.autograd.Function):
                 where = torch.empty(groups, widths[layer], dtype=torch.long, device=per_point.device)
                 negative = gamma < 0
                 negative = negative if bool(negative.any()) else None
+            if layer > 0:
+                activation = _ReluBn(*stats[layer - 1], norms[2 * layer - 2], norms[2 * layer - 1])
+                weight = activation.weight(weights[2 * layer - 2])
             inputs: list[Tensor] = []
             for index, (group_slice, row_slice) in enumerate(blocks):
                 if layer == 0:
@@ -239,10 +278,8 @@ class _GroupedMlpMax(torch.autograd.Function):
                         x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
                     else:
                         x_below = kept[-1][index]
-                    mean, invstd = stats[layer - 1]
-                    y = _relu_bn(x_below, mean, invstd, norms[2 * layer - 2], norms[2 * layer - 1],
-                                 out=blocks.scratch("y", row_slice, widths[layer - 1]))
-                    x = row_product(y, weights[2 * layer - 2])
+                    z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
+                    x = row_product(z, weight)
                     if not last:  # the last layer's input is made again by the backward pass
                         inputs.append(x)
                 moments.add(x)
@@ -295,15 +332,18 @@ class _GroupedMlpMax(torch.autograd.Function):
         grad_gamma = (g_top * ((x_top - mean) * invstd)).sum(0)
         grads_n[-2], grads_n[-1] = grad_gamma, grad_beta
         scale, slope, offset = _input_gradient_map(grad_beta, grad_gamma, norms[-2], mean, invstd, total)
-        at_max = (g_top * scale).view(groups, 1, channels)
-        where_top = where.view(groups, 1, channels)
+        at_max = g_top * scale
+        # Where each max sits in its block's [rows, C] buffer, as flat positions: a scatter into a flat
+        # view runs faster than one along the neighbour axis.
+        first_row = (torch.arange(groups, device=where.device) % blocks.per_block).mul_(k).view(groups, 1)
+        at_rows = where.add(first_row).mul_(channels).add_(torch.arange(channels, device=where.device))
 
         def input_gradient(layer: int, x: Tensor, g: Tensor | None, group_slice: slice, row_slice: slice) -> Tensor:
             """A block's gradient of layer ``layer``'s input, from its input ``x`` and BatchNorm output gradient ``g``."""
             l_scale, l_slope, l_offset = maps[layer]
             out = torch.addcmul(l_offset, x, l_slope, out=blocks.scratch("grad_x", row_slice, widths[layer]))
             if layer == layers - 1:  # g is sparse: non-zero at the max only
-                out.view(-1, k, widths[layer]).scatter_add_(1, where_top[group_slice], at_max[group_slice])
+                out.view(-1).scatter_add_(0, at_rows[group_slice].view(-1), at_max[group_slice].view(-1))
             else:
                 out.addcmul_(g, l_scale)
             return out
@@ -313,36 +353,37 @@ class _GroupedMlpMax(torch.autograd.Function):
         for layer in range(layers - 1, 0, -1):
             weight = weights[2 * layer - 2]
             weight_t = weight.t().contiguous()
-            narrow = widths[layer - 1]
+            b_mean, b_invstd = stats[layer - 1]
+            activation = _ReluBn(b_mean, b_invstd, norms[2 * layer - 2], norms[2 * layer - 1])
             here = None if layer == layers - 1 else kept[layer - 1]
+            if here is None:
+                weight_z = activation.weight(weight)
             grad_weight = torch.zeros_like(weight)
-            sums = _Sums()
+            sums = _Sums(b_mean, b_invstd)
             grad_below: list[Tensor] = []
             for index, (group_slice, row_slice) in enumerate(blocks):
                 if layer > 1:
                     x_below = kept[layer - 2][index]
                 else:
                     x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
-                b_mean, b_invstd = stats[layer - 1]
-                y = _relu_bn(x_below, b_mean, b_invstd, norms[2 * layer - 2], norms[2 * layer - 1],
-                             out=blocks.scratch("y", row_slice, narrow))
-                x_here = row_product(y, weight) if here is None else here[index]
+                z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
+                x_here = row_product(z, weight_z) if here is None else here[index]
                 grad_x = input_gradient(layer, x_here, None if grad_here is None else grad_here[index],
                                         group_slice, row_slice)
                 if here is not None:
                     here[index] = None  # read: let go
                 if grad_here is not None:
                     grad_here[index] = None
-                grad_weight += row_weight_gradient(grad_x, y)
+                grad_weight += row_weight_gradient(grad_x, z)
                 # Below: through the weight and the ReLU.
                 g = row_product(grad_x, weight_t)
-                torch.ops.aten.threshold_backward.grad_input(g, y, 0, grad_input=g)
-                sums.add(g, x_below, blocks.scratch("product", row_slice, narrow))
+                torch.ops.aten.threshold_backward.grad_input(g, z, 0, grad_input=g)
+                sums.add(g, x_below)
                 grad_below.append(g)
-            grads_w[2 * layer - 2], grads_w[2 * layer - 1] = grad_weight, torch.zeros_like(weights[2 * layer - 1])
+            grads_w[2 * layer - 2] = activation.weight_gradient(grad_weight)
+            grads_w[2 * layer - 1] = torch.zeros_like(weights[2 * layer - 1])
             gamma = norms[2 * layer - 2]
-            b_grad_beta = sums.g.to(gamma.dtype)
-            b_grad_gamma = (b_invstd.double() * (sums.gx - b_mean.double() * sums.g)).to(gamma.dtype)
+            b_grad_beta, b_grad_gamma = sums.g.to(gamma.dtype), sums.gx.to(gamma.dtype)
             grads_n[2 * layer - 2], grads_n[2 * layer - 1] = b_grad_gamma, b_grad_beta
             maps[layer - 1] = _input_gradient_map(b_grad_beta, b_grad_gamma, gamma, b_mean, b_invstd, total)
             grad_here = grad_below

@@ -81,20 +81,35 @@ def row_weight_gradient(grad: Tensor, x: Tensor) -> Tensor:
 
     A sum over the rows, which oneDNN's inner product cannot take from row-major operands without
     transposing them; on a CPU in float32 it is oneDNN's weight gradient of the 1x1 convolution over
-    the rows as pixels (channels last, no copy), 1.0 to 1.9 times as fast as MKL's product on these
-    shapes and ten times on narrow ``x`` (K = 3 or 6); elsewhere ``torch.mm``.
+    the rows as the pixels of a channels-last image, ``_IMAGE_WIDTH`` pixels a line (no copy; the
+    rows left over, fewer than a line, as a second image). Over the grouped MLPs' shapes that is 1.3
+    to 1.8 times as fast as MKL's product and ten times on narrow ``x`` (K = 3 or 6); the rows as
+    one column of pixels are 1.2 to 1.5 times slower than as lines of 128 (docs/benchmarks.md).
+    Elsewhere ``torch.mm``.
     """
     if not _onednn(x):
         return grad.t() @ x
+    grad, x = grad.contiguous(), x.contiguous()
     weight = x.new_empty(grad.shape[1], x.shape[1], 1, 1)  # only its shape is read
-    _, grad_weight, _ = torch.ops.aten.convolution_backward(
-        _as_pixels(grad), _as_pixels(x), weight, None, [1, 1], [0, 0], [1, 1], False, [0, 0], 1, [False, True, False])
-    return grad_weight.view(grad.shape[1], x.shape[1])
+    rows = x.shape[0]
+    whole = rows - rows % _IMAGE_WIDTH
+    total = None
+    for part, width in ((slice(0, whole), _IMAGE_WIDTH), (slice(whole, rows), 1)):
+        if part.stop > part.start:
+            _, grad_weight, _ = torch.ops.aten.convolution_backward(
+                _as_pixels(grad[part], width), _as_pixels(x[part], width), weight, None,
+                [1, 1], [0, 0], [1, 1], False, [0, 0], 1, [False, True, False])
+            total = grad_weight if total is None else total.add_(grad_weight)
+    return total.view(grad.shape[1], x.shape[1])
 
 
-def _as_pixels(rows: Tensor) -> Tensor:
-    """``rows [M, C]`` as a ``[1, C, M, 1]`` channels-last image (a view)."""
-    return rows.contiguous().view(1, rows.shape[0], 1, rows.shape[1]).permute(0, 3, 1, 2)
+# Pixels a line when rows are seen as an image (row_weight_gradient).
+_IMAGE_WIDTH = 128
+
+
+def _as_pixels(rows: Tensor, width: int) -> Tensor:
+    """Contiguous ``rows [M, C]`` as a ``[1, C, M / width, width]`` channels-last image (a view)."""
+    return rows.view(1, rows.shape[0] // width, width, rows.shape[1]).permute(0, 3, 1, 2)
 
 
 def _onednn(x: Tensor) -> bool:
