@@ -72,7 +72,8 @@ def _split_biases(grads, convs):
 # Every BatchNorm scale positive (ReLU(BN) as an add-and-ReLU, the scale moved into the weights), or some not.
 @pytest.mark.parametrize("lowest_gamma", [-1.0, 0.5])
 @pytest.mark.parametrize("block_rows", [1 << 15, 48])  # one block; blocks of 3 centres, the last one short
-@pytest.mark.parametrize("widths", [(12, 10), (6,), (), (9, 7, 5)])
+# (70, 5): a hidden layer computed 80 wide (_padded_width)
+@pytest.mark.parametrize("widths", [(12, 10), (6,), (), (9, 7, 5), (70, 5)])
 def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, lowest_gamma, monkeypatch):
     monkeypatch.setattr(grouped_mlp, "_BLOCK_ROWS", block_rows)
     dtype = torch.float64
