@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from iag.network.layers import row_product, row_weight_gradient
+from iag.network.layers import RowLinear, row_product, row_weight_gradient
 
 
 def _operands(rows: int, cin: int, cout: int, dtype=torch.float32):
@@ -84,3 +84,24 @@ def test_weight_gradient_is_the_float64_sum_over_rows(rows, k, n):
     if torch.backends.mkldnn.is_available():
         assert "aten::convolution_backward" in _ops_run(lambda: row_weight_gradient(grad, x))
     assert torch.equal(row_weight_gradient(grad.double(), x.double()), grad.double().t() @ x.double())
+
+
+def test_row_linear_is_nn_linear_through_onednn():
+    torch.manual_seed(0)
+    plain = torch.nn.Linear(48, 20)
+    ours = RowLinear(48, 20)
+    ours.load_state_dict(plain.state_dict())
+    assert list(ours.state_dict()) == ["weight", "bias"]
+    x = torch.randn(3, 70, 48, dtype=torch.float64)
+    expected_out = torch.nn.functional.linear(x, plain.weight.double(), plain.bias.double())
+    x32 = x.float().requires_grad_()
+    out = ours(x32)
+    torch.testing.assert_close(out.double(), expected_out, rtol=1e-5, atol=1e-5)
+    grad = torch.randn_like(out)
+    out.backward(grad)
+    g64 = grad.double().reshape(-1, 20)
+    torch.testing.assert_close(ours.weight.grad.double(), g64.t() @ x.reshape(-1, 48), rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(ours.bias.grad.double(), g64.sum(0), rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(x32.grad.double(), (g64 @ plain.weight.double()).view_as(x), rtol=1e-5, atol=1e-5)
+    if torch.backends.mkldnn.is_available():
+        assert "mkldnn::_linear_pointwise" in _ops_run(lambda: ours(x32))

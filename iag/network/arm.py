@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from iag.network.layers import conv_bn_relu_last
+from iag.network.layers import RowLinear, conv_bn_relu_last
 
 
 class CrossAttention(nn.Module):
@@ -15,11 +15,11 @@ class CrossAttention(nn.Module):
 
     def __init__(self, dim: int = 512):
         super().__init__()
-        self.proj_q = nn.Linear(dim, dim)
-        self.proj_sk = nn.Linear(dim, dim)
-        self.proj_sv = nn.Linear(dim, dim)
-        self.proj_ek = nn.Linear(dim, dim)
-        self.proj_ev = nn.Linear(dim, dim)
+        self.proj_q = RowLinear(dim, dim)
+        self.proj_sk = RowLinear(dim, dim)
+        self.proj_sv = RowLinear(dim, dim)
+        self.proj_ek = RowLinear(dim, dim)
+        self.proj_ev = RowLinear(dim, dim)
         self.layernorm = nn.LayerNorm(dim)  # shared by Theta_1 and Theta_2
         self.scale = 1.0 / math.sqrt(dim)
 

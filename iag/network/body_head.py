@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from iag.constants import AFFORDANCES, BODY_FEATURES
+from iag.network.layers import RowLinear
 
 __all__ = ["BodyHead", "BODY_HIDDEN"]
 
@@ -30,8 +31,8 @@ class BodyHead(nn.Module):
         super().__init__()
         self.register_buffer("mean", torch.zeros(features))
         self.register_buffer("std", torch.ones(features))
-        self.net = nn.Sequential(nn.Linear(features, hidden), nn.ReLU(inplace=True), nn.Dropout(0.2),
-                                 nn.Linear(hidden, num_affordances))
+        self.net = nn.Sequential(RowLinear(features, hidden), nn.ReLU(inplace=True), nn.Dropout(0.2),
+                                 RowLinear(hidden, num_affordances))
 
     def forward(self, body: Tensor) -> Tensor:
         return self.net((body - self.mean) / self.std)

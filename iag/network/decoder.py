@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from iag.network.layers import affine, layer_weights
+from iag.network.layers import RowLinear, affine, layer_weights
 from iag.network.point_branch import FeaturePropagation
 from iag.network.ops import NearestNeighbours
 
@@ -34,12 +34,12 @@ class Decoder(nn.Module):
         self.fp2 = FeaturePropagation(sa1_channels, dim, [w(768), dim])
         self.fp1 = FeaturePropagation(6, dim, [w(512), dim])
         self.out_head = nn.Sequential(
-            nn.Linear(dim, 64), _SwapLastAxes(), nn.BatchNorm1d(64), _SwapLastAxes(), nn.ReLU(inplace=True),
-            nn.Linear(64, 1),
+            RowLinear(dim, 64), _SwapLastAxes(), nn.BatchNorm1d(64), _SwapLastAxes(), nn.ReLU(inplace=True),
+            RowLinear(64, 1),
         )
         self.cls_head = nn.Sequential(
-            nn.Linear(2 * dim, 256), nn.BatchNorm1d(256), nn.ReLU(inplace=True),
-            nn.Linear(256, num_affordances), nn.BatchNorm1d(num_affordances),
+            RowLinear(2 * dim, 256), nn.BatchNorm1d(256), nn.ReLU(inplace=True),
+            RowLinear(256, num_affordances), nn.BatchNorm1d(num_affordances),
         )
 
     def forward(

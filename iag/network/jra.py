@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from iag.network.layers import conv_bn_relu_last
+from iag.network.layers import RowLinear, conv_bn_relu_last
 
 
 class SelfAttention(nn.Module):
@@ -16,9 +16,9 @@ class SelfAttention(nn.Module):
     def __init__(self, dim: int, heads: int = 4):
         super().__init__()
         self.heads = heads
-        self.query = nn.Linear(dim, dim)
-        self.key = nn.Linear(dim, dim)
-        self.value = nn.Linear(dim, dim)
+        self.query = RowLinear(dim, dim)
+        self.key = RowLinear(dim, dim)
+        self.value = RowLinear(dim, dim)
         self.ln = nn.LayerNorm(dim)
         self.scale = 1.0 / math.sqrt(dim)  # the full width, not the head width
 

@@ -59,6 +59,17 @@ def affine(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
     return out.view(*x.shape[:-1], weight.shape[0])
 
 
+class RowLinear(nn.Linear):
+    """``nn.Linear`` (the same parameters and state-dict keys) whose product is one :func:`row_product`.
+
+    ``nn.Linear`` runs MKL's product, at half oneDNN's speed on this project's AMD machines
+    (docs/benchmarks.md).
+    """
+
+    def forward(self, x: Tensor) -> Tensor:  # noqa: D102
+        return affine(x, self.weight, self.bias)
+
+
 def row_product(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     """``x [M, K] @ weight.T + bias`` (``weight [N, K]``, ``bias [N]`` or None): a new ``[M, N]`` tensor.
 

@@ -25,6 +25,7 @@ from iag.network.arm import AffordanceRevealedModule
 from iag.network.body_head import BODY_HIDDEN, BodyHead
 from iag.network.decoder import Decoder
 from iag.network.jra import JointRegionAlignment
+from iag.network.layers import RowLinear
 from iag.network.point_branch import PointEncoder
 from iag.network.ops import NearestNeighbours, three_nn
 
@@ -296,7 +297,7 @@ class IAG(nn.Module):
                 raise InputError(f"object_gate: needs PIAD's {len(AFFORDANCES)} affordances, got {num_affordances}")
             c_p = self.point_encoder.out_channels
             self.object_head = nn.Sequential(
-                nn.Linear(2 * c_p, 128), nn.BatchNorm1d(128), nn.ReLU(inplace=True), nn.Linear(128, len(OBJECTS))
+                RowLinear(2 * c_p, 128), nn.BatchNorm1d(128), nn.ReLU(inplace=True), RowLinear(128, len(OBJECTS))
             )
             # Not a weight: the paper's table [23, 17], so not in the state dict.
             self.register_buffer("affords", torch.from_numpy(affordance_table()), persistent=False)
