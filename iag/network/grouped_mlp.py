@@ -375,10 +375,16 @@ class _GroupedMlpMax(torch.autograd.Function):
         first_row = (torch.arange(groups, device=where.device) % blocks.per_block).mul_(k).view(groups, 1)
         at_rows = where.add(first_row).mul_(channels).add_(torch.arange(channels, device=where.device))
 
-        def input_gradient(layer: int, x: Tensor, g: Tensor | None, group_slice: slice, row_slice: slice) -> Tensor:
-            """A block's gradient of layer ``layer``'s input, from its input ``x`` and BatchNorm output gradient ``g``."""
+        def input_gradient(layer: int, x: Tensor, g: Tensor | None, group_slice: slice, row_slice: slice,
+                           *, affine_part: Tensor | None = None) -> Tensor:
+            """A block's gradient of layer ``layer``'s input, from its input ``x`` and BatchNorm output gradient ``g``.
+
+            ``affine_part``: ``slope x + offset`` already made (then ``x`` is not read).
+            """
             l_scale, l_slope, l_offset = maps[layer]
-            out = torch.addcmul(l_offset, x, l_slope, out=blocks.scratch("grad_x", row_slice, widths[layer]))
+            out = affine_part
+            if out is None:
+                out = torch.addcmul(l_offset, x, l_slope, out=blocks.scratch("grad_x", row_slice, widths[layer]))
             if layer == layers - 1:  # g is sparse: non-zero at the max only
                 out.view(-1).scatter_add_(0, at_rows[group_slice].view(-1), at_max[group_slice].view(-1))
             else:
@@ -394,7 +400,10 @@ class _GroupedMlpMax(torch.autograd.Function):
             activation = _ReluBn(b_mean, b_invstd, norms[2 * layer - 2], norms[2 * layer - 1])
             here = None if layer == layers - 1 else kept[layer - 1]
             if here is None:
-                weight_z = activation.weight(weight)
+                # The last layer's input x = z Wz^T is made again, and only for slope x + offset: one product
+                # with the slope in its weight and the offset as its bias gives that, no pass over x.
+                _, slope_here, offset_here = maps[layer]
+                weight_affine = activation.weight(weight) * slope_here[:, None]
             grad_weight = torch.zeros_like(weight)
             sums = _Sums(b_mean, b_invstd)
             grad_below: list[Tensor] = []
@@ -404,9 +413,12 @@ class _GroupedMlpMax(torch.autograd.Function):
                 else:
                     x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
                 z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
-                x_here = row_product(z, weight_z) if here is None else here[index]
-                grad_x = input_gradient(layer, x_here, None if grad_here is None else grad_here[index],
-                                        group_slice, row_slice)
+                if here is None:
+                    grad_x = input_gradient(layer, None, None, group_slice, row_slice,
+                                            affine_part=row_product(z, weight_affine, offset_here))
+                else:
+                    grad_x = input_gradient(layer, here[index], None if grad_here is None else grad_here[index],
+                                            group_slice, row_slice)
                 if here is not None:
                     here[index] = None  # read: let go
                 if grad_here is not None:
