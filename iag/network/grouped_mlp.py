@@ -59,8 +59,9 @@ from torch.autograd.function import once_differentiable
 from iag.network.layers import row_product, row_weight_gradient
 
 
-# Rows (centre x neighbour pairs) per block.
-_BLOCK_ROWS = 1 << 14
+# Rows (centre x neighbour pairs) per block: in an A/B of the published training step, blocks of
+# 8192 rows took 3% less time than blocks of 16 384 (32 768: slower again).
+_BLOCK_ROWS = 1 << 13
 
 
 def grouped_mlp_max(
