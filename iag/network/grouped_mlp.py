@@ -29,11 +29,16 @@ statistics needs sums over every row, so each layer is one pass:
   neighbours (on the input, with the BatchNorm's sign: its output is never
   written).
 - backward: the last BatchNorm in closed form (its output gradient is non-zero
-  only at the max, so the gradient of its input is an affine map of the input
-  plus a scatter of ``B x S x C`` values); then per layer, from the top, a pass
-  that forms each block's input gradient from the per-channel sums of the pass
-  before (a BatchNorm's backward is ``a g + b x + c`` per channel), the weight
-  gradient, and the gradient below with its sums. A block's kept input and its
+  only at the max, so the gradient of its input is an affine map of the input,
+  which the product that makes the input again gives directly, plus a scatter
+  of ``B x S x C`` values); then per layer, from the top, a pass that forms each
+  block's input gradient from the per-channel sums of the pass before (a
+  BatchNorm's backward is ``a g + b x + c`` per channel), the weight gradient,
+  and the gradient below with its sums.
+
+ReLU(BN) is one add-and-ReLU pass where every scale is positive (:class:`_ReluBn`),
+and a hidden width that is not a multiple of 16 is computed padded with channels
+that stay zero (:func:`_pad_channels`). A block's kept input and its
   gradient are let go as soon as the pass has read them, so the backward pass
   holds no more than the forward pass kept.
 
