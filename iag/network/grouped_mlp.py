@@ -34,13 +34,13 @@ statistics needs sums over every row, so each layer is one pass:
   of ``B x S x C`` values); then per layer, from the top, a pass that forms each
   block's input gradient from the per-channel sums of the pass before (a
   BatchNorm's backward is ``a g + b x + c`` per channel), the weight gradient,
-  and the gradient below with its sums.
+  and the gradient below with its sums. A block's kept input and its gradient
+  are let go as soon as the pass has read them, so the backward pass holds no
+  more than the forward pass kept.
 
 ReLU(BN) is one add-and-ReLU pass where every scale is positive (:class:`_ReluBn`),
 and a hidden width that is not a multiple of 16 is computed padded with channels
-that stay zero (:func:`_pad_channels`). A block's kept input and its
-  gradient are let go as soon as the pass has read them, so the backward pass
-  holds no more than the forward pass kept.
+that stay zero (:func:`_pad_channels`).
 
 The kept inputs are lists of block tensors, each the output of one matrix
 product (:func:`~iag.network.layers.row_product`: oneDNN's on a CPU, which
@@ -118,7 +118,9 @@ def _padded_width(channels: int) -> int:
     return channels if channels < 64 or channels % 16 == 0 else channels + (-channels) % 16
 
 
-def _pad_channels(layer: int, weights: list[Tensor], biases: list[Tensor], gammas: list[Tensor], betas: list[Tensor]) -> None:
+def _pad_channels(
+    layer: int, weights: list[Tensor], biases: list[Tensor], gammas: list[Tensor], betas: list[Tensor]
+) -> None:
     """Hidden layer ``layer`` widened to its padded width with channels that are zero throughout.
 
     Its weight and bias get zero rows, its BatchNorm a scale of one and a shift of zero (a channel
@@ -240,11 +242,11 @@ class _Sums:
 class _ReluBn:
     """ReLU(BN(x)) of a layer's input with the batch's statistics, as ``z`` times a per-channel ``column_scale``.
 
-    Where every channel's scale ``s = gamma invstd`` is positive (as it is in training but for
-    rare channels), ``ReLU(s x + b) = s ReLU(x + b / s)``: ``z`` is one fused add-and-ReLU pass
-    (1.3 to 1.9 times as fast as a product-sum and a ReLU) and ``s`` goes into the weights of
-    the product that reads ``z`` and into that product's weight gradient. Elsewhere ``z`` is
-    ReLU(BN(x)) itself and ``column_scale`` is None. ``z > 0`` where ReLU(BN(x)) is.
+    Where every channel's scale ``s = gamma invstd`` is positive (BatchNorm scales start at 1),
+    ``ReLU(s x + b) = s ReLU(x + b / s)``: ``z`` is one fused add-and-ReLU pass (1.3 to 1.9 times
+    as fast as a product-sum and a ReLU) and ``s`` goes into the weights of the product that
+    reads ``z`` and into that product's weight gradient. Elsewhere ``z`` is ReLU(BN(x)) itself
+    and ``column_scale`` is None. ``z > 0`` where ReLU(BN(x)) is.
     """
 
     def __init__(self, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor):

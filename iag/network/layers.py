@@ -93,10 +93,10 @@ def row_weight_gradient(grad: Tensor, x: Tensor) -> Tensor:
     A sum over the rows, which oneDNN's inner product cannot take from row-major operands without
     transposing them; on a CPU in float32 it is oneDNN's weight gradient of the 1x1 convolution over
     the rows as the pixels of a channels-last image, ``_IMAGE_WIDTH`` pixels a line (no copy; the
-    rows left over, fewer than a line, as a second image). Over the grouped MLPs' shapes that is 1.3
-    to 1.8 times as fast as MKL's product and ten times on narrow ``x`` (K = 3 or 6); the rows as
-    one column of pixels are 1.2 to 1.5 times slower than as lines of 128 (docs/benchmarks.md).
-    Elsewhere ``torch.mm``.
+    rows left over, fewer than a line, as a second image). On the grouped MLPs' shapes that measured
+    1.4 to 2 times as fast as MKL's product, and ten times on narrow ``x`` (K = 3 or 6); the rows as
+    one column of pixels were 1.15 to 1.5 times slower than as lines of 128 on 96 channels and more
+    (docs/benchmarks.md). Elsewhere ``torch.mm``.
     """
     if not _onednn(x):
         return grad.t() @ x
