@@ -250,17 +250,15 @@ class _ReluBn:
     """
 
     def __init__(self, mean: Tensor, invstd: Tensor, gamma: Tensor, beta: Tensor):
-        scale = gamma * invstd
-        shift = beta - mean * scale
-        if bool((scale > 0).all()):
-            self.column_scale: Tensor | None = scale
-            self.offset, self.scale = shift / scale, None
-        else:
-            self.column_scale, self.offset, self.scale = None, shift, scale
+        self.scale = gamma * invstd
+        shift = beta - mean * self.scale
+        self.column_scale = self.scale if bool((self.scale > 0).all()) else None
+        # What is added before the ReLU: b / s to x where fused, else b to s x.
+        self.offset = shift if self.column_scale is None else shift / self.scale
 
     def __call__(self, x: Tensor, *, out: Tensor) -> Tensor:
         """``z`` of ``x``, into ``out``."""
-        if self.scale is None:
+        if self.column_scale is not None:
             return torch.ops.aten._add_relu.out(x, self.offset, out=out)
         return torch.addcmul(self.offset, x, self.scale, out=out).relu_()
 
@@ -383,21 +381,20 @@ class _GroupedMlpMax(torch.autograd.Function):
         first_row = (torch.arange(groups, device=where.device) % blocks.per_block).mul_(k).view(groups, 1)
         at_rows = where.add(first_row).mul_(channels).add_(torch.arange(channels, device=where.device))
 
-        def input_gradient(layer: int, x: Tensor, g: Tensor | None, group_slice: slice, row_slice: slice,
-                           *, affine_part: Tensor | None = None) -> Tensor:
-            """A block's gradient of layer ``layer``'s input, from its input ``x`` and BatchNorm output gradient ``g``.
+        def affine_part(layer: int, x: Tensor, row_slice: slice) -> Tensor:
+            """``slope x + offset`` of a block's input ``x``: the part of its gradient that does not read ``g``."""
+            _, l_slope, l_offset = maps[layer]
+            return torch.addcmul(l_offset, x, l_slope, out=blocks.scratch("grad_x", row_slice, widths[layer]))
 
-            ``affine_part``: ``slope x + offset`` already made (then ``x`` is not read).
+        def input_gradient(layer: int, affine: Tensor, g: Tensor | None, group_slice: slice) -> Tensor:
+            """A block's gradient of layer ``layer``'s input: its :func:`affine_part` plus ``scale g``, in place.
+
+            ``g`` is the block's BatchNorm output gradient; at the last layer it is non-zero at the max only.
             """
-            l_scale, l_slope, l_offset = maps[layer]
-            out = affine_part
-            if out is None:
-                out = torch.addcmul(l_offset, x, l_slope, out=blocks.scratch("grad_x", row_slice, widths[layer]))
-            if layer == layers - 1:  # g is sparse: non-zero at the max only
-                out.view(-1).scatter_add_(0, at_rows[group_slice].view(-1), at_max[group_slice].view(-1))
-            else:
-                out.addcmul_(g, l_scale)
-            return out
+            if layer == layers - 1:
+                affine.view(-1).scatter_add_(0, at_rows[group_slice].view(-1), at_max[group_slice].view(-1))
+                return affine
+            return affine.addcmul_(g, maps[layer][0])
 
         maps: dict[int, tuple[Tensor, Tensor, Tensor]] = {layers - 1: (scale, slope, offset)}
         grad_here: list[Tensor] | None = None  # per block, the gradient of layer l's BatchNorm output (l < L - 1)
@@ -422,15 +419,11 @@ class _GroupedMlpMax(torch.autograd.Function):
                     x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
                 z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
                 if here is None:
-                    grad_x = input_gradient(layer, None, None, group_slice, row_slice,
-                                            affine_part=row_product(z, weight_affine, offset_here))
-                else:
-                    grad_x = input_gradient(layer, here[index], None if grad_here is None else grad_here[index],
-                                            group_slice, row_slice)
-                if here is not None:
-                    here[index] = None  # read: let go
-                if grad_here is not None:
-                    grad_here[index] = None
+                    grad_x = input_gradient(layer, row_product(z, weight_affine, offset_here), None, group_slice)
+                else:  # the layers below the last have a kept input and the gradient of the pass before
+                    grad_x = input_gradient(layer, affine_part(layer, here[index], row_slice), grad_here[index],
+                                            group_slice)
+                    here[index] = grad_here[index] = None  # read: let go
                 grad_weight += row_weight_gradient(grad_x, z)
                 # Below: through the weight and the ReLU.
                 g = row_product(grad_x, weight_t)
@@ -450,7 +443,8 @@ class _GroupedMlpMax(torch.autograd.Function):
         grad_centre = grad_out.new_empty(groups, widths[0])
         for index, (group_slice, row_slice) in enumerate(blocks):
             x0 = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
-            grad_x = input_gradient(0, x0, None if grad_here is None else grad_here[index], group_slice, row_slice)
+            grad_x = input_gradient(0, affine_part(0, x0, row_slice), None if grad_here is None else grad_here[index],
+                                    group_slice)
             if grad_here is not None:
                 grad_here[index] = None
             grad_point.index_add_(0, rows[row_slice], grad_x)
