@@ -75,7 +75,7 @@ def _split_biases(grads, convs):
 # (70, 5): a hidden layer computed 80 wide (_padded_width)
 @pytest.mark.parametrize("widths", [(12, 10), (6,), (), (9, 7, 5), (70, 5)])
 def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, lowest_gamma, monkeypatch):
-    monkeypatch.setattr(grouped_mlp, "_BLOCK_ROWS", block_rows)
+    monkeypatch.setattr(grouped_mlp, "_block_rows", lambda widest: block_rows)
     dtype = torch.float64
     convs, bns = _layers(8, widths, dtype, lowest_gamma=lowest_gamma)
     g = torch.Generator().manual_seed(1)
@@ -152,7 +152,7 @@ def test_layer_count_mismatch_is_an_error():
 
 def test_backward_lets_each_kept_block_go(monkeypatch):
     """The kept inputs live until the backward pass has read them, and no longer."""
-    monkeypatch.setattr(grouped_mlp, "_BLOCK_ROWS", 64)
+    monkeypatch.setattr(grouped_mlp, "_block_rows", lambda widest: 64)
     convs, bns = _layers(8, (12, 16), torch.float32, seed=5)
     per_point = torch.randn(2, 200, 8, requires_grad=True)
     out = grouped_mlp_max(per_point, torch.randn(2, 30, 8), torch.randint(0, 200, (2, 30, 8)), convs, bns)

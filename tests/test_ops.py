@@ -385,3 +385,20 @@ def test_weighted_rows_equals_the_explicit_weighted_sum_and_its_gradient():
     (g_expected,) = torch.autograd.grad((expected * grad).sum(), values)
     (g_got,) = torch.autograd.grad((weighted_rows(values, index, weight) * grad).sum(), values)
     torch.testing.assert_close(g_got, g_expected, rtol=1e-12, atol=1e-12)
+
+
+def test_weighted_rows_gradient_leaves_unread_rows_at_zero():
+    """The gradient is a weighted-bag sum over the rows that read each value: rows nobody reads, the last
+    ones included, get exactly zero; float32 agrees with the explicit sum's gradient."""
+    from iag.network.ops import weighted_rows
+
+    g = torch.Generator().manual_seed(6)
+    values = torch.randn(2, 9, 4, generator=g, requires_grad=True)
+    index = torch.randint(1, 6, (2, 13, 3), generator=g)  # rows 0, 6, 7, 8 never read
+    weight = torch.rand(2, 13, 3, generator=g)
+    grad = torch.randn(2, 13, 4, generator=g)
+    (got,) = torch.autograd.grad((weighted_rows(values, index, weight) * grad).sum(), values)
+    picked = torch.stack([values[b, index[b]] for b in range(2)])  # [2, 13, 3, 4]
+    (expected,) = torch.autograd.grad(((picked * weight[..., None]).sum(2) * grad).sum(), values)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+    assert torch.count_nonzero(got[:, [0, 6, 7, 8]]) == 0

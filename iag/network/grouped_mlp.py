@@ -64,9 +64,15 @@ from torch.autograd.function import once_differentiable
 from iag.network.layers import row_product, row_weight_gradient
 
 
-# Rows (centre x neighbour pairs) per block: in an A/B of the published training step, blocks of
-# 8192 rows took 3% less time than blocks of 16 384 (32 768: slower again).
-_BLOCK_ROWS = 1 << 13
+# Values of the widest layer per block (4 MB of float32): the blocks of each of the published network's
+# grouped MLPs run fastest at about this size (8192 rows of 128 channels, 4096 of 256, 16 384 of 64;
+# half or twice as many rows: 1% to 16% slower, docs/benchmarks.md).
+_BLOCK_ELEMENTS = 1 << 20
+
+
+def _block_rows(widest: int) -> int:
+    """Rows (centre x neighbour pairs) per block when the widest layer has ``widest`` channels."""
+    return max(1, _BLOCK_ELEMENTS // widest)
 
 
 def grouped_mlp_max(
@@ -149,10 +155,10 @@ def _flat_index(group: Tensor, num_points: int) -> Tensor:
 class _Blocks:
     """Blocks of whole centre groups over the ``[B * S * K, C]`` rows, with reused scratch buffers."""
 
-    def __init__(self, groups: int, k: int, like: Tensor):
+    def __init__(self, groups: int, k: int, widths: Sequence[int], like: Tensor):
         self.k = k
         self.groups = groups
-        self.per_block = max(1, _BLOCK_ROWS // k)
+        self.per_block = max(1, _block_rows(max(widths)) // k)
         self._rows = min(groups, self.per_block) * k
         self._like = like
         self._buffers: dict[tuple[str, int], Tensor] = {}
@@ -293,8 +299,8 @@ class _GroupedMlpMax(torch.autograd.Function):
         groups = batch * centres
         rows = _flat_index(group, per_point.shape[1])
         gather = _Gather(per_point, per_centre, rows, k)
-        blocks = _Blocks(groups, k, per_point)
         widths = [per_point.shape[-1]] + [w.shape[0] for w in weights[0::2]]
+        blocks = _Blocks(groups, k, widths, per_point)
         stats: list[tuple[Tensor, Tensor]] = []
         # The inputs of layers 1 .. L-2, a block at a time: layer 0's is a gather and layer L-1's a product,
         # both made again by the backward pass.
@@ -363,7 +369,7 @@ class _GroupedMlpMax(torch.autograd.Function):
         groups, total = batch * centres, batch * centres * k
         widths = [per_point.shape[-1]] + [w.shape[0] for w in weights[0::2]]
         gather = _Gather(per_point, per_centre, rows, k)
-        blocks = _Blocks(groups, k, grad_out)
+        blocks = _Blocks(groups, k, widths, grad_out)
         grads_w: list[Tensor | None] = [None] * len(weights)
         grads_n: list[Tensor | None] = [None] * len(norms)
 

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 __all__ = [
     "farthest_point_sample",
@@ -313,9 +314,42 @@ def weighted_rows(values: Tensor, index: Tensor, weight: Tensor) -> Tensor:
     batch, num, channels = values.shape
     offset = (torch.arange(batch, device=values.device) * num).view(batch, 1, 1)
     rows = (index + offset).reshape(-1, index.shape[-1])
-    out = F.embedding_bag(rows, values.reshape(batch * num, channels), mode="sum",
-                          per_sample_weights=weight.reshape(rows.shape).to(values.dtype))
+    flat = values.reshape(batch * num, channels)
+    weight = weight.reshape(rows.shape).to(values.dtype)
+    if torch.is_grad_enabled() and values.requires_grad and not weight.requires_grad:
+        out = _WeightedRows.apply(flat, rows, weight)
+    else:
+        out = F.embedding_bag(rows, flat, mode="sum", per_sample_weights=weight)
     return out.view(*index.shape[:-1], channels)
+
+
+class _WeightedRows(torch.autograd.Function):
+    """:func:`weighted_rows` over flat rows, whose gradient is a weighted-bag sum too.
+
+    ``embedding_bag``'s own backward for per-sample weights accumulates row by row
+    after a sort (the decoder's largest, 2048 -> 32 768 rows of 512 channels: 21 ms);
+    the gradient of ``values`` is the same sum with the roles swapped, each value row
+    a bag of the output rows that read it (11 ms).
+    """
+
+    @staticmethod
+    def forward(ctx, values, rows, weight):  # noqa: D102
+        ctx.save_for_backward(rows, weight)
+        ctx.num_values = values.shape[0]
+        return F.embedding_bag(rows, values, mode="sum", per_sample_weights=weight)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):  # noqa: D102
+        rows, weight = ctx.saved_tensors
+        read = rows.reshape(-1)
+        order = torch.argsort(read, stable=True)  # the reads grouped by value row
+        counts = torch.bincount(read, minlength=ctx.num_values)
+        starts = torch.cumsum(counts, 0).sub_(counts)
+        readers = torch.div(order, rows.shape[1], rounding_mode="floor")
+        grad_values = F.embedding_bag(readers, grad.contiguous(), starts, mode="sum",
+                                      per_sample_weights=weight.reshape(-1)[order])
+        return grad_values, None, None
 
 
 def gather_points(values: Tensor, index: Tensor) -> Tensor:
