@@ -64,9 +64,9 @@ from torch.autograd.function import once_differentiable
 from iag.network.layers import row_product, row_weight_gradient
 
 
-# Values of the widest layer per block (4 MB of float32): the blocks of each of the published network's
-# grouped MLPs run fastest at about this size (8192 rows of 128 channels, 4096 of 256, 16 384 of 64;
-# half or twice as many rows: 1% to 16% slower, docs/benchmarks.md).
+# Values of the widest layer per block (4 MB of float32): the published network's grouped MLPs run
+# fastest at about this size (8192 rows of 128 channels, 4096 of 256, 16 384 of 64). Blocks of 8192
+# rows for all took 5% to 8% longer on sa2's second scale and 10% on sa1's first (docs/benchmarks.md).
 _BLOCK_ELEMENTS = 1 << 20
 
 

@@ -327,9 +327,9 @@ class _WeightedRows(torch.autograd.Function):
     """:func:`weighted_rows` over flat rows, whose gradient is a weighted-bag sum too.
 
     ``embedding_bag``'s own backward for per-sample weights accumulates row by row
-    after a sort (the decoder's largest, 2048 -> 32 768 rows of 512 channels: 21 ms);
-    the gradient of ``values`` is the same sum with the roles swapped, each value row
-    a bag of the output rows that read it (11 ms).
+    after a sort (the decoder's largest, 8192 -> 32 768 rows of 512 channels: 10.1 ms
+    in a training step); the gradient of ``values`` is the same sum with the roles
+    swapped, each value row a bag of the output rows that read it (4.3 ms).
     """
 
     @staticmethod
