@@ -69,13 +69,17 @@ def _split_biases(grads, convs):
     return biases, grads[:2] + conv_grads[0::2] + grads[2 + count :]
 
 
+# The last layer's backward regrouped (through z^T z and the values at the max) or made from its input gradient.
+@pytest.mark.parametrize("regrouped", [True, False])
 # Every BatchNorm scale positive (ReLU(BN) as an add-and-ReLU, the scale moved into the weights), or some not.
 @pytest.mark.parametrize("lowest_gamma", [-1.0, 0.5])
 @pytest.mark.parametrize("block_rows", [1 << 15, 48])  # one block; blocks of 3 centres, the last one short
 # (70, 5): a hidden layer computed 80 wide (_padded_width)
 @pytest.mark.parametrize("widths", [(12, 10), (6,), (), (9, 7, 5), (70, 5)])
-def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, lowest_gamma, monkeypatch):
+def test_values_gradients_and_running_statistics_equal_plain_autograd(widths, block_rows, lowest_gamma, regrouped,
+                                                                      monkeypatch):
     monkeypatch.setattr(grouped_mlp, "_block_rows", lambda widest: block_rows)
+    monkeypatch.setattr(grouped_mlp, "_regroup_last", lambda c_in, c_out, k: regrouped)
     dtype = torch.float64
     convs, bns = _layers(8, widths, dtype, lowest_gamma=lowest_gamma)
     g = torch.Generator().manual_seed(1)
@@ -113,6 +117,53 @@ def test_float32_gradients_agree_to_rounding(lowest_gamma):
     floor = 1e-3 * max(e.abs().max().item() for e in expected)
     for e, o in zip(expected, got):
         assert (o - e).abs().max() <= 1e-4 * max(e.abs().max().item(), floor)
+
+
+def test_the_published_shapes_regrouped_are_those_measured_faster():
+    """The cost rule picks sa1's second and third scales and sa2's two, not sa1's first nor sa3's
+    (docs/benchmarks.md: the backward passes of each in turn)."""
+    published = {(32, 64, 32): False, (64, 128, 64): True, (96, 128, 128): True, (128, 256, 64): True,
+                 (208, 256, 128): True, (128, 256, 16): False, (208, 256, 32): False}
+    assert {shape: grouped_mlp._regroup_last(*shape) for shape in published} == published
+
+
+def test_centred_gram_of_blocks_equals_the_whole_centred_product():
+    """The last layer's weight gradient reads z's second moment about its mean, built a block at a time: exact in
+    float64, and in float32 a large mean costs it nothing (the product of z with itself, uncentred, loses it)."""
+    g = torch.Generator().manual_seed(9)
+    z = torch.rand(3000, 7, generator=g, dtype=torch.float64) + 40.0  # a mean far larger than the spread
+    exact = (z - z.mean(0)).t() @ (z - z.mean(0))
+    for dtype, tolerance in ((torch.float64, 1e-11), (torch.float32, 1e-5)):
+        gram = grouped_mlp._CentredGram()
+        data = z.to(dtype)
+        for start in range(0, 3000, 512):  # blocks of 512 rows, the last one short
+            block = data[start : start + 512]
+            gram.add(block, torch.empty_like(block))
+        centred, total = gram.finish()
+        assert (centred - exact).abs().max() <= tolerance * exact.abs().max()
+        torch.testing.assert_close(total, z.sum(0), rtol=1e-6 if dtype == torch.float32 else 1e-12, atol=0)
+    uncentred = z.float().t() @ z.float() - 3000 * torch.outer(z.float().mean(0), z.float().mean(0))
+    assert (uncentred.double() - exact).abs().max() > 1e-3 * exact.abs().max()
+
+
+def test_regrouped_last_layer_keeps_float32_accuracy_with_a_large_mean(monkeypatch):
+    """A BatchNorm shift of 30 below the last layer (its input z about 30 +- 1): regrouped, the weight gradients in
+    float32 stay within 1e-5 of float64's. (Made from the last layer's input gradient slope x + offset, row by row,
+    the last layer's weight gradient is 5.7e-5 off here: the offset cancels most of slope x.)"""
+    monkeypatch.setattr(grouped_mlp, "_regroup_last", lambda c_in, c_out, k: True)
+    convs, bns = _layers(8, (12, 16), torch.float64, seed=11, lowest_gamma=0.5)
+    bns[1].bias.data.fill_(30.0)
+    g = torch.Generator().manual_seed(12)
+    group = torch.randint(0, 400, (2, 50, 16), generator=g)
+    inputs = (torch.randn(2, 400, 8, generator=g, dtype=torch.float64), torch.randn(2, 50, 8, generator=g, dtype=torch.float64), group)
+    grad_out = torch.randn(2, 50, 16, generator=g, dtype=torch.float64)
+    out64, exact = _run(grouped_mlp_max, inputs, copy.deepcopy(convs), copy.deepcopy(bns), grad_out)
+    inputs32 = tuple(t.float() if t.is_floating_point() else t for t in inputs)
+    out32, got = _run(grouped_mlp_max, inputs32, copy.deepcopy(convs).float(), copy.deepcopy(bns).float(), grad_out.float())
+    torch.testing.assert_close(out32.double(), out64, rtol=1e-4, atol=1e-4)
+    weights = [2, 4]  # the two convolutions' weights among the gradients (point, centre, then weight, bias, ...)
+    for i in weights:
+        assert (got[i].double() - exact[i]).abs().max() <= 1e-5 * exact[i].abs().max()
 
 
 def test_keeps_far_less_for_the_backward_pass_than_plain_autograd():

@@ -10,12 +10,9 @@ computes the same thing,
 
 with batch-statistics BatchNorms, but keeps only the pre-BatchNorm inputs of
 layers 2..L-1 and, for the max, where it was taken. The first layer's input is
-a gather and the last layer's a matrix product of what the backward pass
-computes anyway (its ReLU(BN) of the layer below): both are made again when
-needed. The last layer is the widest; making its input again adds 37 G
-multiply-adds to the published network's step of about 370 G (an interleaved
-A/B of the point branch could not tell the two apart) and saves 1.6 GB of its
-peak.
+a gather, made again when needed; the last layer's input (the widest) is not
+needed at all: its backward pass reads only the layer below's ReLU(BN), which it
+computes anyway (1.6 GB less peak in the published network's step than keeping it).
 
 Both passes go over the rows a block of whole centre groups at a time, so that
 nothing but a layer's pre-BatchNorm input is ever written out whole; the
@@ -29,9 +26,14 @@ statistics needs sums over every row, so each layer is one pass:
   neighbours (on the input, with the BatchNorm's sign: its output is never
   written).
 - backward: the last BatchNorm in closed form (its output gradient is non-zero
-  only at the max, so the gradient of its input is an affine map of the input,
-  which the product that makes the input again gives directly, plus a scatter
-  of ``B x S x C`` values); then per layer, from the top, a pass that forms each
+  only at the max, so the gradient of its input x = z Wz^T is an affine map of x
+  plus ``B x S x C`` values at the max); the last layer's weight and input
+  gradients regrouped from that: products of z with itself (about its mean, so
+  that no two large sums cancel: :class:`_CentredGram`) and with
+  ``Wz^T diag(slope) W``, two over input x input channels instead of three over
+  input x output channels (half the multiply-adds of the published network's last
+  layers' backward), and weighted sums over the values at the max; then per layer,
+  from the top, a pass that forms each
   block's input gradient from the per-channel sums of the pass before (a
   BatchNorm's backward is ``a g + b x + c`` per channel), the weight gradient,
   and the gradient below with its sums. A block's kept input and its gradient
@@ -277,6 +279,50 @@ class _ReluBn:
         return grad_weight if self.column_scale is None else grad_weight.mul_(self.column_scale)
 
 
+# The last layer's backward is regrouped (see the module's docstring) where its three products cost more than the
+# two that replace them and the sums over the values at the max (C_out / K a row, each C_in wide), at this many of a
+# product's multiply-adds a value: an indexed add and a weighted-bag sum a value take about a hundred times a
+# multiply-add's time in oneDNN's products. On the published network's shapes (backward passes in turn, median of 9
+# pairs) that picks every one that was faster regrouped: sa1's second and third scales and sa2's two (0.94 to 0.96
+# of the time), and none that was slower: sa1's first (1.25) and sa3's two (1.32, 1.34: a K of 16 or 32 puts 8 to
+# 16 values at the max in a row).
+_SPARSE_COST = 100
+
+
+def _regroup_last(c_in: int, c_out: int, k: int) -> bool:
+    """Whether the last layer's backward (input ``c_in``, output ``c_out`` channels, ``k`` neighbours) is regrouped."""
+    return 3 * c_in * c_out > 2 * c_in * c_in + _SPARSE_COST * c_in * c_out / k
+
+
+class _CentredGram:
+    """``(sum (z - m)(z - m)^T, sum z)`` over the rows of blocks ``z``, ``m`` the mean of all of them, in float64.
+
+    Each block's product is taken about the block's own mean (so a large mean cancels nothing) and the
+    blocks' are merged exactly about the overall mean.
+    """
+
+    def __init__(self):
+        self.parts: list[tuple[Tensor, Tensor, Tensor, int]] = []
+
+    def add(self, z: Tensor, scratch: Tensor) -> None:
+        """One block ``z [n, C]``; ``scratch`` (as large) is written."""
+        total = z.sum(0).double()  # (a sum that converts to float64 as it goes is ten times slower)
+        centre = (total / z.shape[0]).to(z.dtype)
+        centred = torch.sub(z, centre, out=scratch)
+        self.parts.append((row_weight_gradient(centred, centred).double(), centre.double(), total, z.shape[0]))
+
+    def finish(self) -> tuple[Tensor, Tensor]:
+        z_sum = torch.stack([part[2] for part in self.parts]).sum(0)
+        rows = sum(part[3] for part in self.parts)
+        mean = z_sum / rows
+        gram = torch.zeros_like(self.parts[0][0])
+        for block_gram, centre, total, n in self.parts:
+            # (z - mean) = (z - centre) + (centre - mean); the block's rows sum to total - n centre about its centre.
+            off, residue = centre - mean, total - n * centre
+            gram += block_gram + torch.outer(residue, off) + torch.outer(off, residue) + n * torch.outer(off, off)
+        return gram, z_sum
+
+
 def _input_gradient_map(grad_beta: Tensor, grad_gamma: Tensor, gamma: Tensor, mean: Tensor, invstd: Tensor, rows: int):
     """``(scale, slope, offset)``: a training BatchNorm's input gradient is ``scale g + slope x + offset`` per channel.
 
@@ -382,10 +428,12 @@ class _GroupedMlpMax(torch.autograd.Function):
         grads_n[-2], grads_n[-1] = grad_gamma, grad_beta
         scale, slope, offset = _input_gradient_map(grad_beta, grad_gamma, norms[-2], mean, invstd, total)
         at_max = g_top * scale
-        # Where each max sits in its block's [rows, C] buffer, as flat positions: a scatter into a flat
-        # view runs faster than one along the neighbour axis.
+        # The row of its block each max sits in, and (for a one-layer MLP, whose input gradient is made whole)
+        # its flat position in the block's [rows, C] buffer: a scatter into a flat view runs faster than one
+        # along the neighbour axis.
         first_row = (torch.arange(groups, device=where.device) % blocks.per_block).mul_(k).view(groups, 1)
-        at_rows = where.add(first_row).mul_(channels).add_(torch.arange(channels, device=where.device))
+        max_rows = where.add(first_row)
+        at_rows = max_rows * channels + torch.arange(channels, device=where.device)
 
         def affine_part(layer: int, x: Tensor, row_slice: slice) -> Tensor:
             """``slope x + offset`` of a block's input ``x``: the part of its gradient that does not read ``g``."""
@@ -410,11 +458,24 @@ class _GroupedMlpMax(torch.autograd.Function):
             b_mean, b_invstd = stats[layer - 1]
             activation = _ReluBn(b_mean, b_invstd, norms[2 * layer - 2], norms[2 * layer - 1])
             here = None if layer == layers - 1 else kept[layer - 1]
-            if here is None:
+            regrouped = here is None and _regroup_last(weight.shape[1], weight.shape[0], k)
+            if here is None and not regrouped:
                 # The last layer's input x = z Wz^T is made again, and only for slope x + offset: one product
                 # with the slope in its weight and the offset as its bias gives that, no pass over x.
                 _, slope_here, offset_here = maps[layer]
                 weight_affine = activation.weight(weight) * slope_here[:, None]
+            if regrouped:
+                # The last layer: its input gradient is slope x + offset + S, with x = z Wz^T and S the gradient
+                # at the max (one entry per group and channel). Its two products are regrouped so that neither
+                # it nor x is made:
+                #   grad Wz = diag(slope) Wz (z^T z) + offset (sum z)^T + S^T z,
+                #   g       = z (Wz^T diag(slope) W) + offset W + S W,
+                # two products over C_in x C_in channels instead of three over C_in x C_out, and S's terms
+                # sums over its entries.
+                _, slope_here, offset_here = maps[layer]
+                sloped = activation.weight(weight) * slope_here[:, None]  # diag(slope) Wz
+                through, through_bias = weight_t @ sloped, offset_here @ weight
+                gram = _CentredGram()
             grad_weight = torch.zeros_like(weight)
             sums = _Sums(b_mean, b_invstd)
             grad_below: list[Tensor] = []
@@ -424,18 +485,35 @@ class _GroupedMlpMax(torch.autograd.Function):
                 else:
                     x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
                 z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
-                if here is None:
+                if here is None and not regrouped:
                     grad_x = input_gradient(layer, row_product(z, weight_affine, offset_here), None, group_slice)
+                    grad_weight += row_weight_gradient(grad_x, z)
+                    g = row_product(grad_x, weight_t)
+                elif regrouped:
+                    gram.add(z, blocks.scratch("z_centred", row_slice, z.shape[1]))
+                    g = row_product(z, through, through_bias)
+                    at, rows_at = at_max[group_slice], max_rows[group_slice]
+                    g.index_add_(0, rows_at.reshape(-1), (at[:, :, None] * weight).view(-1, weight.shape[1]))
+                    bags = torch.arange(0, rows_at.numel(), rows_at.shape[0], device=rows_at.device)
+                    grad_weight += F.embedding_bag(rows_at.t().reshape(-1), z, bags, mode="sum",
+                                                   per_sample_weights=at.t().reshape(-1))
                 else:  # the layers below the last have a kept input and the gradient of the pass before
                     grad_x = input_gradient(layer, affine_part(layer, here[index], row_slice), grad_here[index],
                                             group_slice)
                     here[index] = grad_here[index] = None  # read: let go
-                grad_weight += row_weight_gradient(grad_x, z)
-                # Below: through the weight and the ReLU.
-                g = row_product(grad_x, weight_t)
+                    grad_weight += row_weight_gradient(grad_x, z)
+                    g = row_product(grad_x, weight_t)
+                # Below: through the ReLU.
                 torch.ops.aten.threshold_backward.grad_input(g, z, 0, grad_input=g)
                 sums.add(g, x_below)
                 grad_below.append(g)
+            if regrouped:
+                # slope x + offset = slope Wz (z - mean z) + shift, shift = -scale mean(g) (the BatchNorm's mean of
+                # x is Wz mean z): the sum over the rows of its product with z is slope Wz C + shift (sum z)^T,
+                # C the centred second moment of z; made so, no two large sums cancel.
+                centred, z_sum = gram.finish()
+                shift = -scale * grad_beta / total
+                grad_weight += (sloped.double() @ centred + torch.outer(shift.double(), z_sum)).to(weight.dtype)
             grads_w[2 * layer - 2] = activation.weight_gradient(grad_weight)
             grads_w[2 * layer - 1] = torch.zeros_like(weights[2 * layer - 1])
             gamma = norms[2 * layer - 2]
