@@ -10,9 +10,11 @@ computes the same thing,
 
 with batch-statistics BatchNorms, but keeps only the pre-BatchNorm inputs of
 layers 2..L-1 and, for the max, where it was taken. The first layer's input is
-a gather, made again when needed; the last layer's input (the widest) is not
-needed at all: its backward pass reads only the layer below's ReLU(BN), which it
-computes anyway (1.6 GB less peak in the published network's step than keeping it).
+a gather, made again when needed. The last layer's input (the widest) is never
+kept (1.6 GB less peak in the published network's step): its backward pass reads
+the layer below's ReLU(BN), which it computes anyway, and either makes the input
+again as a product or, where that costs more, regroups its gradients so that the
+input is not needed (:func:`_regroup_last`).
 
 Both passes go over the rows a block of whole centre groups at a time, so that
 nothing but a layer's pre-BatchNorm input is ever written out whole; the
