@@ -350,8 +350,8 @@ class _GroupedMlpMax(torch.autograd.Function):
         widths = [per_point.shape[-1]] + [w.shape[0] for w in weights[0::2]]
         blocks = _Blocks(groups, k, widths, per_point)
         stats: list[tuple[Tensor, Tensor]] = []
-        # The inputs of layers 1 .. L-2, a block at a time: layer 0's is a gather and layer L-1's a product,
-        # both made again by the backward pass.
+        # The inputs of layers 1 .. L-2, a block at a time: layer 0's is a gather, made again by the backward
+        # pass, and layer L-1's a product, which the backward pass makes again or does without.
         kept: list[list[Tensor]] = []
         for layer in range(layers):
             gamma = norms[2 * layer]
@@ -377,7 +377,7 @@ class _GroupedMlpMax(torch.autograd.Function):
                         x_below = kept[-1][index]
                     z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
                     x = row_product(z, weight)
-                    if not last:  # the last layer's input is made again by the backward pass
+                    if not last:  # the last layer's input is never kept (see the module's docstring)
                         inputs.append(x)
                 moments.add(x)
                 if last:
@@ -461,21 +461,17 @@ class _GroupedMlpMax(torch.autograd.Function):
             activation = _ReluBn(b_mean, b_invstd, norms[2 * layer - 2], norms[2 * layer - 1])
             here = None if layer == layers - 1 else kept[layer - 1]
             regrouped = here is None and _regroup_last(weight.shape[1], weight.shape[0], k)
-            if here is None and not regrouped:
-                # The last layer's input x = z Wz^T is made again, and only for slope x + offset: one product
-                # with the slope in its weight and the offset as its bias gives that, no pass over x.
-                _, slope_here, offset_here = maps[layer]
-                weight_affine = activation.weight(weight) * slope_here[:, None]
-            if regrouped:
+            if here is None:
                 # The last layer: its input gradient is slope x + offset + S, with x = z Wz^T and S the gradient
-                # at the max (one entry per group and channel). Its two products are regrouped so that neither
-                # it nor x is made:
+                # at the max (one entry per group and channel).
+                _, slope_here, offset_here = maps[layer]
+                sloped = activation.weight(weight) * slope_here[:, None]  # diag(slope) Wz
+            if regrouped:
+                # Its two products regrouped so that neither it nor x is made:
                 #   grad Wz = diag(slope) Wz (z^T z) + offset (sum z)^T + S^T z,
                 #   g       = z (Wz^T diag(slope) W) + offset W + S W,
                 # two products over C_in x C_in channels instead of three over C_in x C_out, and S's terms
                 # sums over its entries.
-                _, slope_here, offset_here = maps[layer]
-                sloped = activation.weight(weight) * slope_here[:, None]  # diag(slope) Wz
                 through, through_bias = weight_t @ sloped, offset_here @ weight
                 gram = _CentredGram()
             grad_weight = torch.zeros_like(weight)
@@ -488,7 +484,9 @@ class _GroupedMlpMax(torch.autograd.Function):
                     x_below = gather(group_slice, row_slice, blocks.scratch("x0", row_slice, widths[0]))
                 z = activation(x_below, out=blocks.scratch("y", row_slice, widths[layer - 1]))
                 if here is None and not regrouped:
-                    grad_x = input_gradient(layer, row_product(z, weight_affine, offset_here), None, group_slice)
+                    # x is made again, and only for slope x + offset: one product with the slope in its weight
+                    # and the offset as its bias gives that, no pass over x.
+                    grad_x = input_gradient(layer, row_product(z, sloped, offset_here), None, group_slice)
                     grad_weight += row_weight_gradient(grad_x, z)
                     g = row_product(grad_x, weight_t)
                 elif regrouped:
